@@ -1,0 +1,30 @@
+# biped_codegen — every target sets up what it needs (a fresh clone works).
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: setup codegen test bench lint clean sim
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+codegen: setup
+	$(PY) -m codegen
+
+test: codegen
+	$(PY) -m pytest -q
+
+bench: codegen
+	$(PY) -m biped_codegen.bench
+
+lint: setup
+	$(VENV)/bin/ruff check .
+
+clean:
+	$(PY) -m codegen --clean

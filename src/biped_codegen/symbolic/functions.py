@@ -1,0 +1,275 @@
+"""Named CasADi functions built from the sympy model: what the code generator emits.
+
+Each function's inputs and outputs are named (the names appear in CasADi's errors and in the
+loader). Physical parameters are always the input ``p``; nothing physical is baked in.
+Grouped by output file so the C compiles in parallel and a change recompiles only its group.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import casadi as ca
+import sympy as sp
+
+from biped_codegen.params import N_LINKS, N_PARAMS
+from biped_codegen.symbolic.derive import POINT_NAMES, SymbolicModel, derive
+
+#: Sub-steps integrated by one call of the ``*_steps`` functions (zero step sizes pad).
+N_SUBSTEPS = 40
+
+_CASADI_MODULE = {"sin": ca.sin, "cos": ca.cos, "sqrt": ca.sqrt, "Abs": ca.fabs}
+
+
+def _to_casadi(
+    exprs: Sequence[sp.Expr], pairs: Sequence[tuple[sp.Matrix, ca.SX]]
+) -> list[ca.SX]:
+    """Evaluate sympy expressions on CasADi SX symbols, sharing subexpressions (sympy CSE)."""
+    syms = [s for m, _ in pairs for s in m]
+    vals = [x[i] for _, x in pairs for i in range(x.numel())]
+    f = sp.lambdify(syms, list(exprs), modules=[_CASADI_MODULE], cse=True)
+    return [ca.SX(v) for v in f(*vals)]
+
+
+def _mat(exprs: list[ca.SX], rows: int, cols: int) -> ca.SX:
+    """Row-major list -> (rows, cols) SX."""
+    return ca.vertcat(*[ca.horzcat(*exprs[r * cols : (r + 1) * cols]) for r in range(rows)])
+
+
+class _Builder:
+    """Holds the symbols and the model in CasADi form."""
+
+    def __init__(self, model: SymbolicModel) -> None:
+        self.m = model
+        self.theta = ca.SX.sym("theta", N_LINKS)
+        self.dtheta = ca.SX.sym("dtheta", N_LINKS)
+        self.ddtheta = ca.SX.sym("ddtheta", N_LINKS)
+        self.u = ca.SX.sym("u", N_LINKS)
+        self.p = ca.SX.sym("p", N_PARAMS)
+        self.lam = ca.SX.sym("lam", 2)
+        pairs = [(model.theta, self.theta), (model.dtheta, self.dtheta), (model.p, self.p)]
+        blocks: dict[str, tuple[sp.Matrix, int, int]] = {
+            "D": (model.D, 5, 5),
+            "H": (model.H, 5, 5),
+            "G": (model.G, 5, 1),
+            "J_tip": (model.J_tip, 2, 5),
+            "Jd_tip": (model.Jdot_tip_dtheta, 2, 1),
+            "J_com": (model.J_com, 2, 5),
+            "Jd_com": (model.Jdot_com_dtheta, 2, 1),
+            "K": (sp.Matrix([model.kinetic]), 1, 1),
+            "V": (sp.Matrix([model.potential]), 1, 1),
+        }
+        for name in POINT_NAMES:
+            blocks["pt_" + name] = (model.points[name], 2, 1)
+        flat: list[sp.Expr] = []
+        spans = {}
+        for name, (mat, r, c) in blocks.items():
+            spans[name] = (len(flat), r, c)
+            flat.extend(mat[i, j] for i in range(r) for j in range(c))
+        values = _to_casadi(flat, pairs)
+        self.x: dict[str, ca.SX] = {
+            name: _mat(values[s : s + r * c], r, c) for name, (s, r, c) in spans.items()
+        }
+        self.R = ca.DM(sp.matrix2numpy(model.R, dtype=float))
+
+    # -- derived quantities (CasADi expressions in the current symbols) ---------------------
+    def bias(self) -> ca.SX:
+        return ca.mtimes(self.x["H"], self.dtheta) + self.x["G"]
+
+    def generalized_force(self, u: ca.SX) -> ca.SX:
+        return ca.mtimes(self.R.T, u)
+
+    def ssp_accel(self, q: ca.SX) -> ca.SX:
+        """theta'' for the generalized force q (SSP, eq. 1)."""
+        return ca.solve(self.x["D"], q - self.bias())
+
+    def dsp_accel(self, q: ca.SX, rhs2: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """(theta'', lambda) for eq. 3 with J theta'' = rhs2 (rhs2 = -Jdot theta' when exact)."""
+        D, J = self.x["D"], self.x["J_tip"]
+        kkt = ca.vertcat(ca.horzcat(D, -J.T), ca.horzcat(J, ca.SX.zeros(2, 2)))
+        sol = ca.solve(kkt, ca.vertcat(q - self.bias(), rhs2))
+        return sol[0:N_LINKS], sol[N_LINKS:]
+
+
+def _friction(b: _Builder, fric: ca.SX) -> ca.SX:
+    """Generalized friction force on theta: -(K1 tanh(w/v) + K2 w), w the joint rates.
+
+    fric = (K1 [N m], K2 [N m s/rad], v [rad/s] tanh smoothing, literal in {0, 1}); with
+    literal = 0 the rates are the relative joint rates phi' = R theta' and the torque enters as
+    R^T tau; with literal = 1 the paper's printed reading, on the absolute rates theta'.
+    """
+    k1, k2, v, literal = fric[0], fric[1], fric[2], fric[3]
+    w_joint = ca.mtimes(b.R, b.dtheta)
+    tau_joint = -(k1 * ca.tanh(w_joint / v) + k2 * w_joint)
+    tau_abs = -(k1 * ca.tanh(b.dtheta / v) + k2 * b.dtheta)
+    return (1 - literal) * ca.mtimes(b.R.T, tau_joint) + literal * tau_abs
+
+
+def _rk4(f, x: ca.SX, h: ca.SX) -> ca.SX:
+    k1 = f(x)
+    k2 = f(x + h / 2 * k1)
+    k3 = f(x + h / 2 * k2)
+    k4 = f(x + h * k3)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def build_functions(model: SymbolicModel | None = None) -> dict[str, list[ca.Function]]:
+    """All generated functions, grouped by the C file they go to."""
+    b = _Builder(model or derive())
+    th, dth, ddth, u, p, lam = b.theta, b.dtheta, b.ddtheta, b.u, b.p, b.lam
+    x = b.x
+    q = b.generalized_force(u)
+
+    ddth_ssp = b.ssp_accel(q)
+    ddth_dsp, lam_dsp = b.dsp_accel(q, -x["Jd_tip"])
+    # eq. 5: impulse Lambda with D (dtheta+ - dtheta-) = J^T Lambda and J dtheta+ = 0.
+    D, J = x["D"], x["J_tip"]
+    DinvJT = ca.solve(D, J.T)
+    impulse = -ca.solve(ca.mtimes(J, DinvJT), ca.mtimes(J, dth))
+    dth_plus = dth + ca.mtimes(DinvJT, impulse)
+    total_mass = ca.sum1(p[5:10])
+    a_com = ca.mtimes(x["J_com"], ddth) + x["Jd_com"]
+    # Ground force on the base foot: M (a_com - g) minus the force lam at the other foot.
+    base_force = total_mass * (a_com + ca.vertcat(0, p[20])) - lam
+    points = ca.horzcat(*[x["pt_" + n] for n in POINT_NAMES])
+
+    def F(name, ins, outs, names_in, names_out):  # noqa: N802 - mirrors ca.Function
+        return ca.Function(name, ins, [ca.densify(o) for o in outs], names_in, names_out)
+
+    dynamics = [
+        F("D", [th, p], [x["D"]], ["theta", "p"], ["D"]),
+        F("H", [th, dth, p], [x["H"]], ["theta", "dtheta", "p"], ["H"]),
+        F("G", [th, p], [x["G"]], ["theta", "p"], ["G"]),
+        F("bias", [th, dth, p], [b.bias()], ["theta", "dtheta", "p"], ["bias"]),
+        F(
+            "forward_dynamics",
+            [th, dth, u, p],
+            [ddth_ssp],
+            ["theta", "dtheta", "u", "p"],
+            ["ddtheta"],
+        ),
+        F(
+            "dsp_dynamics",
+            [th, dth, u, p],
+            [ddth_dsp, lam_dsp],
+            ["theta", "dtheta", "u", "p"],
+            ["ddtheta", "lam"],
+        ),
+        F(
+            "impact",
+            [th, dth, p],
+            [dth_plus, impulse],
+            ["theta", "dtheta", "p"],
+            ["dtheta_plus", "impulse"],
+        ),
+        F(
+            "base_reaction",
+            [th, dth, ddth, lam, p],
+            [base_force],
+            ["theta", "dtheta", "ddtheta", "lam", "p"],
+            ["force"],
+        ),
+        F("energy", [th, dth, p], [x["K"], x["V"]], ["theta", "dtheta", "p"], ["K", "V"]),
+    ]
+    kinematics = [
+        F("points", [th, p], [points], ["theta", "p"], ["points"]),
+        F(
+            "com_velocity",
+            [th, dth, p],
+            [ca.mtimes(x["J_com"], dth)],
+            ["theta", "dtheta", "p"],
+            ["v"],
+        ),
+        F("tip_jacobian", [th, p], [x["J_tip"]], ["theta", "p"], ["J"]),
+        F("tip_bias", [th, dth, p], [x["Jd_tip"]], ["theta", "dtheta", "p"], ["Jdot_dtheta"]),
+    ]
+
+    # Plant integrators: one RK4 step, and N_SUBSTEPS of them (step sizes as an input row,
+    # zeros pad a shorter interval). State xs = (theta, dtheta).
+    xs = ca.SX.sym("x", 2 * N_LINKS)
+    fric = ca.SX.sym("fric", 4)
+    contact = ca.SX.sym("contact", 2)
+    stab = ca.SX.sym("stab", 1)
+    h = ca.SX.sym("h")
+    q_total = q + _friction(b, fric)
+
+    def rhs_fn(expr_ddth: ca.SX, extra: list[ca.SX]) -> ca.Function:
+        ode = ca.vertcat(dth, expr_ddth)
+        return ca.Function("rhs", [th, dth, u, p, fric, *extra], [ode])
+
+    rhs_ssp = rhs_fn(b.ssp_accel(q_total), [])
+    # Baumgarte: J theta'' = -Jdot theta' - 2 a J theta' - a^2 (tip - contact), a = stab [1/s].
+    tip_err = x["pt_swing_tip"] - contact
+    rhs2 = -x["Jd_tip"] - 2 * stab * ca.mtimes(J, dth) - stab**2 * tip_err
+    ddth_dsp_stab, lam_stab = b.dsp_accel(q_total, rhs2)
+    rhs_dsp = rhs_fn(ddth_dsp_stab, [contact, stab])
+
+    def f_ssp(z):
+        return rhs_ssp(z[:N_LINKS], z[N_LINKS:], u, p, fric)
+
+    def f_dsp(z):
+        return rhs_dsp(z[:N_LINKS], z[N_LINKS:], u, p, fric, contact, stab)
+
+    ssp_step = F(
+        "ssp_step",
+        [xs, u, p, fric, h],
+        [_rk4(f_ssp, xs, h)],
+        ["x", "u", "p", "fric", "h"],
+        ["x_next"],
+    )
+    dsp_step = F(
+        "dsp_step",
+        [xs, u, p, fric, contact, stab, h],
+        [_rk4(f_dsp, xs, h)],
+        ["x", "u", "p", "fric", "contact", "stab", "h"],
+        ["x_next"],
+    )
+    # Accelerations and tip force with friction, for logging the plant's truth.
+    plant_accel = [
+        F(
+            "ssp_accel_total",
+            [th, dth, u, p, fric],
+            [b.ssp_accel(q_total)],
+            ["theta", "dtheta", "u", "p", "fric"],
+            ["ddtheta"],
+        ),
+        F(
+            "dsp_accel_total",
+            [th, dth, u, p, fric, contact, stab],
+            [ddth_dsp_stab, lam_stab],
+            ["theta", "dtheta", "u", "p", "fric", "contact", "stab"],
+            ["ddtheta", "lam"],
+        ),
+        F(
+            "friction",
+            [th, dth, fric],
+            [_friction(b, fric)],
+            ["theta", "dtheta", "fric"],
+            ["q"],
+        ),
+    ]
+
+    def accumulated(step: ca.Function, name: str, n_fixed: int) -> ca.Function:
+        """N_SUBSTEPS steps; inputs after x are held except the per-step size row."""
+        acc = step.mapaccum("acc", N_SUBSTEPS, [0], [0])
+        # MX keeps the step a called function: a loop in C, not N inlined copies.
+        ins = [ca.MX.sym(step.name_in(i), step.size_in(i)) for i in range(n_fixed)]
+        hs = ca.MX.sym("hs", 1, N_SUBSTEPS)
+        held = [ca.repmat(v, 1, N_SUBSTEPS) for v in ins[1:]]
+        out = acc(ins[0], *held, hs)
+        return F(
+            name,
+            [*ins, hs],
+            [out],
+            [*[step.name_in(i) for i in range(n_fixed)], "hs"],
+            ["X"],
+        )
+
+    integrators = [
+        ssp_step,
+        dsp_step,
+        accumulated(ssp_step, "ssp_steps", 4),
+        accumulated(dsp_step, "dsp_steps", 6),
+        *plant_accel,
+    ]
+    return {"dynamics": dynamics, "kinematics": kinematics, "integrators": integrators}
