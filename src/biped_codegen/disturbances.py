@@ -1,0 +1,142 @@
+"""Disturbances the plant applies: small composable objects, each recorded by ``describe()``.
+
+The plant asks every disturbance, through the hooks of :class:`Disturbance`, for its part:
+true parameters, joint-space torques, friction, state jumps and sensor corruption. Joint-space
+torques act on the relative angles phi = R theta and enter as Q = R^T tau, like the actuators.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from biped_codegen.params import Params
+
+
+class Disturbance:
+    """Base class: every hook does nothing."""
+
+    def params(self, params: Params) -> Params:
+        """The plant's true parameters given the running ones."""
+        return params
+
+    def joint_torque(self) -> np.ndarray:
+        """Constant joint-space torque added to the actuators, (5,), N m."""
+        return np.zeros(5)
+
+    def friction(self) -> np.ndarray | None:
+        """Friction coefficients (K1, K2, v_smooth, literal) for the compiled integrator."""
+        return None
+
+    def jump(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """(d theta, d dtheta) to add at the start of the interval [t0, t1), or None."""
+        return None
+
+    def corrupt(
+        self, theta: np.ndarray, dtheta: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Sensor readings (K, 5) from the true ones; never changes the plant's state."""
+        return theta, dtheta
+
+    def describe(self) -> dict:
+        """Plain-data record of this disturbance (for logs and summaries)."""
+        return {"type": type(self).__name__, **asdict(self)}  # type: ignore[call-overload]
+
+
+@dataclass(frozen=True)
+class ParameterMismatch(Disturbance):
+    """The plant's links are heavier / their CoMs displaced (case 1: 1.5, 1.5, 1.5)."""
+
+    mass_scale: float = 1.5
+    inertia_scale: float = 1.5
+    com_scale: float = 1.5
+
+    def params(self, params: Params) -> Params:
+        return params.perturbed(self.mass_scale, self.inertia_scale, self.com_scale)
+
+
+@dataclass(frozen=True)
+class JointFriction(Disturbance):
+    """Coulomb + viscous friction opposing the joint rates: -(K1 sign(w) + K2 w).
+
+    ``sign`` is smoothed as tanh(w / smoothing) so the fixed-step integrator does not chatter
+    (smoothing = 0.05 rad/s: 76 % of K1 at 0.05 rad/s, 99.9 % at 0.2 rad/s).
+    ``on_absolute=False`` (default) uses the relative joint rates w = phi' = R theta', the
+    physical reading; ``True`` is the paper's printed reading, w = theta'_i on each absolute
+    angle.
+    """
+
+    k1: float = 50.0
+    k2: float = 6.0
+    smoothing: float = 0.05
+    on_absolute: bool = False
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.k1) and self.k1 >= 0):
+            raise ValueError(f"JointFriction.k1 must be >= 0, got {self.k1}")
+        if not (math.isfinite(self.k2) and self.k2 >= 0):
+            raise ValueError(f"JointFriction.k2 must be >= 0, got {self.k2}")
+        if not (math.isfinite(self.smoothing) and self.smoothing > 0):
+            raise ValueError(f"JointFriction.smoothing must be > 0, got {self.smoothing}")
+
+    def friction(self) -> np.ndarray:
+        return np.array([self.k1, self.k2, self.smoothing, 1.0 if self.on_absolute else 0.0])
+
+
+@dataclass(frozen=True)
+class ConstantTorque(Disturbance):
+    """The same constant torque on every joint (case 1: 30 N m)."""
+
+    torque: float = 30.0
+
+    def joint_torque(self) -> np.ndarray:
+        return np.full(5, float(self.torque))
+
+
+@dataclass(frozen=True)
+class Push(Disturbance):
+    """An instantaneous jump of theta3 and its rate at time ``t`` (case 2: +5 deg, +1 rad/s)."""
+
+    t: float = 2.0
+    dtheta3_deg: float = 5.0
+    ddtheta3: float = 1.0
+
+    def jump(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray] | None:
+        if t0 - 1e-9 <= self.t < t1 - 1e-9:
+            d_th = np.zeros(5)
+            d_dth = np.zeros(5)
+            d_th[2] = math.radians(self.dtheta3_deg)
+            d_dth[2] = self.ddtheta3
+            return d_th, d_dth
+        return None
+
+
+@dataclass(frozen=True)
+class MeasurementNoise(Disturbance):
+    """Zero-mean Gaussian noise on the measured theta3 and its rate, drawn per sensor sample
+    (case 3: variances 0.01 rad^2 and 0.1 rad^2/s^2)."""
+
+    theta3_var: float = 0.01
+    dtheta3_var: float = 0.1
+    joint: int = 3
+
+    def corrupt(
+        self, theta: np.ndarray, dtheta: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
+        i = self.joint - 1
+        theta = theta.copy()
+        dtheta = dtheta.copy()
+        n = theta.shape[0]
+        theta[:, i] += rng.normal(0.0, math.sqrt(self.theta3_var), n)
+        dtheta[:, i] += rng.normal(0.0, math.sqrt(self.dtheta3_var), n)
+        return theta, dtheta
+
+
+def combined_friction(disturbances: tuple[Disturbance, ...]) -> np.ndarray:
+    """The one friction vector for the integrator (zeros when there is none)."""
+    found = [f for d in disturbances if (f := d.friction()) is not None]
+    if len(found) > 1:
+        raise ValueError("at most one friction disturbance can be applied")
+    return found[0] if found else np.array([0.0, 0.0, 1.0, 0.0])

@@ -1,0 +1,547 @@
+"""The plant: a hybrid walking simulator (SSP, impact, DSP, lift-off) with disturbances.
+
+One control interval (default 20 ms, torques held) is integrated by fixed-step RK4 sub-steps
+(default 0.5 ms) inside one compiled call per 40 sub-steps. Events are located inside a
+sub-step by bisection on the step size (to ``event_tol``):
+
+* touchdown: the swing tip reaches the ground moving down, ahead of the base foot; eq. 5 is
+  applied, the legs are relabelled (:func:`biped_codegen.relabel.relabel`) and DSP begins with
+  the new leading foot as base and the old base as the constrained rear foot;
+* lift-off: in DSP when the controller asks (at the start of an interval) or when the rear
+  foot's vertical reaction reaches zero; SSP continues with the rear leg swinging.
+
+In DSP the constraint is kept by Baumgarte stabilisation inside the compiled step
+(J theta'' = -Jdot theta' - 2a J theta' - a^2 (tip - contact), a = ``baumgarte`` 1/s), which
+holds the drift of the rear foot far below 1e-6 m (see the tests).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from biped_codegen.compiled import CompiledModel, load_model
+from biped_codegen.disturbances import Disturbance, combined_friction
+from biped_codegen.log import Log
+from biped_codegen.params import Params, default_params
+from biped_codegen.relabel import relabel
+from biped_codegen.types import Measurement, Phase, Samples
+
+_R = np.eye(5) - np.eye(5, k=-1)  # phi = R theta
+# Indices in the points array (CompiledModel.POINT_NAMES order).
+_KNEE1, _HIP, _TOP, _KNEE2, _TIP, _COM = 1, 2, 3, 4, 5, 6
+
+
+class SimulationError(RuntimeError):
+    """The integration produced a non-finite state; the message has the time and state."""
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Integration, event and validity settings (SI units)."""
+
+    dt: float = 0.02  # control interval, torques held (zero-order hold)
+    substeps: int = 40  # RK4 sub-steps per interval (h = dt / substeps)
+    sample_every: int = 2  # sub-steps per sensor sample (1 kHz at the defaults)
+    contacts: bool = True  # touchdown / lift-off events
+    falls: bool = True  # stop at a fall
+    baumgarte: float = 20.0  # DSP constraint stabilisation rate a, 1/s
+    event_tol: float = 1e-9  # event time tolerance, s
+    mu: float = 0.8  # friction ratio above which a sample is flagged
+    reaction_slack: float = 1.0  # N: vertical reaction may dip this far below 0 (numerics)
+    negative_force_time: float = 0.05  # s of negative contact force that count as a fall
+    fall_hip_height: float = 0.5  # m
+    fall_torso_deg: float = 45.0
+    foot_back: float = 0.0  # foot extent behind the ankle, m (CoP check)
+    foot_front: float | None = None  # in front of the ankle, m (None: params.foot_length)
+
+    def __post_init__(self) -> None:
+        if not (self.dt > 0 and math.isfinite(self.dt)):
+            raise ValueError(f"PlantConfig.dt must be > 0, got {self.dt}")
+        if self.substeps < 1 or self.sample_every < 1 or self.substeps % self.sample_every:
+            raise ValueError("PlantConfig.substeps must be a positive multiple of sample_every")
+
+    @property
+    def h(self) -> float:
+        return self.dt / self.substeps
+
+
+@dataclass(frozen=True)
+class PlantState:
+    """The true state: time (s), phase, theta (rad), dtheta (rad/s), feet world x (m)."""
+
+    t: float
+    theta: np.ndarray
+    dtheta: np.ndarray
+    phase: Phase
+    base_x: float
+    rear_x: float | None
+    steps: int
+
+
+@dataclass(frozen=True)
+class Fall:
+    """Why and when the robot fell."""
+
+    t: float
+    reason: str
+
+
+@dataclass
+class Validity:
+    """Physical validity over the run, updated at every sub-step."""
+
+    min_vertical_reaction: float = math.inf  # N, outside impacts, any foot in contact
+    max_friction_ratio: float = 0.0  # |Fx / Fy| at feet in contact
+    friction_flags: int = 0  # sub-steps with the ratio above mu
+    max_cop_excursion: float = 0.0  # m outside the base foot's extent
+    min_link_height: float = math.inf  # m, knees, hip, torso top
+    scuff_samples: int = 0  # sub-steps with the swing tip below ground, not in contact
+    min_swing_tip_height: float = math.inf  # m, in SSP
+    impact_faults: int = 0  # touchdowns with a negative vertical impulse
+    negative_force_time: float = 0.0  # s, current run of negative contact force
+
+    def as_dict(self) -> dict:
+        return {k: (None if isinstance(v, float) and math.isinf(v) else v)
+                for k, v in self.__dict__.items()}
+
+
+@dataclass
+class _Seg:
+    """Quantities of one integrated chunk (columns = sub-step ends)."""
+
+    X: np.ndarray  # (10, n) states
+    times: np.ndarray  # (n,)
+    pts: np.ndarray = field(default=None)  # type: ignore[assignment]  (n, 2, 7)
+
+
+class Plant:
+    """Hybrid five-link walker. ``params`` are the nominal parameters; a
+    :class:`~biped_codegen.disturbances.ParameterMismatch` makes the plant's own differ."""
+
+    def __init__(
+        self,
+        params: Params | None = None,
+        disturbances: Sequence[Disturbance] = (),
+        seed: int = 0,
+        config: PlantConfig | None = None,
+        model: CompiledModel | None = None,
+    ) -> None:
+        self.nominal = params or default_params()
+        self.disturbances = tuple(disturbances)
+        true = self.nominal
+        for d in self.disturbances:
+            true = d.params(true)
+        self.true_params = true
+        self.p_true = true.vector()
+        self.p_nom = self.nominal.vector()
+        self.fric = combined_friction(self.disturbances)
+        self.tau_ext = sum((d.joint_torque() for d in self.disturbances), np.zeros(5))
+        self.seed = seed
+        self.config = config or PlantConfig()
+        self.model = model or load_model()
+        m = self.model
+        self._ssp_steps = m.fn("ssp_steps")
+        self._dsp_steps = m.fn("dsp_steps")
+        self._ssp_step = m.fn("ssp_step")
+        self._dsp_step = m.fn("dsp_step")
+        self._ssp_acc = m.fn("ssp_accel_total")
+        self._dsp_acc = m.fn("dsp_accel_total")
+        self._points = m.fn("points")
+        self._nsub = m.n_substeps
+        self._foot_front = (
+            self.config.foot_front if self.config.foot_front is not None
+            else self.nominal.foot_length
+        )
+        self._state: PlantState | None = None
+
+    # -- public API --------------------------------------------------------------------------
+    @property
+    def state(self) -> PlantState:
+        """The true state (a copy)."""
+        if self._state is None:
+            raise RuntimeError("Plant.reset(...) must be called first")
+        s = self._state
+        return replace(s, theta=s.theta.copy(), dtheta=s.dtheta.copy())
+
+    @property
+    def log(self) -> Log:
+        return self._log
+
+    def reset(
+        self,
+        theta: Sequence[float] | np.ndarray,
+        dtheta: Sequence[float] | np.ndarray,
+        phase: Phase | str = Phase.DSP,
+        base_x: float = 0.0,
+        t: float = 0.0,
+    ) -> Measurement:
+        """Start from a state; rejects states off the ground or violating the DSP constraint."""
+        theta = self._vec("theta", theta)
+        dtheta = self._vec("dtheta", dtheta)
+        phase = Phase.parse(phase)
+        pts = self._points(theta, self.p_true)[0]
+        links_y = pts[1, [_KNEE1, _HIP, _TOP, _KNEE2]]
+        if self.config.contacts and links_y.min() < 0.0:
+            raise ValueError(f"reset: a link point is below the ground (y = {links_y.min():.4g} m)")
+        tip = pts[:, _TIP]
+        rear_x = None
+        if phase is Phase.DSP:
+            if abs(tip[1]) > 1e-6:
+                raise ValueError(
+                    f"reset: DSP needs the rear foot on the ground, its height is {tip[1]:.3g} m"
+                )
+            if tip[0] >= 0.0:
+                raise ValueError(
+                    f"reset: in DSP the leading foot is the base; the other foot is at "
+                    f"x = {tip[0]:+.4f} m relative to it (must be < 0)"
+                )
+            v_tip = self.model.tip_jacobian(theta, self.p_true) @ dtheta
+            if np.linalg.norm(v_tip) > 1e-6:
+                raise ValueError(f"reset: DSP needs the rear foot at rest, its velocity is {v_tip}")
+            rear_x = float(base_x) + float(tip[0])
+        elif self.config.contacts and tip[1] < 0.0:
+            raise ValueError(f"reset: the swing tip is below the ground (y = {tip[1]:.4g} m)")
+        self._state = PlantState(float(t), theta, dtheta, phase, float(base_x), rear_x, 0)
+        self._u_held = np.zeros(5)
+        self._rng = np.random.default_rng(self.seed)
+        self._log = Log()
+        self.validity = Validity()
+        self.fall: Fall | None = None
+        self.substeps_taken = 0
+        for d in self.disturbances:
+            self._log.event(t, "disturbance", **d.describe())
+        self._record(np.zeros(5))
+        samples = self._make_samples([self._state], [np.zeros(5)])
+        return self._measurement(samples)
+
+    def step(self, u: Sequence[float] | np.ndarray, lift_off: bool = False) -> Measurement:
+        """Advance one control interval with the actuator torques u (N m) held.
+
+        ``lift_off`` asks the plant to lift the rear foot at the start of the interval (DSP).
+        """
+        if self._state is None:
+            raise RuntimeError("Plant.reset(...) must be called first")
+        if self.fall is not None:
+            raise RuntimeError(f"the robot fell at t = {self.fall.t:.3f} s ({self.fall.reason}); "
+                               "reset the plant")
+        u = self._vec("u", u)
+        cfg = self.config
+        s = self._state
+        t0, t1 = s.t, s.t + cfg.dt
+        theta, dtheta = s.theta.copy(), s.dtheta.copy()
+        for d in self.disturbances:
+            jump = d.jump(t0, t1)
+            if jump is not None:
+                theta += jump[0]
+                dtheta += jump[1]
+                self._log.event(t0, "push", dtheta=list(jump[0]), ddtheta=list(jump[1]))
+        s = replace(s, theta=theta, dtheta=dtheta)
+        if lift_off and s.phase is Phase.DSP:
+            s = replace(s, phase=Phase.SSP, rear_x=None)
+            self._log.event(t0, "lift-off", cause="controller")
+        self._state = s
+        self._u_held = u.copy()
+        states, us = self._integrate(t0)
+        samples = self._make_samples(states, us)
+        self._record(self._u_held)
+        return self._measurement(samples)
+
+    # -- integration ---------------------------------------------------------------------------
+    def _integrate(self, t0: float) -> tuple[list[PlantState], list[np.ndarray]]:
+        """Integrate to the end of the interval; returns the states and actuator torques at
+        the sensor sample times."""
+        cfg = self.config
+        h = cfg.h
+        n_total = cfg.substeps
+        grid = t0 + h * np.arange(n_total + 1)
+        sample_states: list[PlantState] = []
+        sample_us: list[np.ndarray] = []
+        j = 0  # index of the next grid point to reach
+        while j < n_total:
+            s = self._state
+            n = min(self._nsub, n_total - j)
+            hs = np.zeros(self._nsub)
+            hs[:n] = np.diff(np.concatenate(([s.t], grid[j + 1 : j + 1 + n])))
+            x0 = np.concatenate((s.theta, s.dtheta))
+            u_act = self._u_held + self.tau_ext
+            if s.phase is Phase.SSP:
+                X = self._ssp_steps(x0, u_act, self.p_true, self.fric, hs[None, :])[0][:, :n]
+            else:
+                X = self._dsp_steps(x0, u_act, self.p_true, self.fric, self._contact(s),
+                                    [cfg.baumgarte], hs[None, :])[0][:, :n]
+            times = grid[j + 1 : j + 1 + n]
+            if not np.all(np.isfinite(X)):
+                k = int(np.argmin(np.all(np.isfinite(X), axis=0)))
+                raise SimulationError(
+                    f"non-finite state at t = {times[k]:.6f} s in {s.phase.name}; last finite "
+                    f"theta = {x0[:5].tolist()}, dtheta = {x0[5:].tolist()}"
+                )
+            k_event, kind = self._scan(s, X, times, x0)
+            if kind == "fall":  # keep the sub-steps up to the fall and stop there
+                n_keep = k_event + 1
+            else:
+                n_keep = n if k_event is None else k_event
+            for k in range(n_keep):
+                jj = j + 1 + k
+                if jj % cfg.sample_every == 0:
+                    sample_states.append(self._state_at(s, X[:, k], times[k]))
+                    sample_us.append(self._u_held.copy())
+            self.substeps_taken += n_keep
+            if kind == "fall":
+                self._state = self._state_at(s, X[:, k_event], times[k_event])
+                break
+            if k_event is None:
+                self._state = self._state_at(s, X[:, n - 1], times[n - 1])
+                j += n
+                continue
+            # An event inside sub-step k_event: locate it from the state before it.
+            x_prev = x0 if k_event == 0 else X[:, k_event - 1]
+            t_prev = s.t if k_event == 0 else times[k_event - 1]
+            tau, x_ev = self._locate(s, x_prev, times[k_event] - t_prev, kind)
+            self._state = self._state_at(s, x_ev, t_prev + tau)
+            self.substeps_taken += 1
+            if kind == "touchdown":
+                self._touchdown()
+            else:
+                self._state = replace(self._state, phase=Phase.SSP, rear_x=None)
+                self._log.event(self._state.t, "lift-off", cause="rear reaction reached zero")
+            j = j + k_event  # the grid point after the event is reached next
+            if abs(self._state.t - grid[j + 1]) < 1e-15:
+                j += 1
+                if j % cfg.sample_every == 0:
+                    sample_states.append(self._state)
+                    sample_us.append(self._u_held.copy())
+        if self.fall is None:
+            self._state = replace(self._state, t=t0 + cfg.dt)  # exact interval end
+        return sample_states, sample_us
+
+    def _contact(self, s: PlantState) -> np.ndarray:
+        return np.array([s.rear_x - s.base_x, 0.0])
+
+    @staticmethod
+    def _state_at(s: PlantState, x: np.ndarray, t: float) -> PlantState:
+        return replace(s, t=float(t), theta=x[:5].copy(), dtheta=x[5:].copy())
+
+    def _accel(self, s: PlantState, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(theta'' (n, 5), rear-foot force lambda (n, 2)) of the true plant at the states X."""
+        th, dth = X[:5].T, X[5:].T
+        u_act = self._u_held + self.tau_ext
+        if s.phase is Phase.SSP:
+            acc = self._ssp_acc(th, dth, u_act, self.p_true, self.fric)[0]
+            return acc, np.zeros((X.shape[1], 2))
+        return self._dsp_acc(th, dth, u_act, self.p_true, self.fric, self._contact(s),
+                             [self.config.baumgarte])
+
+    def _scan(self, s: PlantState, X: np.ndarray, times: np.ndarray, x0: np.ndarray):
+        """Check validity and falls at every sub-step; find the first event.
+
+        Returns (index of the sub-step whose end passes the event, kind) or (None, None).
+        """
+        cfg = self.config
+        if not (cfg.contacts or cfg.falls):
+            return None, None
+        pts = self._points(X[:5].T, self.p_true)[0]  # (n, 2, 7)
+        acc, lam = self._accel(s, X)
+        base_f = self.model.base_reaction(X[:5].T, X[5:].T, acc, self.p_true, lam)
+        n = X.shape[1]
+        k_event, kind = None, None
+        if cfg.contacts:
+            tip_y = pts[:, 1, _TIP]
+            if s.phase is Phase.SSP:
+                tip_x = pts[:, 0, _TIP]
+                y_prev = np.concatenate(([self._points(x0[:5], self.p_true)[0][1, _TIP]],
+                                         tip_y[:-1]))
+                down = (tip_y <= 0.0) & (y_prev > 0.0) & (tip_x > 0.0)
+                if down.any():
+                    k_event, kind = int(np.argmax(down)), "touchdown"
+            else:
+                lam_y = lam[:, 1]
+                off = lam_y <= 0.0
+                if off.any():
+                    k_event, kind = int(np.argmax(off)), "lift-off"
+        upto = n if k_event is None else k_event
+        k_fall = self._check_validity(
+            s, X[:, :upto], times[:upto], pts[:upto], base_f[:upto], lam[:upto]
+        )
+        if k_fall is not None:
+            return k_fall, "fall"
+        return k_event, kind
+
+    def _check_validity(self, s, X, times, pts, base_f, lam) -> int | None:
+        """Update the validity record; returns the index of a fall, if one happened."""
+        cfg = self.config
+        v = self.validity
+        if X.shape[1] == 0:
+            return None
+        in_dsp = s.phase is Phase.DSP
+        fy = base_f[:, 1]
+        fy_all = np.minimum(fy, lam[:, 1]) if in_dsp else fy
+        v.min_vertical_reaction = min(v.min_vertical_reaction, float(fy_all.min()))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.abs(base_f[:, 0] / fy)
+            if in_dsp:
+                ratio = np.maximum(ratio, np.abs(lam[:, 0] / lam[:, 1]))
+        ratio = np.where(fy_all > 0, ratio, np.inf)
+        finite = ratio[np.isfinite(ratio)]
+        if finite.size:
+            v.max_friction_ratio = max(v.max_friction_ratio, float(finite.max()))
+        v.friction_flags += int(np.sum(ratio > cfg.mu))
+        u1 = self._u_held[0] + self.tau_ext[0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cop = -u1 / fy
+        exc = np.maximum(-cfg.foot_back - cop, cop - self._foot_front)
+        exc = np.where(fy > 0, np.maximum(exc, 0.0), 0.0)
+        v.max_cop_excursion = max(v.max_cop_excursion, float(exc.max()))
+        links_y = pts[:, 1, [_KNEE1, _HIP, _TOP, _KNEE2]]
+        v.min_link_height = min(v.min_link_height, float(links_y.min()))
+        if s.phase is Phase.SSP:
+            tip_y = pts[:, 1, _TIP]
+            v.min_swing_tip_height = min(v.min_swing_tip_height, float(tip_y.min()))
+            v.scuff_samples += int(np.sum(tip_y < -1e-9))
+        if not cfg.falls:
+            return None
+        h = cfg.h
+        negative = fy_all < -cfg.reaction_slack
+        for k in range(X.shape[1]):
+            reason = None
+            if pts[k, 1, _HIP] < cfg.fall_hip_height:
+                reason = f"hip below {cfg.fall_hip_height} m"
+            elif abs(X[2, k]) > math.radians(cfg.fall_torso_deg):
+                reason = f"torso tilted past {cfg.fall_torso_deg} deg"
+            elif links_y[k].min() < 0.0:
+                reason = "a link point touched the ground"
+            else:
+                v.negative_force_time = v.negative_force_time + h if negative[k] else 0.0
+                if v.negative_force_time > cfg.negative_force_time:
+                    reason = f"contact force negative for > {cfg.negative_force_time} s"
+            if reason is not None:
+                self.fall = Fall(float(times[k]), reason)
+                self._log.event(times[k], "fall", reason=reason)
+                return k
+        return None
+
+    def _locate(self, s: PlantState, x_prev: np.ndarray, h_full: float, kind: str):
+        """Bisect the step size from x_prev to the event; returns (tau, state at tau)."""
+        u_act = self._u_held + self.tau_ext
+        cfg = self.config
+
+        def advance(tau: float) -> np.ndarray:
+            if s.phase is Phase.SSP:
+                return self._ssp_step(x_prev, u_act, self.p_true, self.fric, [tau])[0]
+            return self._dsp_step(x_prev, u_act, self.p_true, self.fric, self._contact(s),
+                                  [cfg.baumgarte], [tau])[0]
+
+        def g(x: np.ndarray) -> float:
+            if kind == "touchdown":
+                return float(self._points(x[:5], self.p_true)[0][1, _TIP])
+            lam = self._dsp_acc(x[:5], x[5:], u_act, self.p_true, self.fric, self._contact(s),
+                                [cfg.baumgarte])[1]
+            return float(lam[1])
+
+        lo, hi = 0.0, h_full
+        x_hi = advance(hi)
+        while hi - lo > cfg.event_tol:
+            mid = 0.5 * (lo + hi)
+            x_mid = advance(mid)
+            if g(x_mid) > 0.0:
+                lo = mid
+            else:
+                hi, x_hi = mid, x_mid
+        return hi, x_hi
+
+    def _touchdown(self) -> None:
+        """Impact (eq. 5), relabel, DSP with the new leading foot as base."""
+        s = self._state
+        m = self.model
+        dth_plus, impulse = m.impact_impulse(s.theta, s.dtheta, self.p_true)
+        tip = self._points(s.theta, self.p_true)[0][:, _TIP]
+        if impulse[1] < 0.0:
+            self.validity.impact_faults += 1
+            self._log.event(s.t, "fault", what="negative vertical impulse at touchdown",
+                            impulse=list(impulse))
+        k0, _ = m.energy(s.theta, s.dtheta, self.p_true)
+        k1, _ = m.energy(s.theta, dth_plus, self.p_true)
+        # The rear (old stance) ankle is passive in DSP: its torque is dropped, then relabel.
+        u_old = self._u_held.copy()
+        u_old[0] = 0.0
+        sw = relabel(s.theta, dth_plus, u_old, base_x=s.base_x, tip_x=tip[0])
+        self._u_held = sw.u
+        self._state = PlantState(s.t, sw.theta, sw.dtheta, Phase.DSP, sw.base_x, sw.rear_x,
+                                 s.steps + 1)
+        self._log.event(s.t, "touchdown", step=s.steps + 1, step_length=float(tip[0]),
+                        impulse=list(impulse), kinetic_loss=float(k0 - k1),
+                        base_x=sw.base_x)
+
+    # -- outputs -------------------------------------------------------------------------------
+    def _make_samples(self, states: list[PlantState], us: list[np.ndarray]) -> Samples:
+        th = np.array([s.theta for s in states]).reshape(-1, 5)
+        dth = np.array([s.dtheta for s in states]).reshape(-1, 5)
+        for d in self.disturbances:
+            th, dth = d.corrupt(th, dth, self._rng)
+        return Samples(
+            t=np.array([s.t for s in states]),
+            theta=th,
+            dtheta=dth,
+            u=np.array(us).reshape(-1, 5),
+            phase=np.array([int(s.phase) for s in states], dtype=int),
+            steps=np.array([s.steps for s in states], dtype=int),
+        )
+
+    def _measurement(self, samples: Samples) -> Measurement:
+        s = self._state
+        if not (len(samples) and samples.t[-1] == s.t and samples.steps[-1] == s.steps):
+            # e.g. a fall between samples: read the sensors once more at the current state
+            samples = self._make_samples([s], [self._u_held])
+        return Measurement(s.t, samples.theta[-1].copy(), samples.dtheta[-1].copy(), s.phase,
+                           s.base_x, s.rear_x, samples, s.steps)
+
+    def true_disturbance(self, theta, dtheta, ddtheta, lam, u) -> np.ndarray:
+        """T_dist = D_n theta'' + (H_n theta' + G_n) - R^T u - J^T lambda: the generalized force
+        the nominal model does not explain, equal to (D_n - D) theta'' + (H_n - H) theta'
+        + (G_n - G) + R^T tau_ext (friction and constant torques)."""
+        m = self.model
+        j = m.tip_jacobian(theta, self.p_true)
+        return (m.D(theta, self.p_nom) @ ddtheta + m.bias(theta, dtheta, self.p_nom)
+                - _R.T @ u - j.T @ lam)
+
+    def _record(self, u: np.ndarray) -> None:
+        s = self._state
+        m = self.model
+        x = np.concatenate((s.theta, s.dtheta))[:, None]
+        acc, lam = self._accel(s, x)
+        acc, lam = acc[0], lam[0]
+        base_f = m.base_reaction(s.theta, s.dtheta, acc, self.p_true, lam)
+        pts = self._points(s.theta, self.p_true)[0]
+        off = np.array([s.base_x, 0.0])
+        fy = base_f[1]
+        u1 = u[0] + self.tau_ext[0]
+        self._log.append(
+            t=s.t,
+            phase=int(s.phase),
+            steps=s.steps,
+            theta=s.theta.copy(),
+            dtheta=s.dtheta.copy(),
+            u=u.copy(),
+            base_x=s.base_x,
+            rear_x=math.nan if s.rear_x is None else s.rear_x,
+            com=pts[:, _COM] + off,
+            dcom=m.com_velocity(s.theta, s.dtheta, self.p_true),
+            hip=pts[:, _HIP] + off,
+            swing_tip=pts[:, _TIP] + off,
+            reaction=np.concatenate((base_f, lam)),
+            disturbance=self.true_disturbance(s.theta, s.dtheta, acc, lam, u),
+            cop=-u1 / fy if fy > 0 else math.nan,
+        )
+
+    @staticmethod
+    def _vec(name: str, value) -> np.ndarray:
+        a = np.asarray(value, dtype=float)
+        if a.shape != (5,):
+            raise ValueError(f"{name} must have shape (5,), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{name} contains NaN or infinity: {a.tolist()}")
+        return a.copy()

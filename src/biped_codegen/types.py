@@ -1,0 +1,69 @@
+"""Types shared between the plant, the controllers and the observer."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+
+class Phase(IntEnum):
+    """Support phase: single (one foot on the ground) or double support."""
+
+    SSP = 0
+    DSP = 1
+
+    @classmethod
+    def parse(cls, value: Phase | str | int) -> Phase:
+        """Accept a Phase, its name ("SSP"/"DSP", any case) or its number (0/1)."""
+        if isinstance(value, Phase):
+            return value
+        if isinstance(value, str):
+            try:
+                return cls[value.strip().upper()]
+            except KeyError:
+                raise ValueError(f"phase: expected 'SSP' or 'DSP', got {value!r}") from None
+        if isinstance(value, int | np.integer) and int(value) in (0, 1):
+            return cls(int(value))
+        raise ValueError(f"phase: expected 'SSP' or 'DSP', got {value!r}")
+
+
+@dataclass(frozen=True)
+class Samples:
+    """Sensor-rate readings inside one control interval (K samples).
+
+    ``t`` (K,) s; ``theta``, ``dtheta`` (K, 5) as the sensors give them (noisy where a
+    disturbance says so); ``u`` (K, 5) the actuator torques applied, N m; ``phase`` (K,) and
+    ``steps`` (K,) the labelling in force at each sample (``steps`` grows at each touchdown,
+    where the legs swap their labels).
+    """
+
+    t: np.ndarray
+    theta: np.ndarray
+    dtheta: np.ndarray
+    u: np.ndarray
+    phase: np.ndarray
+    steps: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the controller sees at a control instant (never the plant's true parameters).
+
+    ``theta``/``dtheta`` are the last sensor sample (rad, rad/s), in the labels of ``phase``
+    and ``base_x`` (world x of the base foot, m); ``rear_x`` is the world x of the other
+    foot when it is on the ground (DSP), else None. ``steps`` counts touchdowns so far.
+    """
+
+    t: float
+    theta: np.ndarray
+    dtheta: np.ndarray
+    phase: Phase
+    base_x: float
+    rear_x: float | None
+    samples: Samples
+    steps: int = 0
