@@ -168,7 +168,7 @@ class CFunction:
                 return self._single_result()
         arrays, batch = self._validate(args)
         if batch is None:
-            for buf, a, port in zip(self._in1, arrays, self.inputs, strict=True):
+            for buf, a in zip(self._in1, arrays, strict=True):
                 buf[:] = a.ravel(order="F")
             rc = self._run(self._plan1_ref, 1, check)
             if rc:
@@ -180,7 +180,8 @@ class CFunction:
         if self._vector_out:
             return tuple(o.copy() for o in self._out1)
         return tuple(
-            self._shape_out(p, o.copy(), None) for p, o in zip(self.outputs, self._out1, strict=True)
+            self._shape_out(p, o.copy(), None)
+            for p, o in zip(self.outputs, self._out1, strict=True)
         )
 
     def _validate(self, args) -> tuple[list[np.ndarray], int | None]:
@@ -255,7 +256,8 @@ class CompiledModel:
         try:
             return self.functions[name]
         except KeyError:
-            raise KeyError(f"no generated function {name!r}; have {sorted(self.functions)}") from None
+            have = ", ".join(sorted(self.functions))
+            raise KeyError(f"no generated function {name!r}; have {have}") from None
 
     def external(self, name: str) -> Any:
         """``casadi.external`` of a generated function, for symbolic use in NLPs."""
@@ -355,7 +357,9 @@ def _check(folder: Path) -> dict:
     try:
         current = hash_sources(ROOT, sources)
     except FileNotFoundError as exc:
-        raise LibraryError(f"derivation source missing ({exc.filename}): run `make codegen`") from None
+        raise LibraryError(
+            f"derivation source missing ({exc.filename}): run `make codegen`"
+        ) from None
     if current != manifest.get("source_hash"):
         raise LibraryError(
             "the compiled library is stale (the derivation sources changed since it was "

@@ -3,7 +3,8 @@
 Coordinates: theta_i is the absolute angle of link i from the upward vertical, positive
 clockwise (toward +x, the walking direction). x forward, y up, base (stance) foot at the origin.
 Links point away from the base foot: 1 ankle->knee, 2 knee->hip, 3 hip->torso top,
-4 hip->swing knee, 5 swing knee->swing tip. A unit vector along link i is (sin theta_i, cos theta_i).
+4 hip->swing knee, 5 swing knee->swing tip. A unit vector along link i is
+(sin theta_i, cos theta_i).
 
 The CoM of link i lies at distance d_i from its *lower* end (ankle end of a shank, knee end of a
 thigh, hip end of the torso), so on the swing leg it is measured back from the far end of the link.
@@ -55,7 +56,7 @@ def _unit(angle: sp.Expr) -> sp.Matrix:
 
 
 def relative_angle_matrix() -> sp.Matrix:
-    """R with phi = R theta = (theta1, theta2-theta1, theta3-theta2, theta4-theta3, theta5-theta4)."""
+    """R with phi = R theta = (th1, th2 - th1, th3 - th2, th4 - th3, th5 - th4)."""
     R = sp.zeros(N_LINKS, N_LINKS)
     for i in range(N_LINKS):
         R[i, i] = 1
