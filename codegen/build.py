@@ -47,7 +47,13 @@ SOURCES = (
 )
 
 #: Optimisation level per C file (all small enough for -O3 within seconds).
-OPT_LEVEL = {"dynamics": "-O3", "kinematics": "-O3", "integrators": "-O3", "runtime": "-O3"}
+OPT_LEVEL = {
+    "dynamics": "-O3",
+    "kinematics": "-O3",
+    "integrators": "-O3",
+    "derivatives": "-O1",
+    "runtime": "-O3",
+}
 
 
 def compiler() -> str:
@@ -151,12 +157,18 @@ def build(force: bool = False, jobs: int | None = None) -> int:
         for f in fns:
             gen.add(f)
             functions[f.name()] = {**_describe(f), "file": f"{group}.c"}
+            if group == "derivatives":  # sparse outputs: for casadi.external only
+                functions[f.name()]["external_only"] = True
         path = GENERATED / f"{group}.c"
         _write_if_changed(path, gen.dump())
         c_files[group] = path
     runtime = GENERATED / "runtime.c"
     _write_if_changed(runtime, (ROOT / "codegen" / "runtime.c").read_text())
     c_files["runtime"] = runtime
+    for old in GENERATED.glob("*.c"):  # files of groups that no longer exist
+        if old not in c_files.values():
+            old.unlink()
+            (BUILD / f"{old.stem}.o").unlink(missing_ok=True)
     stages["emit C"] = time.perf_counter() - t0
 
     # Compile only the files whose text changed since their object was built.

@@ -9,6 +9,7 @@ documented friction law on top of the same reference. 500 random states, both pa
 
 from __future__ import annotations
 
+import mpmath
 import numpy as np
 import pytest
 import sympy as sp
@@ -188,6 +189,34 @@ def test_dsp_dynamics(model, ref, params, states):
     dd_ref, lam_ref = ref.dsp(th, dth, u @ ref.R, p)
     assert_close("sympy dsp_dynamics ddtheta", dd, dd_ref, RTOL)
     assert_close("sympy dsp_dynamics lam", lam, lam_ref, RTOL)
+
+
+def test_dsp_dynamics_many_states(model, ref, params):
+    """The same DSP check on 20,000 random states (still under a second).
+
+    This reaches the rarer support geometries where the links are nearly collinear, so the KKT
+    matrix [D -J^T; J 0] has a condition number around 1e5-1e6. numpy's pivoted LU still agrees
+    with a 50-digit solution to ~1e-14 there; the generated solve does not meet rtol 1e-10.
+    """
+    th, dth, _, u, _ = random_states(20_000, seed=7)
+    p = _pv(params)
+    dd, lam = model.dsp_dynamics(th, dth, u, p)
+    dd_ref, lam_ref = ref.dsp(th, dth, u @ ref.R, p)
+    # The reference itself is sound where the two disagree most: 50-digit solve of its system.
+    k = int(np.argmax(np.linalg.norm(lam - lam_ref, axis=1)))
+    one = (th[k : k + 1], dth[k : k + 1])
+    kkt = np.zeros((7, 7))
+    kkt[:5, :5] = ref("D", *one, p)[0]
+    kkt[:5, 5:] = -ref("J_tip", *one, p)[0].T
+    kkt[5:, :5] = ref("J_tip", *one, p)[0]
+    rhs = np.concatenate([u[k] @ ref.R - ref.bias(*one, p)[0], -ref("Jd_tip", *one, p)[0]])
+    mpmath.mp.dps = 50
+    exact = np.array(mpmath.lu_solve(mpmath.matrix(kkt.tolist()), mpmath.matrix(rhs.tolist())),
+                     dtype=float).ravel()
+    assert_close("numpy KKT solve vs 50 digits", np.concatenate([dd_ref[k], lam_ref[k]]), exact,
+                 1e-12, batch=False)
+    assert_close("sympy dsp_dynamics ddtheta (20k states)", dd, dd_ref, RTOL)
+    assert_close("sympy dsp_dynamics lam (20k states)", lam, lam_ref, RTOL)
 
 
 def test_impact(model, ref, params, states):

@@ -189,6 +189,8 @@ class CFunction:
         batch: int | None = None
         for port, a in zip(self.inputs, args, strict=True):
             a = np.asarray(a, dtype=float)
+            if a.ndim == 0 and port.size == 1:
+                a = a.reshape(port.shape)
             if a.shape != port.shape:
                 if a.ndim == len(port.shape) + 1 and a.shape[1:] == port.shape:
                     if batch is not None and a.shape[0] != batch:
@@ -248,7 +250,9 @@ class CompiledModel:
         self.n_substeps = int(manifest["n_substeps"])
         self._lib = ctypes.CDLL(str(self.library_path))
         self.functions = {
-            name: CFunction(self._lib, name, spec) for name, spec in manifest["functions"].items()
+            name: CFunction(self._lib, name, spec)
+            for name, spec in manifest["functions"].items()
+            if not spec.get("external_only")
         }
 
     def fn(self, name: str) -> CFunction:

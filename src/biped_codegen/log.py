@@ -61,6 +61,8 @@ class Log:
 
     def event(self, t: float, kind: str, **detail) -> None:
         """Record an event (touchdown, lift-off, fall, push, fault, ...)."""
+        if "t" in detail or "kind" in detail:
+            raise ValueError("event details must not be named 't' or 'kind'")
         self.events.append({"t": float(t), "kind": kind, **detail})
 
     def __len__(self) -> int:

@@ -1,7 +1,8 @@
 """The plant: a hybrid walking simulator (SSP, impact, DSP, lift-off) with disturbances.
 
 One control interval (default 20 ms, torques held) is integrated by fixed-step RK4 sub-steps
-(default 0.5 ms) inside one compiled call per 40 sub-steps. Events are located inside a
+(default 1/3 ms) inside one compiled call per 60 sub-steps. (At 0.5 ms a fast passive fall
+drifted 1.8e-7 of max K in energy over 1 s, at 1/3 ms about 4e-8.) Events are located inside a
 sub-step by bisection on the step size (to ``event_tol``):
 
 * touchdown: the swing tip reaches the ground moving down, ahead of the base foot; eq. 5 is
@@ -44,8 +45,8 @@ class PlantConfig:
     """Integration, event and validity settings (SI units)."""
 
     dt: float = 0.02  # control interval, torques held (zero-order hold)
-    substeps: int = 40  # RK4 sub-steps per interval (h = dt / substeps)
-    sample_every: int = 2  # sub-steps per sensor sample (1 kHz at the defaults)
+    substeps: int = 60  # RK4 sub-steps per interval (h = dt / substeps = 1/3 ms)
+    sample_every: int = 3  # sub-steps per sensor sample (1 kHz at the defaults)
     contacts: bool = True  # touchdown / lift-off events
     falls: bool = True  # stop at a fall
     baumgarte: float = 20.0  # DSP constraint stabilisation rate a, 1/s
@@ -213,7 +214,7 @@ class Plant:
         self.fall: Fall | None = None
         self.substeps_taken = 0
         for d in self.disturbances:
-            self._log.event(t, "disturbance", **d.describe())
+            self._log.event(t, "disturbance", disturbance=d.describe())
         self._record(np.zeros(5))
         samples = self._make_samples([self._state], [np.zeros(5)])
         return self._measurement(samples)
@@ -238,7 +239,8 @@ class Plant:
             if jump is not None:
                 theta += jump[0]
                 dtheta += jump[1]
-                self._log.event(t0, "push", dtheta=list(jump[0]), ddtheta=list(jump[1]))
+                self._log.event(t0, "push", delta_theta=list(jump[0]),
+                                delta_dtheta=list(jump[1]))
         s = replace(s, theta=theta, dtheta=dtheta)
         if lift_off and s.phase is Phase.DSP:
             s = replace(s, phase=Phase.SSP, rear_x=None)
@@ -265,7 +267,9 @@ class Plant:
             s = self._state
             n = min(self._nsub, n_total - j)
             hs = np.zeros(self._nsub)
-            hs[:n] = np.diff(np.concatenate(([s.t], grid[j + 1 : j + 1 + n])))
+            hs[:n] = h
+            if s.t != grid[j]:  # after an event: first a partial step back onto the grid
+                hs[0] = grid[j + 1] - s.t
             x0 = np.concatenate((s.theta, s.dtheta))
             u_act = self._u_held + self.tau_ext
             if s.phase is Phase.SSP:
@@ -276,9 +280,12 @@ class Plant:
             times = grid[j + 1 : j + 1 + n]
             if not np.all(np.isfinite(X)):
                 k = int(np.argmin(np.all(np.isfinite(X), axis=0)))
+                last = x0 if k == 0 else X[:, k - 1]
+                t_last = s.t if k == 0 else times[k - 1]
                 raise SimulationError(
-                    f"non-finite state at t = {times[k]:.6f} s in {s.phase.name}; last finite "
-                    f"theta = {x0[:5].tolist()}, dtheta = {x0[5:].tolist()}"
+                    f"non-finite state at t = {float(times[k])!r} s in {s.phase.name}; last "
+                    f"finite state at t = {float(t_last)!r} s: theta = {last[:5].tolist()}, "
+                    f"dtheta = {last[5:].tolist()}"
                 )
             k_event, kind = self._scan(s, X, times, x0)
             if kind == "fall":  # keep the sub-steps up to the fall and stop there

@@ -22,7 +22,7 @@ _SHIFT = np.array([-_PI, -_PI, 0.0, _PI, _PI])
 class Swap(NamedTuple):
     """Quantities in the new labels (None where nothing was given)."""
 
-    theta: np.ndarray
+    theta: np.ndarray | None
     dtheta: np.ndarray | None
     u: np.ndarray | None
     force: np.ndarray | None
@@ -35,7 +35,7 @@ def _rev(a: np.ndarray | None) -> np.ndarray | None:
 
 
 def relabel(
-    theta: np.ndarray,
+    theta: np.ndarray | None,
     dtheta: np.ndarray | None = None,
     u: np.ndarray | None = None,
     *,
@@ -45,15 +45,17 @@ def relabel(
 ) -> Swap:
     """Swap the legs' roles.
 
-    theta, dtheta (rad, rad/s), u (N m, actuator torques), force (a generalized force on theta,
+    theta (or None), dtheta (rad, rad/s), u (N m, actuator torques), force (a generalized force on theta,
     N m), each (5,) or (N, 5). ``base_x`` is the old base foot's world x and ``tip_x`` the
     old swing tip's x relative to it (m); the new base is at base_x + tip_x and the old base
     becomes the rear foot.
     """
-    th = np.asarray(theta, dtype=float)
-    if th.shape[-1:] != (5,):
-        raise ValueError(f"relabel: theta must have shape (5,) or (N, 5), got {th.shape}")
-    new_theta = th[..., ::-1] + _SHIFT
+    new_theta = None
+    if theta is not None:
+        th = np.asarray(theta, dtype=float)
+        if th.shape[-1:] != (5,):
+            raise ValueError(f"relabel: theta must have shape (5,) or (N, 5), got {th.shape}")
+        new_theta = th[..., ::-1] + _SHIFT
     new_u = None
     if u is not None:
         u = np.asarray(u, dtype=float)

@@ -1,5 +1,8 @@
 """Named CasADi functions built from the sympy model: what the code generator emits.
 
+``nmpc_outputs`` rows: CoM (x, y), CoM velocity (x, y), hip (x, y), swing tip (x, y), swing-tip
+velocity (x, y), all relative to the base foot (m, m/s).
+
 Each function's inputs and outputs are named (the names appear in CasADi's errors and in the
 loader). Physical parameters are always the input ``p``; nothing physical is baked in.
 Grouped by output file so the C compiles in parallel and a change recompiles only its group.
@@ -16,7 +19,7 @@ from biped_codegen.params import N_LINKS, N_PARAMS
 from biped_codegen.symbolic.derive import POINT_NAMES, SymbolicModel, derive
 
 #: Sub-steps integrated by one call of the ``*_steps`` functions (zero step sizes pad).
-N_SUBSTEPS = 40
+N_SUBSTEPS = 60
 
 _CASADI_MODULE = {"sin": ca.sin, "cos": ca.cos, "sqrt": ca.sqrt, "Abs": ca.fabs}
 
@@ -84,11 +87,17 @@ class _Builder:
         return ca.solve(self.x["D"], q - self.bias())
 
     def dsp_accel(self, q: ca.SX, rhs2: ca.SX) -> tuple[ca.SX, ca.SX]:
-        """(theta'', lambda) for eq. 3 with J theta'' = rhs2 (rhs2 = -Jdot theta' when exact)."""
+        """(theta'', lambda) for eq. 3 with J theta'' = rhs2 (rhs2 = -Jdot theta' when exact).
+
+        By the Schur complement on D (SPD): CasADi's symbolic solve is QR without pivoting,
+        which on the 7x7 saddle-point matrix lost accuracy near singular poses (1e-10 relative
+        at condition 1e6); the 5x5 and 2x2 solves here stay at 1e-13.
+        """
         D, J = self.x["D"], self.x["J_tip"]
-        kkt = ca.vertcat(ca.horzcat(D, -J.T), ca.horzcat(J, ca.SX.zeros(2, 2)))
-        sol = ca.solve(kkt, ca.vertcat(q - self.bias(), rhs2))
-        return sol[0:N_LINKS], sol[N_LINKS:]
+        DJ = ca.solve(D, J.T)
+        a0 = ca.solve(D, q - self.bias())
+        lam = ca.solve(ca.mtimes(J, DJ), rhs2 - ca.mtimes(J, a0))
+        return a0 + ca.mtimes(DJ, lam), lam
 
 
 def _friction(b: _Builder, fric: ca.SX) -> ca.SX:
@@ -272,4 +281,26 @@ def build_functions(model: SymbolicModel | None = None) -> dict[str, list[ca.Fun
         accumulated(dsp_step, "dsp_steps", 6),
         *plant_accel,
     ]
-    return {"dynamics": dynamics, "kinematics": kinematics, "integrators": integrators}
+    # NMPC: the outputs the costs and constraints use. The controllers integrate the
+    # prediction themselves (RK4 in CasADi MX over casadi.external calls); the Jacobians below
+    # are what casadi.external looks up for derivatives (jac_<name>). A Jacobian of a whole
+    # RK4 interval was tried: 80k instructions, 5 MB of C and 227 s of gcc, for no gain.
+    y = ca.vertcat(
+        x["pt_com"],
+        ca.mtimes(x["J_com"], dth),
+        x["pt_hip"],
+        x["pt_swing_tip"],
+        ca.mtimes(J, dth),
+    )
+    outputs = F("nmpc_outputs", [th, dth, p], [y], ["theta", "dtheta", "p"], ["y"])
+    kinematics.append(outputs)
+    by_name = {f.name(): f for f in dynamics}
+    derivatives = [
+        f.jacobian() for f in (by_name["forward_dynamics"], by_name["dsp_dynamics"], outputs)
+    ]
+    return {
+        "dynamics": dynamics,
+        "kinematics": kinematics,
+        "integrators": integrators,
+        "derivatives": derivatives,
+    }

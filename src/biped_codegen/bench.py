@@ -1,0 +1,713 @@
+"""Benchmarks of the compiled model, the plant and the code generator (``make bench``).
+
+Run as ``python -m biped_codegen.bench [--quick] [--sections model,plant] [--with-codegen]``.
+Everything runs in one process, side by side; on a shared, noisy machine every figure is the
+median and the 99th percentile over many timed rounds, the contenders of a section are
+interleaved round by round (in rotating order), and the comparisons are given as ratios.
+
+Sections (results merged into ``bench/results.json``; other top-level keys are kept):
+
+* ``model``: forward dynamics, microseconds per call (per state when batched): our API one
+  state at a time and over a batch in one call, sympy ``lambdify`` + ``numpy.linalg.solve``
+  (single and vectorised), Pinocchio's ABA on the equivalent five-link tree, and the raw
+  ``casadi.external`` of the same compiled function.
+* ``plant``: simulated seconds of :class:`~biped_codegen.plant.Plant` (contacts and falls off)
+  under a joint PD law, wall seconds and microseconds per RK4 sub-step.
+* ``codegen``: wall time of ``python -m codegen --force`` and its per-stage lines; only with
+  ``--with-codegen`` (or when named in ``--sections``) because it rewrites the library.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import math
+import os
+import platform
+import re
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from biped_codegen.compiled import CompiledModel, LibraryError, load_model
+from biped_codegen.manifest import ROOT
+from biped_codegen.params import Params, default_params
+
+DEFAULT_OUT = ROOT / "bench" / "results.json"
+SECTIONS = ("model", "plant", "codegen")
+
+#: The targets printed beside the figures (us = microseconds).
+TARGETS: dict[str, tuple[str, float]] = {
+    "single_us": ("<=", 5.0),
+    "batched_us_per_state": ("<=", 1.0),
+    "lambdify_over_ours_single": (">=", 20.0),
+    "lambdify_vec_over_ours_batched": (">=", 3.0),
+    "plant_sim_over_wall": (">=", 50.0),
+    "plant_wall_s_per_5s": ("<=", 0.1),
+}
+
+_R = np.eye(5) - np.eye(5, k=-1)  # phi = R theta (relative joint angles); Q = R^T u
+#: Relative coordinates of the Pinocchio tree (torso and swing thigh both hang off the hip):
+#: q = S theta, q = (th1, th2 - th1, th3 - th2, th4 - th2, th5 - th4).
+_S = np.array(
+    [
+        [1.0, 0, 0, 0, 0],
+        [-1, 1, 0, 0, 0],
+        [0, -1, 1, 0, 0],
+        [0, -1, 0, 1, 0],
+        [0, 0, 0, -1, 1],
+    ]
+)
+_STANDING = np.array([0.0, 0.0, 0.0, math.pi, math.pi])
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Repetition counts of one run."""
+
+    quick: bool
+    single_rounds: int  # timed rounds of the single-state contenders
+    calls_per_round: int  # calls per timed round (each on a different random state)
+    pool: int  # random states cycled through by the single-state contenders
+    batch_size: int  # states per batched call
+    batch_rounds: int  # timed rounds of the batched contenders
+    plant_seconds: float  # simulated time per plant run, s
+    plant_reps: int  # plant runs
+
+
+FULL = Settings(False, 10_000, 5, 2000, 10_000, 60, 5.0, 20)
+QUICK = Settings(True, 300, 5, 500, 1_000, 8, 1.0, 2)
+
+
+def _progress(msg: str) -> None:
+    print(f"bench: {msg}", file=sys.stderr, flush=True)
+
+
+# -- timing helpers ------------------------------------------------------------------------
+
+
+def stats(us: Sequence[float] | np.ndarray) -> dict[str, float]:
+    """Median, 99th percentile, min and max of timings (same unit as given), and the count."""
+    a = np.asarray(us, dtype=float)
+    return {
+        "median": float(np.median(a)),
+        "p99": float(np.percentile(a, 99)),
+        "min": float(a.min()),
+        "max": float(a.max()),
+        "n": int(a.size),
+    }
+
+
+def interleaved(
+    contenders: dict[str, tuple[Callable[[int], None], int]], rounds: int
+) -> dict[str, np.ndarray]:
+    """Time ``rounds`` rounds; in each, every contender ``fn(round)`` runs once, in rotating
+    order. ``contenders[name] = (fn, per)``: ``fn`` does ``per`` units of work (calls or
+    states). Returns per-unit times in microseconds, one per round. GC is off while timing."""
+    names = list(contenders)
+    out = {name: np.empty(rounds) for name in names}
+    clock = time.perf_counter_ns
+    gc_on = gc.isenabled()
+    gc.collect()
+    gc.disable()
+    try:
+        for fn, _ in contenders.values():  # warm-up
+            fn(0)
+        for r in range(rounds):
+            k = r % len(names)
+            for name in names[k:] + names[:k]:
+                fn, per = contenders[name]
+                t0 = clock()
+                fn(r)
+                out[name][r] = (clock() - t0) / per / 1000.0
+    finally:
+        if gc_on:
+            gc.enable()
+    return out
+
+
+def _ratio(num: np.ndarray, den: np.ndarray) -> dict[str, float]:
+    """Ratio of medians, and the median of the round-by-round (paired) ratios."""
+    return {
+        "of_medians": float(np.median(num) / np.median(den)),
+        "paired_median": float(np.median(num / den)),
+    }
+
+
+def _meets(key: str, value: float) -> bool:
+    op, target = TARGETS[key]
+    return value <= target if op == "<=" else value >= target
+
+
+# -- model section ---------------------------------------------------------------------------
+
+
+def random_states(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(theta rad, dtheta rad/s, u N m), each (n, 5): angles within +-pi of standing, rates
+    up to 4 rad/s, torques up to 300 N m (as in the tests)."""
+    rng = np.random.default_rng(seed)
+    theta = _STANDING + rng.uniform(-math.pi, math.pi, (n, 5))
+    dtheta = rng.uniform(-4.0, 4.0, (n, 5))
+    u = rng.uniform(-300.0, 300.0, (n, 5))
+    return theta, dtheta, u
+
+
+class LambdifyModel:
+    """Forward dynamics from sympy ``lambdify`` (numpy, CSE) of D and H dtheta + G of
+    :func:`biped_codegen.symbolic.derive.derive`, solved with ``numpy.linalg.solve``."""
+
+    def __init__(self, params: Params) -> None:
+        import sympy as sp
+
+        from biped_codegen.symbolic.derive import derive
+
+        m = derive()
+        args = [*m.theta, *m.dtheta, *m.p]
+        bias = m.H * m.dtheta + m.G
+        # Matrix form for one state (returns ndarrays), flat lists for arrays of states.
+        self._D = sp.lambdify(args, m.D, modules="numpy", cse=True)
+        self._bias = sp.lambdify(args, bias, modules="numpy", cse=True)
+        self._D_flat = sp.lambdify(args, list(m.D), modules="numpy", cse=True)
+        self._bias_flat = sp.lambdify(args, list(bias), modules="numpy", cse=True)
+        self.p = [float(v) for v in params.vector()]
+        self._RT = np.ascontiguousarray(_R.T)
+
+    def single(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """theta'' (5,), rad/s^2, of one state (python floats into the lambdified code)."""
+        a = (*theta.tolist(), *dtheta.tolist(), *self.p)
+        return np.linalg.solve(self._D(*a), self._RT @ u - self._bias(*a)[:, 0])
+
+    def batch(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """theta'' (N, 5), rad/s^2, of N states: lambdified over arrays, batched solve."""
+        n = theta.shape[0]
+        a = (*theta.T, *dtheta.T, *self.p)
+        D = np.empty((n, 25))
+        for i, v in enumerate(self._D_flat(*a)):
+            D[:, i] = v  # broadcasts constant entries
+        b = np.empty((n, 5))
+        for i, v in enumerate(self._bias_flat(*a)):
+            b[:, i] = v
+        return np.linalg.solve(D.reshape(n, 5, 5), (u @ _R - b)[..., None])[..., 0]
+
+
+def pinocchio_model(params: Params) -> Any:
+    """The five-link tree as a ``pinocchio.Model`` of revolute-Z joints.
+
+    Joints: ankle (at the origin) -> knee -> hip; the torso and the swing thigh are both
+    children of the hip, the swing knee a child of the swing thigh. Each link points along
+    its frame's +y; the CoM of link i sits d_i from its lower end (the far end for the swing
+    thigh and shank). The plane is mirrored (pinocchio x = -x), so q = S theta with
+    :data:`_S` and the torques are tau = S^-T R^T u. Gravity is -g along y.
+    """
+    import pinocchio as pin
+
+    l, m, inertia, d = params.length, params.mass, params.inertia, params.com_distance
+    model = pin.Model()
+    model.gravity = pin.Motion(np.array([0.0, -params.gravity, 0.0]), np.zeros(3))
+
+    def link(parent: int, offset: float, i: int, com: float, name: str) -> int:
+        jid = model.addJoint(
+            parent, pin.JointModelRZ(), pin.SE3(np.eye(3), np.array([0.0, offset, 0.0])), name
+        )
+        body = pin.Inertia(m[i], np.array([0.0, com, 0.0]), np.diag([inertia[i]] * 3))
+        model.appendBodyToJoint(jid, body, pin.SE3.Identity())
+        return jid
+
+    ankle = link(0, 0.0, 0, d[0], "ankle")
+    knee = link(ankle, l[0], 1, d[1], "knee")
+    link(knee, l[1], 2, d[2], "hip_torso")
+    swing_hip = link(knee, l[1], 3, l[3] - d[3], "hip_swing")
+    link(swing_hip, l[3], 4, l[4] - d[4], "knee_swing")
+    return model
+
+
+def _max_rel(a: np.ndarray, b: np.ndarray) -> float:
+    """max |a - b| / max |b| (row-wise norms)."""
+    return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+
+
+def bench_model(model: CompiledModel, cfg: Settings) -> dict[str, Any]:
+    """Forward-dynamics timings (us per call, or per state when batched) and their ratios."""
+    params = default_params()
+    p = params.vector()
+    fd = model.forward_dynamics
+    calls = cfg.calls_per_round
+    th, dth, u = random_states(cfg.pool, seed=1)
+    states = [(th[i].copy(), dth[i].copy(), u[i].copy()) for i in range(cfg.pool)]
+    span = cfg.pool - calls
+
+    def window(r: int) -> list:
+        s = (r * calls) % span
+        return states[s : s + calls]
+
+    _progress("model: deriving the sympy model and lambdifying D, H dtheta + G ...")
+    t0 = time.perf_counter()
+    lam = LambdifyModel(params)
+    lambdify_s = time.perf_counter() - t0
+
+    def run_ours(r: int) -> None:
+        for a, b, c in window(r):
+            fd(a, b, c, p)
+
+    def run_lambdify(r: int) -> None:
+        single = lam.single
+        for a, b, c in window(r):
+            single(a, b, c)
+
+    ext = model.external("forward_dynamics")
+
+    def run_external(r: int) -> None:
+        for a, b, c in window(r):
+            ext(a, b, c, p)
+
+    contenders: dict[str, tuple[Callable[[int], None], int]] = {
+        "ours": (run_ours, calls),
+        "lambdify": (run_lambdify, calls),
+        "casadi_external": (run_external, calls),
+    }
+    result: dict[str, Any] = {"library": str(model.library_path),
+                              "library_created": model.manifest.get("created")}
+    checks: dict[str, float] = {}
+    try:
+        import pinocchio as pin
+
+        pmodel = pinocchio_model(params)
+        pdata = pmodel.createData()
+        s_inv_t = np.linalg.inv(_S).T
+        pin_states = [(_S @ a, _S @ b, s_inv_t @ (_R.T @ c)) for a, b, c in states]
+        aba = pin.aba
+
+        def pin_window(r: int) -> list:
+            s = (r * calls) % span
+            return pin_states[s : s + calls]
+
+        def run_pin(r: int) -> None:
+            for q, v, tau in pin_window(r):
+                aba(pmodel, pdata, q, v, tau)
+
+        contenders["pinocchio_aba"] = (run_pin, calls)
+        ours = np.array([fd(a, b, c, p) for a, b, c in states[:200]])
+        theirs = np.array([np.linalg.solve(_S, aba(pmodel, pdata, *s)) for s in pin_states[:200]])
+        checks["pinocchio_max_rel_diff"] = _max_rel(theirs, ours)
+        result["pinocchio_version"] = pin.__version__
+    except ImportError:
+        result["pinocchio_aba"] = {"skipped": "pinocchio is not installed"}
+
+    _progress(f"model: single state, {cfg.single_rounds} rounds x {calls} calls x "
+              f"{len(contenders)} contenders, interleaved ...")
+    single = interleaved(contenders, cfg.single_rounds)
+
+    n = cfg.batch_size
+    TH, DTH, U = random_states(n, seed=2)
+    contenders_b: dict[str, tuple[Callable[[int], None], int]] = {
+        "ours": (lambda r: fd(TH, DTH, U, p), n),
+        "lambdify_vectorised": (lambda r: lam.batch(TH, DTH, U), n),
+    }
+    _progress(f"model: batches of {n} states, {cfg.batch_rounds} rounds x 2 contenders ...")
+    batched = interleaved(contenders_b, cfg.batch_rounds)
+
+    ours_b = fd(TH, DTH, U, p)
+    checks["lambdify_max_rel_diff"] = _max_rel(lam.batch(TH, DTH, U), ours_b)
+    checks["lambdify_single_max_rel_diff"] = _max_rel(
+        np.array([lam.single(a, b, c) for a, b, c in states[:200]]),
+        np.array([fd(a, b, c, p) for a, b, c in states[:200]]),
+    )
+    checks["ours_single_vs_batched_max_rel_diff"] = _max_rel(
+        np.array([fd(TH[i], DTH[i], U[i], p) for i in range(200)]), ours_b[:200]
+    )
+
+    result.update(
+        {
+            "unit": "us per call (single); us per state (batched)",
+            "calls_per_round": calls,
+            "random_states": cfg.pool,
+            "batch_size": n,
+            "sympy_setup_s": lambdify_s,
+            "single": {name: stats(v) for name, v in single.items()},
+            "batched": {name: stats(v) for name, v in batched.items()},
+        }
+    )
+    ratios = {
+        "lambdify_over_ours_single": _ratio(single["lambdify"], single["ours"]),
+        "lambdify_vec_over_ours_batched": _ratio(batched["lambdify_vectorised"],
+                                                 batched["ours"]),
+        "external_over_ours_single": _ratio(single["casadi_external"], single["ours"]),
+    }
+    if "pinocchio_aba" in single:
+        ratios["pinocchio_over_ours_single"] = _ratio(single["pinocchio_aba"], single["ours"])
+    result["ratios"] = ratios
+    result["checks"] = checks
+    result["targets"] = {
+        "single_us": TARGETS["single_us"],
+        "batched_us_per_state": TARGETS["batched_us_per_state"],
+        "lambdify_over_ours_single": TARGETS["lambdify_over_ours_single"],
+        "lambdify_vec_over_ours_batched": TARGETS["lambdify_vec_over_ours_batched"],
+    }
+    result["meets"] = {
+        "single_us": _meets("single_us", result["single"]["ours"]["median"]),
+        "batched_us_per_state": _meets("batched_us_per_state",
+                                       result["batched"]["ours"]["median"]),
+        "lambdify_over_ours_single": _meets(
+            "lambdify_over_ours_single", ratios["lambdify_over_ours_single"]["of_medians"]),
+        "lambdify_vec_over_ours_batched": _meets(
+            "lambdify_vec_over_ours_batched",
+            ratios["lambdify_vec_over_ours_batched"]["of_medians"]),
+    }
+    return result
+
+
+# -- plant section ---------------------------------------------------------------------------
+
+#: PD gains of the plant benchmark (N m/rad, N m s/rad) and the torque clip (N m).
+PD_KP, PD_KD, PD_CLIP = 300.0, 30.0, 300.0
+
+
+def bench_plant(model: CompiledModel, cfg: Settings) -> dict[str, Any]:
+    """Wall time of ``cfg.plant_seconds`` simulated seconds of the plant alone (contacts and
+    falls off) from the start pose in SSP under u = clip(-Kp (phi - phi0) - Kd phi')."""
+    from biped_codegen.plant import Plant, PlantConfig
+    from biped_codegen.poses import start_pose
+
+    config = PlantConfig(contacts=False, falls=False)
+    plant = Plant(config=config, model=model)
+    theta0 = start_pose()
+    phi0 = _R @ theta0
+    n_steps = round(cfg.plant_seconds / config.dt)
+    walls, per_sub, deviation = [], [], 0.0
+    substeps = 0
+    clip = np.clip
+    for rep in range(cfg.plant_reps):
+        meas = plant.reset(theta0, np.zeros(5), phase="SSP")
+        dev = 0.0
+        gc.collect()
+        t0 = time.perf_counter()
+        for _ in range(n_steps):
+            e = _R @ meas.theta - phi0
+            u = clip(-PD_KP * e - PD_KD * (_R @ meas.dtheta), -PD_CLIP, PD_CLIP)
+            meas = plant.step(u)
+        wall = time.perf_counter() - t0
+        dev = float(np.max(np.abs(_R @ meas.theta - phi0)))
+        deviation = max(deviation, dev)
+        substeps = plant.substeps_taken
+        walls.append(wall)
+        per_sub.append(wall / substeps * 1e6)
+        _progress(f"plant: run {rep + 1}/{cfg.plant_reps}: {cfg.plant_seconds:g} s simulated "
+                  f"in {wall:.3f} s wall")
+
+    # The compiled floor: one ssp_steps call integrates one control interval.
+    steps_fn = model.fn("ssp_steps")
+    n_sub = model.n_substeps
+    x0 = np.concatenate((theta0, np.zeros(5)))
+    hs = np.full((1, n_sub), config.h)
+    u0 = np.zeros(5)
+    p = plant.p_true
+
+    def run_steps(r: int) -> None:
+        for _ in range(10):
+            steps_fn(x0, u0, p, plant.fric, hs)
+
+    floor = interleaved({"ssp_steps": (run_steps, 10)}, 200 if cfg.quick else 1000)
+    floor_us = stats(floor["ssp_steps"] / n_sub)
+
+    wall = stats(walls)
+    sim_over_wall = cfg.plant_seconds / wall["median"]
+    wall_per_5s = wall["median"] * 5.0 / cfg.plant_seconds
+    return {
+        "sim_seconds": cfg.plant_seconds,
+        "runs": cfg.plant_reps,
+        "control_interval_s": config.dt,
+        "substep_s": config.h,
+        "substeps_per_run": substeps,
+        "gains": {"kp": PD_KP, "kd": PD_KD, "clip_nm": PD_CLIP},
+        "wall_s": wall,
+        "sim_over_wall": {
+            "median": sim_over_wall,
+            "p99": cfg.plant_seconds / wall["p99"],  # the slow tail, as a ratio
+        },
+        "wall_s_per_5s_simulated": wall_per_5s,
+        "us_per_substep": stats(per_sub),
+        "compiled_us_per_substep": floor_us,
+        "python_share": 1.0 - floor_us["median"] / stats(per_sub)["median"],
+        "max_joint_deviation_deg": math.degrees(deviation),
+        "targets": {
+            "plant_sim_over_wall": TARGETS["plant_sim_over_wall"],
+            "plant_wall_s_per_5s": TARGETS["plant_wall_s_per_5s"],
+        },
+        "meets": {
+            "plant_sim_over_wall": _meets("plant_sim_over_wall", sim_over_wall),
+            "plant_wall_s_per_5s": _meets("plant_wall_s_per_5s", wall_per_5s),
+        },
+    }
+
+
+# -- codegen section -------------------------------------------------------------------------
+
+_STAGE = re.compile(r"^codegen: (.+?)\s+([0-9.]+) s$")
+_COMPILED = re.compile(r"^\s+compiled (\S+)\s+([0-9.]+) s$")
+
+
+def bench_codegen() -> dict[str, Any]:
+    """Wall seconds of ``python -m codegen --force`` from the repository root, with the
+    per-stage lines it prints."""
+    cmd = [sys.executable, "-m", "codegen", "--force"]
+    _progress(f"codegen: running {' '.join(cmd[1:])} in {ROOT} (rewrites the library) ...")
+    t0 = time.perf_counter()
+    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    lines = res.stdout.splitlines()
+    stages: dict[str, float] = {}
+    compiled: dict[str, float] = {}
+    for line in lines:
+        if m := _STAGE.match(line):
+            stages[m.group(1)] = float(m.group(2))
+        elif m := _COMPILED.match(line):
+            compiled[m.group(1)] = float(m.group(2))
+    out: dict[str, Any] = {
+        "command": "python -m codegen --force",
+        "wall_s": wall,
+        "returncode": res.returncode,
+        "stages_s": stages,
+        "compiled_s": compiled,
+        "lines": lines,
+    }
+    if res.returncode != 0:
+        out["stderr_tail"] = res.stderr.splitlines()[-20:]
+    return out
+
+
+# -- machine, results file, table ------------------------------------------------------------
+
+
+def machine_info() -> dict[str, Any]:
+    """CPU model, core counts, load average and the versions of the numeric stack."""
+    cpu = platform.processor() or "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    versions: dict[str, str | None] = {"python": platform.python_version()}
+    for name, module in (("numpy", "numpy"), ("casadi", "casadi"), ("sympy", "sympy"),
+                         ("pinocchio", "pinocchio")):
+        try:
+            versions[name] = __import__(module).__version__
+        except ImportError:
+            versions[name] = None
+    try:
+        affinity: int | None = len(os.sched_getaffinity(0))
+    except AttributeError:
+        affinity = None
+    try:
+        load: list[float] | None = [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        load = None
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "cores_usable": affinity,
+        "loadavg_1_5_15": load,
+        "platform": platform.platform(),
+        **versions,
+        "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+
+
+def merge_write(path: Path, updates: dict[str, Any]) -> None:
+    """Merge ``updates`` into the JSON object at ``path`` (other top-level keys are kept) and
+    write it atomically."""
+    data: dict[str, Any] = {}
+    if path.exists():
+        try:
+            loaded = json.loads(path.read_text())
+            if isinstance(loaded, dict):
+                data = loaded
+            else:
+                _progress(f"{path} does not hold a JSON object; starting a new one")
+        except json.JSONDecodeError as exc:
+            _progress(f"{path} is not valid JSON ({exc}); starting a new one")
+    data.update(updates)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1) + "\n")
+    os.replace(tmp, path)
+
+
+def _target_text(key: str) -> str:
+    op, value = TARGETS[key]
+    return f"{op} {value:g}"
+
+
+def _ok(flag: bool | None) -> str:
+    return "" if flag is None else ("ok" if flag else "MISSED")
+
+
+def format_table(results: dict[str, Any]) -> str:
+    """One table of every figure: median, p99, unit, target and whether it is met."""
+    rows: list[tuple[str, str, str, str, str, str]] = []
+
+    def fig(sec: str, name: str, s: dict[str, float], unit: str, key: str | None = None,
+            ok: bool | None = None, fmt: str = "{:.3g}") -> None:
+        rows.append((sec, name, fmt.format(s["median"]), fmt.format(s["p99"]), unit,
+                     (_target_text(key) if key else "") + (f"  {_ok(ok)}" if key else "")))
+
+    def ratio(sec: str, name: str, r: dict[str, float], key: str | None = None,
+              ok: bool | None = None) -> None:
+        rows.append((sec, name, f"{r['of_medians']:.3g}x", f"({r['paired_median']:.3g}x)",
+                     "ratio", (_target_text(key) + "x  " + _ok(ok)) if key else ""))
+
+    m = results.get("model")
+    if m and "single" in m:
+        n = m["batch_size"]
+        single, batched, meets = m["single"], m["batched"], m["meets"]
+        fig("model", "forward_dynamics, ours, 1 state/call", single["ours"], "us/call",
+            "single_us", meets["single_us"])
+        fig("model", f"forward_dynamics, ours, batch of {n}", batched["ours"], "us/state",
+            "batched_us_per_state", meets["batched_us_per_state"])
+        fig("model", "sympy lambdify + np.linalg.solve, 1 state", single["lambdify"], "us/call")
+        fig("model", f"sympy lambdify vectorised, batch of {n}",
+            batched["lambdify_vectorised"], "us/state")
+        if "pinocchio_aba" in single:
+            fig("model", "pinocchio.aba, 1 state/call", single["pinocchio_aba"], "us/call")
+        fig("model", "casadi.external (DM out), 1 state", single["casadi_external"], "us/call")
+        r = m["ratios"]
+        ratio("model", "lambdify / ours, single", r["lambdify_over_ours_single"],
+              "lambdify_over_ours_single", meets["lambdify_over_ours_single"])
+        ratio("model", "lambdify vectorised / ours batched", r["lambdify_vec_over_ours_batched"],
+              "lambdify_vec_over_ours_batched", meets["lambdify_vec_over_ours_batched"])
+        if "pinocchio_over_ours_single" in r:
+            ratio("model", "pinocchio / ours, single (>1: ours faster)",
+                  r["pinocchio_over_ours_single"])
+        ratio("model", "casadi.external / ours, single", r["external_over_ours_single"])
+    elif m:
+        rows.append(("model", f"error: {m.get('error')}", "", "", "", ""))
+    pl = results.get("plant")
+    if pl and "wall_s" in pl:
+        sim = pl["sim_seconds"]
+        fig("plant", f"{sim:g} s simulated (PD, no contacts), wall", pl["wall_s"], "s",
+            fmt="{:.4f}")
+        fig("plant", "simulated / wall", pl["sim_over_wall"], "x", "plant_sim_over_wall",
+            pl["meets"]["plant_sim_over_wall"], fmt="{:.1f}")
+        rows.append(("plant", "wall per 5 s simulated (median)",
+                     f"{pl['wall_s_per_5s_simulated']:.4f}", "", "s",
+                     f"{_target_text('plant_wall_s_per_5s')}  "
+                     f"{_ok(pl['meets']['plant_wall_s_per_5s'])}"))
+        fig("plant", "per RK4 sub-step, whole plant", pl["us_per_substep"], "us")
+        fig("plant", "per sub-step, compiled ssp_steps alone", pl["compiled_us_per_substep"],
+            "us")
+    elif pl:
+        rows.append(("plant", f"error: {pl.get('error')}", "", "", "", ""))
+    cg = results.get("codegen")
+    if cg and "wall_s" in cg:
+        rows.append(("codegen", f"python -m codegen --force (rc {cg['returncode']})",
+                     f"{cg['wall_s']:.2f}", "", "s", ""))
+        for name, t in cg["stages_s"].items():
+            rows.append(("codegen", f"  {name}", f"{t:.2f}", "", "s", ""))
+    elif cg:
+        rows.append(("codegen", str(cg.get("skipped", cg.get("error", ""))), "", "", "", ""))
+
+    head = ("section", "figure", "median", "p99", "unit", "target")
+    widths = [max(len(r[i]) for r in [head, *rows]) for i in range(6)]
+    aligns = "<<>><"
+    fmt_row = "  ".join([*(f"{{:{a}{w}}}" for a, w in zip(aligns, widths, strict=False)), "{}"])
+    mach = results.get("machine", {})
+    lines = [
+        f"biped_codegen bench: {mach.get('cpu')}, {mach.get('cores')} cores, load "
+        f"{mach.get('loadavg_1_5_15')}, python {mach.get('python')}, {mach.get('date')}",
+        "(ratios: ratio of medians, in brackets the median of round-by-round ratios)",
+        fmt_row.format(*head),
+        "  ".join("-" * w for w in widths),
+    ]
+    lines += [fmt_row.format(*r).rstrip() for r in rows]
+    if m and "checks" in m:
+        lines.append("model checks (max |diff| / max |ours|): " + ", ".join(
+            f"{k.removesuffix('_max_rel_diff')} {v:.1e}" for k, v in m["checks"].items()))
+    if pl and "max_joint_deviation_deg" in pl:
+        lines.append(
+            f"plant: PD kp {pl['gains']['kp']:g}, kd {pl['gains']['kd']:g}, max joint deviation "
+            f"{pl['max_joint_deviation_deg']:.0f} deg; python share of the plant time "
+            f"{100 * pl['python_share']:.0f} %")
+    return "\n".join(lines)
+
+
+# -- entry point -----------------------------------------------------------------------------
+
+
+def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="python -m biped_codegen.bench", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true",
+                    help="few repetitions (1000-state batch, 1 s of plant), for smoke tests")
+    ap.add_argument("--sections", default="model,plant",
+                    help="comma-separated subset of model,plant,codegen (default model,plant)")
+    ap.add_argument("--with-codegen", action="store_true",
+                    help="also time `python -m codegen --force` (rewrites the library)")
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT,
+                    help=f"results JSON, merged into (default {DEFAULT_OUT})")
+    args = ap.parse_args(argv)
+    chosen = [s.strip() for s in args.sections.split(",") if s.strip()]
+    bad = [s for s in chosen if s not in SECTIONS]
+    if bad or not chosen:
+        ap.error(f"--sections: unknown {', '.join(bad) or '(empty)'}; "
+                 f"choose from {', '.join(SECTIONS)}")
+    if args.with_codegen and "codegen" not in chosen:
+        chosen.append("codegen")
+    args.sections = chosen
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the selected sections, print the table, merge the results into ``--out``.
+    Returns 0, or 1 when a section could not run (e.g. the library is missing or stale)."""
+    args = _parse(argv)
+    cfg = QUICK if args.quick else FULL
+    t_start = time.perf_counter()
+    results: dict[str, Any] = {"machine": machine_info()}
+    status = 0
+    model: CompiledModel | None = None
+    if {"model", "plant"} & set(args.sections):
+        try:
+            model = load_model()
+        except LibraryError as exc:
+            _progress(f"cannot load the compiled model: {exc}")
+            for sec in ("model", "plant"):
+                if sec in args.sections:
+                    results[sec] = {"error": str(exc)}
+            status = 1
+    if model is not None:
+        for sec, fn in (("model", bench_model), ("plant", bench_plant)):
+            if sec in args.sections:
+                t0 = time.perf_counter()
+                results[sec] = fn(model, cfg)
+                results[sec]["quick"] = cfg.quick
+                results[sec]["section_wall_s"] = time.perf_counter() - t0
+    if "codegen" in args.sections:
+        results["codegen"] = bench_codegen()
+        if results["codegen"]["returncode"] != 0:
+            status = 1
+    else:
+        existing: dict[str, Any] = {}
+        if args.out.exists():
+            try:
+                existing = json.loads(args.out.read_text())
+            except (json.JSONDecodeError, OSError):
+                existing = {}
+        if not isinstance(existing, dict) or "codegen" not in existing:
+            results["codegen"] = {"skipped": "not run (pass --with-codegen)"}
+    results["machine"]["bench_wall_s"] = time.perf_counter() - t_start
+    merge_write(args.out, results)
+    print(format_table(results))
+    print(f"results merged into {args.out} ({time.perf_counter() - t_start:.1f} s)")
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

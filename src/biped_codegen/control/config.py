@@ -1,0 +1,88 @@
+"""Controller settings: the paper's values, and every departure from it as a named option.
+
+Where the paper is silent or, read literally, does not walk (see README, "nominal-literal"),
+the choice is here, documented, and switchable. ``ControllerConfig.literal()`` gives the
+paper-literal reading.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+from biped_codegen.params import Limits, default_limits
+
+SOLVERS = ("gauss-newton", "ipopt", "sqpmethod")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """NMPC settings (SI units, radians)."""
+
+    # -- the paper (section 5) -----------------------------------------------------------
+    horizon: int = 3  # N_C = N_P for all three NMPCs
+    dt: float = 0.02  # s
+    foot_length: float = 0.2  # FL, m
+    sigma: float = 0.02  # eq. 12, m
+    speed: float = 0.3  # desired CoM speed, m/s
+    distance: float = 1.2  # x_CoM^d, measured from the initial CoM, m
+    beta_min: float = 4.0  # eq. 17
+    beta_max: float = 6.0
+    delta: float = 1.5  # eq. 18
+    eta: float = 1.0  # eq. 19 (paper: unstated)
+    epsilon: float = 0.01  # eq. 19 (paper: unstated), m
+    first_step_length: float = 0.1  # L of eq. 18 before any step: the initial feet distance, m
+    limits: Limits = field(default_factory=default_limits)
+    # -- weights (the paper gives none) ----------------------------------------------------
+    w_stance_energy: float = 1e-4  # w1^St, per (N m)^2
+    w_stance_speed: float = 1e3  # w2^St, per (m/s)^2
+    w_swing_energy: float = 1e-4  # w1^Sw
+    w_torso_energy: float = 1e-4  # weight of eq. 21
+    # -- support band of eqs. 11 / 24 (Fig. 2 is missing) -----------------------------------
+    # SSP: [x_b + ssp_back, x_b + FL - margin]; DSP: [x_rear + dsp_back, x_front + FL - margin]
+    # (feet extend from the ankle forward by FL).
+    ssp_back: float = 0.0
+    dsp_back: float = 0.0
+    front_margin: float = 0.0
+    # -- soft constraints: penalty rho * (violation / scale)^2 -----------------------------
+    rho: float = 1e3
+    scale_angle: float = math.radians(1.0)  # joint ranges, rad
+    scale_torso: float = math.radians(0.1)  # torso band, rad
+    scale_height: float = 1e-3  # hip and swing-tip heights, m
+    scale_com: float = 1e-2  # support band, m
+    scale_speed: float = 1e-2  # speed constraints, m/s
+    # -- smoothing of the paper's switches (so SQP converges) -----------------------------
+    gate_width: float = 0.005  # sigmoid / tanh width for x_e - x_b switches, m
+    # -- departures from the literal paper (named, see README) ------------------------------
+    liftoff_rule: str = "com-past-ankle"  # or "reaction" (paper: rear reaction reaches zero)
+    liftoff_margin: float = 0.0  # CoM this far past the stance ankle, m
+    lift_reward: float = 100.0  # -lift_reward * y_e while the swing foot is behind (0: paper)
+    landing_depth: float = 0.01  # ahead of the stance foot, plan the tip down to -this (m):
+    # the prediction knows no ground, so with y_e >= 0 it plans to hover (0: paper)
+    # -- solver ------------------------------------------------------------------------------
+    solver: str = "gauss-newton"  # or "ipopt", "sqpmethod" (CasADi nlpsol with slacks)
+    max_iter: int = 12
+    tol: float = 1e-3  # step size (N m) at which Gauss-Newton stops
+    architecture: str = "series"  # or "monolithic"
+    solver_options: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver: expected one of {SOLVERS}, got {self.solver!r}")
+        if self.liftoff_rule not in ("com-past-ankle", "reaction"):
+            raise ValueError(
+                f"liftoff_rule: expected 'com-past-ankle' or 'reaction', got {self.liftoff_rule!r}"
+            )
+        if self.architecture not in ("series", "monolithic"):
+            raise ValueError(
+                f"architecture: expected 'series' or 'monolithic', got {self.architecture!r}"
+            )
+        if self.horizon < 1:
+            raise ValueError(f"horizon: must be >= 1, got {self.horizon}")
+
+    @classmethod
+    def literal(cls, **overrides) -> ControllerConfig:
+        """The paper read literally: lift-off by the rear reaction, no swing-height reward."""
+        return replace(
+            cls(), liftoff_rule="reaction", lift_reward=0.0, landing_depth=0.0, **overrides
+        )

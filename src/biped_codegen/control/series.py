@@ -1,0 +1,152 @@
+"""The controller: three NMPCs in series (stance -> swing -> torso), or one monolithic NMPC.
+
+Every control interval each NMPC solves for its joints with the others' torques fixed at
+their latest values (this interval's solutions of the NMPCs before it, the previous plan
+shifted by one interval for the rest). The controller follows the legs' relabelling from the
+measurement (``steps`` grows at each touchdown) and decides when DSP ends.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from biped_codegen.compiled import CompiledModel, load_model
+from biped_codegen.control import stance, swing, torso
+from biped_codegen.control.config import ControllerConfig
+from biped_codegen.control.nlp import Layout, Problem, Terms
+from biped_codegen.params import Params, default_params
+from biped_codegen.relabel import relabel
+from biped_codegen.types import Measurement, Phase
+
+_R = np.eye(5) - np.eye(5, k=-1)
+
+
+def _monolithic_terms(ctx) -> Terms:
+    return stance.terms(ctx) + swing.terms(ctx) + torso.terms(ctx)
+
+
+SERIES = (("stance", stance.JOINTS, stance.terms), ("swing", swing.JOINTS, swing.terms),
+          ("torso", torso.JOINTS, torso.terms))
+MONOLITHIC = (("monolithic", (0, 1, 2, 3, 4), _monolithic_terms),)
+
+
+class Controller:
+    """Trajectory-free NMPC. ``step(measurement) -> u`` (N m); after each step
+    ``lift_off`` says whether the controller asks the plant to end DSP."""
+
+    def __init__(
+        self,
+        params: Params | None = None,
+        config: ControllerConfig | None = None,
+        model: CompiledModel | None = None,
+        observer=None,
+    ) -> None:
+        self.params = params or default_params()
+        self.cfg = config or ControllerConfig()
+        self.model = model or load_model()
+        self.observer = observer
+        self._p = self.params.vector()
+        self.layout = Layout(self.cfg.horizon)
+        spec = SERIES if self.cfg.architecture == "series" else MONOLITHIC
+        self.problems = {
+            (name, dsp): Problem(f"{name}_{'dsp' if dsp else 'ssp'}", joints, dsp, fn,
+                                 self.cfg, self.model)
+            for name, joints, fn in spec
+            for dsp in (False, True)
+        }
+        self.order = [name for name, _, _ in spec]
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget warm starts, the step history and the statistics."""
+        self.plan = np.zeros((5, self.cfg.horizon))
+        self._steps: int | None = None
+        self._com0: float | None = None
+        self.step_length = self.cfg.first_step_length
+        self.lift_off = False
+        self.stats = {"solves": 0, "failures": 0, "max_iter": 0,
+                      "times": {name: [] for name in self.order}, "step_times": []}
+        self.tau_hat = np.zeros(5)
+        if self.observer is not None:
+            self.observer.reset()
+
+    def travelled(self, meas: Measurement) -> float:
+        """CoM x travelled since the first measurement (nominal model), m."""
+        com = self.model.points(meas.theta, self._p)["com"]
+        return float(com[0] + meas.base_x - self._com0)
+
+    def alpha(self, meas: Measurement) -> float:
+        """Eq. 12 at the measured state."""
+        from biped_codegen.control.support import alpha
+
+        return float(alpha(self.travelled(meas), self.cfg))
+
+    def step(self, meas: Measurement) -> np.ndarray:
+        """Torques for the next interval (N m, (5,)) from a measurement."""
+        t_start = time.perf_counter()
+        theta = np.asarray(meas.theta, dtype=float)
+        dtheta = np.asarray(meas.dtheta, dtype=float)
+        if theta.shape != (5,) or dtheta.shape != (5,):
+            raise ValueError(f"measurement theta/dtheta must have shape (5,), got "
+                             f"{theta.shape}, {dtheta.shape}")
+        if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(dtheta))):
+            raise ValueError("measurement contains NaN or infinity")
+        phase = Phase.parse(meas.phase)
+        if self._steps is None:
+            self._steps = meas.steps
+            self._com0 = float(self.model.points(theta, self._p)["com"][0] + meas.base_x)
+            if phase is Phase.DSP and meas.rear_x is not None:
+                self.step_length = abs(meas.base_x - meas.rear_x)
+        elif meas.steps != self._steps:  # touchdown: the legs swapped labels
+            plan = self.plan.T.copy()
+            plan[:, 0] = 0.0  # the new rear ankle is passive
+            self.plan = relabel(None, u=plan).u.T
+            self._steps = meas.steps
+            if meas.rear_x is not None:
+                self.step_length = max(abs(meas.base_x - meas.rear_x), 0.05)
+        if self.observer is not None:
+            t_hat = self.observer.update(meas.samples)
+            self.tau_hat = np.linalg.solve(_R.T, t_hat)  # R^T tau = T_hat
+        dsp = phase is Phase.DSP
+        rear_rel = (meas.rear_x - meas.base_x) if (dsp and meas.rear_x is not None) else 0.0
+        data = dict(x0=np.concatenate((theta, dtheta)), p=self._p, tau_hat=self.tau_hat,
+                    rear_rel=rear_rel, s_offset=meas.base_x - self._com0,
+                    step_length=self.step_length)
+        n = self.cfg.horizon
+        for name in self.order:
+            prob = self.problems[(name, dsp)]
+            own = list(prob.own)
+            P = self.layout.pack(plan=self.plan, **data)
+            U0 = self.plan[own, :].ravel(order="F")
+            U, info = prob.solve(U0, P)
+            self.stats["solves"] += 1
+            self.stats["times"][name].append(info.seconds)
+            if info.failed:
+                self.stats["failures"] += 1
+                U = np.clip(U0, prob.lb, prob.ub)
+            elif info.status == "max_iter":
+                self.stats["max_iter"] += 1
+            self.plan[own, :] = U.reshape(n, len(own)).T
+        u = self.plan[:, 0].copy()
+        self.lift_off = False
+        if dsp and self.cfg.liftoff_rule == "com-past-ankle":
+            com_rel = self.model.points(theta, self._p)["com"][0]
+            self.lift_off = bool(com_rel >= self.cfg.liftoff_margin)
+        self.plan[:, :-1] = self.plan[:, 1:].copy()  # warm start of the next interval
+        self.stats["step_times"].append(time.perf_counter() - t_start)
+        return u
+
+    def timing(self) -> dict:
+        """Median / p99 / max solve time per NMPC and per control step, ms."""
+        def summ(xs):
+            a = np.asarray(xs) * 1e3
+            if a.size == 0:
+                return {"median": math.nan, "p99": math.nan, "max": math.nan}
+            return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)),
+                    "max": float(a.max())}
+        out = {name: summ(ts) for name, ts in self.stats["times"].items()}
+        out["control_step"] = summ(self.stats["step_times"])
+        return out

@@ -1,0 +1,54 @@
+"""Swing-leg NMPC (eqs. 13-20): torques of joints 4-5 (swing hip, swing knee).
+
+Smoothing (documented in README): the switch of eq. 19 on x_e > x_b is a sigmoid of width
+``gate_width``, sgn(x_e - x_b) of eq. 18 a tanh of the same width; eq. 19's denominator is
+saturated at epsilon so the weight only grows. Departure (option ``lift_reward``): a reward
+-lift_reward * y_e while the foot is behind the stance foot, where the paper's cost is zero
+and gives no reason to lift the foot.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+
+from biped_codegen.control import nlp
+from biped_codegen.control.nlp import Context, Terms, joint_angles_mx, soft_range
+from biped_codegen.control.support import w2_swing
+
+JOINTS = (3, 4)
+
+
+def terms(ctx: Context) -> Terms:
+    """SSP: eq. 13 with (14)-(18); DSP: eq. 20 with (14) (the rear foot is held)."""
+    cfg = ctx.cfg
+    lim = cfg.limits
+    h_m = lim.swing_height[1]
+    gw = cfg.gate_width
+    L = ctx.data["step_length"]
+    r = [math.sqrt(cfg.w_swing_energy) * ctx.u(JOINTS)]
+    c = 0
+    v = []
+    for th, y in zip(ctx.theta, ctx.y, strict=True):
+        q = joint_angles_mx(th)
+        v += soft_range(q[3], lim.q4, cfg.scale_angle)  # (14)
+        v += soft_range(q[4], lim.q5, cfg.scale_angle)
+        if ctx.dsp:
+            continue
+        xe, ye = y[nlp.Y_TIP_X], y[nlp.Y_TIP_Y]
+        dxe, dye = y[nlp.Y_DTIP_X], y[nlp.Y_DTIP_Y]
+        dx = y[nlp.Y_DCOM_X]
+        ahead = 1.0 / (1.0 + ca.exp(-xe / gw))
+        c += ahead * w2_swing(y[nlp.Y_COM_X], cfg) * ye  # (13), (19)
+        c += -cfg.lift_reward * (1.0 - ahead) * ye
+        floor = lim.swing_height[0] - cfg.landing_depth * ahead
+        v += soft_range(ye, (floor, lim.swing_height[1]), cfg.scale_height)  # (16)
+        s = ca.sin(math.pi / 2 * ye / h_m)
+        v.append((cfg.beta_min * dx * s - dxe) / cfg.scale_speed)  # (17)
+        v.append((dxe - cfg.beta_max * dx * s) / cfg.scale_speed)
+        v.append(  # (18)
+            (cfg.delta * dx * ca.sin(math.pi * xe / L) * ca.sin(math.pi * ye / h_m)
+             + ca.tanh(xe / gw) * dye) / cfg.scale_speed
+        )
+    return Terms(r, c, v)

@@ -1,0 +1,138 @@
+"""Results of a run: the summary (an interface: its keys are named in the issues), the log,
+and atomic saving of an output directory."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from biped_codegen.log import Log, write_atomic
+
+
+def _steady_window(t, alpha_vals, touchdowns) -> tuple[float, float] | None:
+    """From the second touchdown until alpha first drops below 0.95 after it."""
+    if len(touchdowns) < 2:
+        return None
+    t0 = touchdowns[1]
+    after = np.nonzero((t > t0) & (alpha_vals < 0.95))[0]
+    t1 = float(t[after[0]]) if after.size else float(t[-1])
+    return (t0, t1) if t1 > t0 else None
+
+
+def summarize(sc, plant, ctrl, end_reason: str, rest_since: float | None, wall: float) -> dict:
+    """The run's summary.json content (SI units; angles in degrees at this edge)."""
+    from biped_codegen.control.support import alpha
+
+    a = plant.log.arrays()
+    t = a["t"]
+    com_x = a["com"][:, 0]
+    alpha_vals = np.asarray(alpha(com_x - com_x[0], sc.controller)).ravel()
+    tds = [e for e in plant.log.events if e["kind"] == "touchdown"]
+    td_times = [e["t"] for e in tds]
+    window = _steady_window(t, alpha_vals, td_times)
+    steady = None
+    if window is not None:
+        i0, i1 = np.searchsorted(t, window[0]), np.searchsorted(t, window[1])
+        i1 = min(i1, len(t) - 1)
+        if t[i1] > t[i0]:
+            steady = float((com_x[i1] - com_x[i0]) / (t[i1] - t[i0]))
+    steady_steps = [e["step_length"] for e in tds
+                    if window is not None and window[0] <= e["t"] <= window[1]]
+    v = plant.validity
+    timing = ctrl.timing()
+    summary: dict[str, Any] = {
+        "scenario": sc.name,
+        "description": sc.description,
+        "fell": plant.fall is not None,
+        "fall_reason": plant.fall.reason if plant.fall else None,
+        "fall_time_s": plant.fall.t if plant.fall else None,
+        "end_reason": end_reason,
+        "ended_at_rest": end_reason == "rest",
+        "rest_since_s": rest_since,
+        "distance_m": float(com_x[-1] - com_x[0]),
+        "final_com_speed_mps": float(a["dcom"][-1, 0]),
+        "steady_speed_mps": steady,
+        "steady_window_s": list(window) if window else None,
+        "steps": len(tds),
+        "step_lengths_m": [float(e["step_length"]) for e in tds],
+        "steady_step_lengths_m": [float(s) for s in steady_steps],
+        "duration_s": float(t[-1]),
+        "max_abs_torque_nm": float(np.abs(a["u"]).max()),
+        "torque_saturated_fraction": float(np.mean(np.any(np.abs(a["u"]) >= 299.999, axis=1))),
+        "torso_deg": [float(np.degrees(a["theta"][:, 2].min())),
+                      float(np.degrees(a["theta"][:, 2].max()))],
+        "hip_height_m": [float(a["hip"][:, 1].min()), float(a["hip"][:, 1].max())],
+        "min_vertical_reaction_n": v.min_vertical_reaction,
+        "max_friction_ratio": v.max_friction_ratio,
+        "max_cop_excursion_m": v.max_cop_excursion,
+        "scuff_substeps": v.scuff_samples,
+        "impact_faults": v.impact_faults,
+        "solver_failures": ctrl.stats["failures"],
+        "solver_max_iter": ctrl.stats["max_iter"],
+        "solves": ctrl.stats["solves"],
+        "control_step_ms": timing["control_step"],
+        "nmpc_ms": {k: val for k, val in timing.items() if k != "control_step"},
+        "solver": sc.controller.solver,
+        "architecture": sc.controller.architecture,
+        "wall_s": wall,
+        "events": [e for e in plant.log.events if e["kind"] != "disturbance"],
+    }
+    return _clean(summary)
+
+
+def _clean(x):
+    """JSON-safe: numpy scalars to Python, infinities to None."""
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_clean(v) for v in x]
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+@dataclass
+class Result:
+    """A finished run: ``scenario``, ``summary`` (dict) and the plant's ``log``."""
+
+    scenario: Any
+    summary: dict
+    log: Log
+
+    def save(self, folder: str | Path) -> Path:
+        """Write summary.json, log.npz, log.csv (and scenario.json) into ``folder``
+        atomically: the folder is built beside it and renamed into place."""
+        folder = Path(folder)
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}."))
+        try:
+            self.log.save(tmp)
+            write_atomic(tmp / "scenario.json",
+                         json.dumps(_clean(self.scenario.raw), indent=1).encode())
+            write_atomic(tmp / "summary.json", json.dumps(self.summary, indent=1).encode())
+            extra = [p for p in folder.iterdir()] if folder.exists() else []
+            for p in extra:  # keep files written by others (figures) unless replaced
+                if not (tmp / p.name).exists():
+                    os.replace(p, tmp / p.name)
+            if folder.exists():
+                shutil.rmtree(folder)
+            os.replace(tmp, folder)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return folder
+
+
+def load_summary(folder: str | Path) -> dict:
+    """summary.json of a saved run."""
+    return json.loads((Path(folder) / "summary.json").read_text())

@@ -1,0 +1,209 @@
+"""Named scenarios (as data) and the closed-loop runner: plant + controller (+ observer).
+
+A scenario is a plain dict (the same keys as a TOML file's tables): ``description``,
+``params`` (Table 1 overrides), ``disturbances`` (a list of tables with ``type``),
+``controller`` (ControllerConfig fields), ``plant`` (PlantConfig fields), ``seed``,
+``t_max``. See :data:`SCENARIOS`.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+import tomllib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from biped_codegen import disturbances as dist
+from biped_codegen.compiled import load_model
+from biped_codegen.control import Controller, ControllerConfig
+from biped_codegen.control.support import alpha
+from biped_codegen.params import Params
+from biped_codegen.plant import Plant, PlantConfig
+from biped_codegen.poses import start_pose
+from biped_codegen.results import Result, summarize
+from biped_codegen.types import Phase
+
+_CASE1 = [
+    {"type": "ParameterMismatch", "mass_scale": 1.5, "inertia_scale": 1.5, "com_scale": 1.5},
+    {"type": "JointFriction", "k1": 50.0, "k2": 6.0},
+    {"type": "ConstantTorque", "torque": 30.0},
+]
+
+SCENARIOS: dict[str, dict[str, Any]] = {
+    "nominal": {
+        "description": "start from standing, walk at 0.3 m/s, stop after 1.2 m (no disturbance)",
+    },
+    "nominal-literal": {
+        "description": "the paper read literally: lift-off by the rear reaction, no swing "
+        "lift reward, no landing depth (shows the stall)",
+        "controller": {"liftoff_rule": "reaction", "lift_reward": 0.0, "landing_depth": 0.0},
+        "t_max": 6.0,
+    },
+    "nominal-monolithic": {
+        "description": "nominal walk with one NMPC over all five torques (baseline)",
+        "controller": {"architecture": "monolithic"},
+    },
+    "nominal-ipopt": {
+        "description": "nominal walk with IPOPT (nlpsol, penalised slacks) in every NMPC",
+        "controller": {"solver": "ipopt"},
+    },
+}
+
+_DISTURBANCE_TYPES = {
+    "ParameterMismatch": dist.ParameterMismatch,
+    "JointFriction": dist.JointFriction,
+    "ConstantTorque": dist.ConstantTorque,
+    "Push": dist.Push,
+    "MeasurementNoise": dist.MeasurementNoise,
+}
+_TOP_KEYS = {"name", "description", "params", "disturbances", "controller", "plant", "seed",
+             "t_max", "observer"}
+
+
+class ScenarioError(ValueError):
+    """A scenario name or configuration is invalid; the message names the key."""
+
+
+def _dataclass_from(cls, base, table: Mapping[str, Any], where: str):
+    allowed = {f.name for f in fields(cls)}
+    for key in table:
+        if key not in allowed:
+            raise ScenarioError(f"{where}.{key}: unknown key (allowed: {', '.join(sorted(allowed))})")
+    try:
+        return replace(base, **dict(table))
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A resolved scenario: everything a run needs."""
+
+    name: str
+    description: str
+    params: Params
+    disturbances: tuple
+    controller: ControllerConfig
+    plant: PlantConfig
+    seed: int
+    t_max: float
+    observer: dict | None
+    raw: dict
+
+    @classmethod
+    def from_dict(cls, name: str, data: Mapping[str, Any]) -> Scenario:
+        unknown = set(data) - _TOP_KEYS
+        if unknown:
+            key = sorted(unknown)[0]
+            raise ScenarioError(f"{key}: unknown key (allowed: {', '.join(sorted(_TOP_KEYS))})")
+        try:
+            params = Params.from_dict(data.get("params", {}), partial=True)
+        except ValueError as exc:
+            raise ScenarioError(str(exc)) from None
+        ds = []
+        for i, d in enumerate(data.get("disturbances", [])):
+            d = dict(d)
+            kind = d.pop("type", None)
+            if kind not in _DISTURBANCE_TYPES:
+                raise ScenarioError(
+                    f"disturbances[{i}].type: expected one of {sorted(_DISTURBANCE_TYPES)}, "
+                    f"got {kind!r}"
+                )
+            ds.append(_dataclass_from(_DISTURBANCE_TYPES[kind], _DISTURBANCE_TYPES[kind](), d,
+                                      f"disturbances[{i}]"))
+        ctrl = _dataclass_from(ControllerConfig, ControllerConfig(), data.get("controller", {}),
+                               "controller")
+        plant = _dataclass_from(PlantConfig, PlantConfig(), data.get("plant", {}), "plant")
+        t_max = float(data.get("t_max", 20.0))
+        if not (t_max > 0 and math.isfinite(t_max)):
+            raise ScenarioError(f"t_max: must be > 0, got {t_max}")
+        return cls(name, str(data.get("description", "")), params, tuple(ds), ctrl, plant,
+                   int(data.get("seed", 0)), t_max, data.get("observer"), copy.deepcopy(dict(data)))
+
+
+def get_scenario(name_or_config: str | Mapping[str, Any] | Scenario | Path) -> Scenario:
+    """A Scenario from a name in SCENARIOS, a dict, or a TOML file path."""
+    if isinstance(name_or_config, Scenario):
+        return name_or_config
+    if isinstance(name_or_config, Mapping):
+        data = dict(name_or_config)
+        return Scenario.from_dict(str(data.pop("name", "custom")), data)
+    text = str(name_or_config)
+    if text in SCENARIOS:
+        return Scenario.from_dict(text, SCENARIOS[text])
+    path = Path(text)
+    if path.suffix == ".toml" or path.exists():
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ScenarioError(f"{path}: no such scenario file") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+        base = data.pop("base", None)
+        if base is not None:
+            if base not in SCENARIOS:
+                raise ScenarioError(f"base: unknown scenario {base!r}")
+            merged = copy.deepcopy(SCENARIOS[base])
+            for key, value in data.items():
+                if isinstance(value, dict) and isinstance(merged.get(key), dict):
+                    merged[key].update(value)
+                else:
+                    merged[key] = value
+            data = merged
+        return Scenario.from_dict(str(data.pop("name", path.stem)), data)
+    raise ScenarioError(
+        f"unknown scenario {text!r}; known: {', '.join(SCENARIOS)} (or a .toml file)"
+    )
+
+
+def run_scenario(
+    name_or_config: str | Mapping[str, Any] | Scenario | Path,
+    progress: Callable[[str], None] | None = None,
+) -> Result:
+    """Run a scenario in closed loop until rest (+1 s), a fall, or t_max."""
+    sc = get_scenario(name_or_config)
+    wall0 = time.perf_counter()
+    model = load_model()
+    plant = Plant(sc.params, sc.disturbances, seed=sc.seed, config=sc.plant, model=model)
+    observer = None
+    if sc.observer:
+        from biped_codegen.observer import Observer
+
+        observer = Observer(sc.params, **{k: v for k, v in sc.observer.items() if k != "on"}) \
+            if sc.observer.get("on", True) else None
+    ctrl = Controller(sc.params, replace(sc.controller, dt=sc.plant.dt), model=model,
+                      observer=observer)
+    meas = plant.reset(start_pose(sc.params), np.zeros(5), Phase.DSP)
+    rest_since: float | None = None
+    end_reason = "t_max"
+    n_steps = int(round(sc.t_max / sc.plant.dt))
+    last_print = time.perf_counter()
+    for i in range(n_steps):
+        u = ctrl.step(meas)
+        meas = plant.step(u, lift_off=ctrl.lift_off)
+        if plant.fall is not None:
+            end_reason = "fall"
+            break
+        v = float(plant.log._rows["dcom"][-1][0])
+        stopping = float(alpha(ctrl.travelled(meas), sc.controller)) < 0.95
+        if stopping and meas.phase is Phase.DSP and abs(v) <= 0.02:
+            rest_since = meas.t if rest_since is None else rest_since
+            if meas.t - rest_since >= 1.0:
+                end_reason = "rest"
+                break
+        else:
+            rest_since = None
+        if progress is not None and (time.perf_counter() - last_print > 2.0 or i == 0):
+            last_print = time.perf_counter()
+            solves = ctrl.stats["solves"]
+            progress(f"  t = {meas.t:5.2f} s  steps {meas.steps:2d}  "
+                     f"{solves / max(last_print - wall0, 1e-9):6.0f} solves/s")
+    wall = time.perf_counter() - wall0
+    summary = summarize(sc, plant, ctrl, end_reason, rest_since, wall)
+    return Result(sc, summary, plant.log)
