@@ -229,7 +229,7 @@ def pinocchio_model(params: Params) -> Any:
 
 
 def _max_rel(a: np.ndarray, b: np.ndarray) -> float:
-    """max |a - b| / max |b| (row-wise norms)."""
+    """max |a - b| / max |b| over all elements (dimensionless)."""
     return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
 
 
@@ -635,6 +635,8 @@ def format_table(results: dict[str, Any]) -> str:
             f"plant: PD kp {pl['gains']['kp']:g}, kd {pl['gains']['kd']:g}, max joint deviation "
             f"{pl['max_joint_deviation_deg']:.0f} deg; python share of the plant time "
             f"{100 * pl['python_share']:.0f} %")
+    if cg and cg.get("returncode") and cg.get("stderr_tail"):
+        lines.append(f"codegen failed: {cg['stderr_tail'][-1]}")
     return "\n".join(lines)
 
 

@@ -95,7 +95,9 @@ class Fall:
 class Validity:
     """Physical validity over the run, updated at every sub-step."""
 
-    min_vertical_reaction: float = math.inf  # N, outside impacts, any foot in contact
+    min_vertical_reaction: float = math.inf  # N, any foot in contact, outside impacts: not in
+    # the rest of an interval with a touchdown, where the held torques are relabelled ones
+    min_vertical_reaction_touchdown: float = math.inf  # N, in those remainders
     max_friction_ratio: float = 0.0  # |Fx / Fy| at feet in contact
     friction_flags: int = 0  # sub-steps with the ratio above mu
     max_cop_excursion: float = 0.0  # m outside the base foot's extent
@@ -213,6 +215,7 @@ class Plant:
         self.validity = Validity()
         self.fall: Fall | None = None
         self.substeps_taken = 0
+        self._touched_down_this_interval = False
         for d in self.disturbances:
             self._log.event(t, "disturbance", disturbance=d.describe())
         self._record(np.zeros(5))
@@ -247,6 +250,7 @@ class Plant:
             self._log.event(t0, "lift-off", cause="controller")
         self._state = s
         self._u_held = u.copy()
+        self._touched_down_this_interval = False
         states, us = self._integrate(t0)
         samples = self._make_samples(states, us)
         self._record(self._u_held)
@@ -387,7 +391,11 @@ class Plant:
         in_dsp = s.phase is Phase.DSP
         fy = base_f[:, 1]
         fy_all = np.minimum(fy, lam[:, 1]) if in_dsp else fy
-        v.min_vertical_reaction = min(v.min_vertical_reaction, float(fy_all.min()))
+        if self._touched_down_this_interval:
+            v.min_vertical_reaction_touchdown = min(v.min_vertical_reaction_touchdown,
+                                                    float(fy_all.min()))
+        else:
+            v.min_vertical_reaction = min(v.min_vertical_reaction, float(fy_all.min()))
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.abs(base_f[:, 0] / fy)
             if in_dsp:
@@ -477,6 +485,7 @@ class Plant:
         u_old[0] = 0.0
         sw = relabel(s.theta, dth_plus, u_old, base_x=s.base_x, tip_x=tip[0])
         self._u_held = sw.u
+        self._touched_down_this_interval = True
         self._state = PlantState(s.t, sw.theta, sw.dtheta, Phase.DSP, sw.base_x, sw.rear_x,
                                  s.steps + 1)
         self._log.event(s.t, "touchdown", step=s.steps + 1, step_length=float(tip[0]),

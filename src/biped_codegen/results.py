@@ -71,6 +71,7 @@ def summarize(sc, plant, ctrl, end_reason: str, rest_since: float | None, wall: 
                       float(np.degrees(a["theta"][:, 2].max()))],
         "hip_height_m": [float(a["hip"][:, 1].min()), float(a["hip"][:, 1].max())],
         "min_vertical_reaction_n": v.min_vertical_reaction,
+        "min_vertical_reaction_touchdown_interval_n": v.min_vertical_reaction_touchdown,
         "max_friction_ratio": v.max_friction_ratio,
         "max_cop_excursion_m": v.max_cop_excursion,
         "scuff_substeps": v.scuff_samples,

@@ -57,8 +57,13 @@ class ControllerConfig:
     liftoff_rule: str = "com-past-ankle"  # or "reaction" (paper: rear reaction reaches zero)
     liftoff_margin: float = 0.0  # CoM this far past the stance ankle, m
     lift_reward: float = 100.0  # -lift_reward * y_e while the swing foot is behind (0: paper)
+    past_step_weight: float = 300.0  # + this * y_e once the swing foot is past L (eq. 18's
+    # previous step length): lands near L unless the CoM trigger of eq. 19 fires first (0: paper)
     landing_depth: float = 0.01  # ahead of the stance foot, plan the tip down to -this (m):
     # the prediction knows no ground, so with y_e >= 0 it plans to hover (0: paper)
+    min_normal_force: float = 50.0  # soft lower bound on the base foot's vertical reaction in
+    # the stance NMPC (N); the paper has none and, without it, the ankle pulls the foot down
+    scale_force: float = 10.0  # N
     # -- solver ------------------------------------------------------------------------------
     solver: str = "gauss-newton"  # or "ipopt", "sqpmethod" (CasADi nlpsol with slacks)
     max_iter: int = 12
@@ -84,5 +89,6 @@ class ControllerConfig:
     def literal(cls, **overrides) -> ControllerConfig:
         """The paper read literally: lift-off by the rear reaction, no swing-height reward."""
         return replace(
-            cls(), liftoff_rule="reaction", lift_reward=0.0, landing_depth=0.0, **overrides
+            cls(), liftoff_rule="reaction", lift_reward=0.0, landing_depth=0.0,
+            past_step_weight=0.0, min_normal_force=-math.inf, **overrides
         )

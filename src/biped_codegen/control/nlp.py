@@ -83,6 +83,7 @@ class Context:
     y: list[ca.MX]  # nmpc_outputs at those states
     torques: ca.MX  # (5, N) torques over the horizon (own ones are decision variables)
     data: dict[str, ca.MX]
+    forces: list[tuple[ca.MX, ca.MX]]  # (base, rear foot) ground forces at interval starts
 
     def u(self, joints: Sequence[int]) -> ca.MX:
         """Torques of the given joints (0-based) over the horizon, as one vector."""
@@ -164,10 +165,19 @@ class Problem:
             a = accel(z[:5], z[5:], u, p)
             return ca.vertcat(z[5:], a[0] if isinstance(a, (list, tuple)) else a)
 
+        reaction = model.external("base_reaction")
+
+        def contact(z, u):
+            """(ground force on the base foot, on the rear foot) at state z under u, N."""
+            a = accel(z[:5], z[5:], u, p)
+            ddth, lam = (a[0], a[1]) if isinstance(a, (list, tuple)) else (a, ca.MX.zeros(2))
+            return reaction(z[:5], z[5:], ddth, lam, p), lam
+
         x = d["x0"]
-        thetas, dthetas, ys = [], [], []
+        thetas, dthetas, ys, forces = [], [], [], []
         for k in range(n):
             uk = torques[:, k] + d["tau_hat"]
+            forces.append(contact(x, uk))  # at the start of interval k, under u_k
             for _ in range(N_PRED_SUBSTEPS):
                 k1 = f(x, uk)
                 k2 = f(x + hh / 2 * k1, uk)
@@ -177,7 +187,7 @@ class Problem:
             thetas.append(x[:5])
             dthetas.append(x[5:])
             ys.append(outputs(x[:5], x[5:], p))
-        ctx = Context(cfg, dsp, thetas, dthetas, ys, torques, d)
+        ctx = Context(cfg, dsp, thetas, dthetas, ys, torques, d, forces)
         t = terms(ctx)
         r_main = ca.vertcat(*t.r) if t.r else ca.MX(0, 1)
         v = ca.vertcat(*t.v) if t.v else ca.MX(0, 1)

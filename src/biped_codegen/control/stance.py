@@ -18,7 +18,7 @@ def terms(ctx: Context) -> Terms:
     r = [math.sqrt(cfg.w_stance_energy) * ctx.u(JOINTS)]
     v = []
     lo, hi = band(ctx.data["rear_rel"], ctx.dsp, cfg)
-    for th, y in zip(ctx.theta, ctx.y, strict=True):
+    for th, y, (f_base, _) in zip(ctx.theta, ctx.y, ctx.forces, strict=True):
         travelled = y[nlp.Y_COM_X] + ctx.data["s_offset"]
         r.append(math.sqrt(cfg.w_stance_speed)
                  * (y[nlp.Y_DCOM_X] - alpha(travelled, cfg) * cfg.speed))
@@ -28,4 +28,6 @@ def terms(ctx: Context) -> Terms:
         v.append(-y[nlp.Y_DCOM_X] / cfg.scale_speed)  # (8) moving forward
         v += soft_range(y[nlp.Y_HIP_Y], lim.hip_height, cfg.scale_height)  # (9)
         v += soft_range(y[nlp.Y_COM_X], (lo, hi), cfg.scale_com)  # (11)
+        if math.isfinite(cfg.min_normal_force):  # departure: a unilateral base foot
+            v.append((cfg.min_normal_force - f_base[1]) / cfg.scale_force)
     return Terms(r, 0.0, v)

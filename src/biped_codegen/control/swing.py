@@ -42,6 +42,7 @@ def terms(ctx: Context) -> Terms:
         ahead = 1.0 / (1.0 + ca.exp(-xe / gw))
         c += ahead * w2_swing(y[nlp.Y_COM_X], cfg) * ye  # (13), (19)
         c += -cfg.lift_reward * (1.0 - ahead) * ye
+        c += cfg.past_step_weight / (1.0 + ca.exp(-(xe - L) / gw)) * ye
         floor = lim.swing_height[0] - cfg.landing_depth * ahead
         v += soft_range(ye, (floor, lim.swing_height[1]), cfg.scale_height)  # (16)
         s = ca.sin(math.pi / 2 * ye / h_m)

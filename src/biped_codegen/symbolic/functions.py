@@ -296,8 +296,8 @@ def build_functions(model: SymbolicModel | None = None) -> dict[str, list[ca.Fun
     kinematics.append(outputs)
     by_name = {f.name(): f for f in dynamics}
     derivatives = [
-        f.jacobian() for f in (by_name["forward_dynamics"], by_name["dsp_dynamics"], outputs)
-    ]
+        by_name[n].jacobian() for n in ("forward_dynamics", "dsp_dynamics", "base_reaction")
+    ] + [outputs.jacobian()]
     return {
         "dynamics": dynamics,
         "kinematics": kinematics,
