@@ -45,10 +45,10 @@ def relabel(
 ) -> Swap:
     """Swap the legs' roles.
 
-    theta (or None), dtheta (rad, rad/s), u (N m, actuator torques), force (a generalized force on theta,
-    N m), each (5,) or (N, 5). ``base_x`` is the old base foot's world x and ``tip_x`` the
-    old swing tip's x relative to it (m); the new base is at base_x + tip_x and the old base
-    becomes the rear foot.
+    theta (or None), dtheta (rad, rad/s), u (N m, actuator torques), force (a generalized
+    force on theta, N m), each (5,) or (N, 5). ``base_x`` is the old base foot's world x and
+    ``tip_x`` the old swing tip's x relative to it (m); the new base is at base_x + tip_x and
+    the old base becomes the rear foot.
     """
     new_theta = None
     if theta is not None:

@@ -74,7 +74,8 @@ def _dataclass_from(cls, base, table: Mapping[str, Any], where: str):
     allowed = {f.name for f in fields(cls)}
     for key in table:
         if key not in allowed:
-            raise ScenarioError(f"{where}.{key}: unknown key (allowed: {', '.join(sorted(allowed))})")
+            names = ", ".join(sorted(allowed))
+            raise ScenarioError(f"{where}.{key}: unknown key (allowed: {names})")
     try:
         return replace(base, **dict(table))
     except (TypeError, ValueError) as exc:
