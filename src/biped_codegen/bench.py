@@ -41,7 +41,7 @@ from biped_codegen.manifest import ROOT
 from biped_codegen.params import Params, default_params
 
 DEFAULT_OUT = ROOT / "bench" / "results.json"
-SECTIONS = ("model", "plant", "codegen")
+SECTIONS = ("model", "plant", "controller", "codegen")
 
 #: The targets printed beside the figures (us = microseconds).
 TARGETS: dict[str, tuple[str, float]] = {
@@ -485,6 +485,49 @@ def bench_codegen() -> dict[str, Any]:
 # -- machine, results file, table ------------------------------------------------------------
 
 
+def bench_controller(quick: bool) -> dict[str, Any]:
+    """Per-NMPC and per-control-step solve times (ms) over closed-loop walks, in one run:
+    the default solver (series), IPOPT (series) and the monolithic NMPC, with ratios."""
+    from biped_codegen.scenarios import SCENARIOS, run_scenario
+
+    runs = {
+        "default": ("nominal", None),
+        "ipopt": ("nominal-ipopt", 1.0 if quick else 3.0),
+        "monolithic": ("nominal-monolithic", 1.0 if quick else None),
+    }
+    if quick:
+        runs["default"] = ("nominal", 1.0)
+    out: dict[str, Any] = {}
+    for key, (name, t_max) in runs.items():
+        _progress(f"controller: {name} walk" + (f" (first {t_max:g} s)" if t_max else ""))
+        sc = dict(SCENARIOS[name])
+        if t_max:
+            sc["t_max"] = t_max
+        sc["name"] = name
+        s = run_scenario(sc).summary
+        out[key] = {
+            "scenario": name,
+            "t_max_s": t_max,
+            "control_step_ms": s["control_step_ms"],
+            "nmpc_ms": s["nmpc_ms"],
+            "solves": s["solves"],
+            "solver_failures": s["solver_failures"],
+            "fell": s["fell"],
+            "distance_m": s["distance_m"],
+            "duration_s": s["duration_s"],
+        }
+    d = out["default"]["control_step_ms"]
+    out["ratios"] = {
+        "ipopt_over_default_step_median": out["ipopt"]["control_step_ms"]["median"] / d["median"],
+        "monolithic_over_series_step_median":
+            out["monolithic"]["control_step_ms"]["median"] / d["median"],
+        "realtime_factor_default_median": 20.0 / d["median"],
+    }
+    out["meets"] = {"controller_step_median_ms": d["median"] <= 3.0,
+                    "controller_step_p99_ms": d["p99"] <= 15.0}
+    return out
+
+
 def machine_info() -> dict[str, Any]:
     """CPU model, core counts, load average and the versions of the numeric stack."""
     cpu = platform.processor() or "unknown"
@@ -605,6 +648,21 @@ def format_table(results: dict[str, Any]) -> str:
             "us")
     elif pl:
         rows.append(("plant", f"error: {pl.get('error')}", "", "", "", ""))
+    ct = results.get("controller")
+    if ct and "default" in ct:
+        for key in ("default", "ipopt", "monolithic"):
+            r = ct[key]
+            first = f", first {r['t_max_s']:g} s" if r["t_max_s"] else ""
+            label = f"{key} ({r['scenario']}{first})"
+            step = r["control_step_ms"]
+            rows.append(("controller", f"{label}: control step", f"{step['median']:.3g}",
+                         f"{step['p99']:.3g}", "ms",
+                         "<= 3 / p99 <= 15" if key == "default" else ""))
+            for nmpc, t in r["nmpc_ms"].items():
+                rows.append(("controller", f"  {nmpc}", f"{t['median']:.3g}", f"{t['p99']:.3g}",
+                             "ms", ""))
+        for name, value in ct["ratios"].items():
+            rows.append(("controller", name, f"{value:.3g}x", "", "ratio", ""))
     cg = results.get("codegen")
     if cg and "wall_s" in cg:
         rows.append(("codegen", f"python -m codegen --force (rc {cg['returncode']})",
@@ -648,8 +706,9 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true",
                     help="few repetitions (1000-state batch, 1 s of plant), for smoke tests")
-    ap.add_argument("--sections", default="model,plant",
-                    help="comma-separated subset of model,plant,codegen (default model,plant)")
+    ap.add_argument("--sections", default="model,plant,controller",
+                    help="comma-separated subset of model,plant,controller,codegen "
+                    "(default model,plant,controller)")
     ap.add_argument("--with-codegen", action="store_true",
                     help="also time `python -m codegen --force` (rewrites the library)")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT,
@@ -675,12 +734,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     results: dict[str, Any] = {"machine": machine_info()}
     status = 0
     model: CompiledModel | None = None
-    if {"model", "plant"} & set(args.sections):
+    if {"model", "plant", "controller"} & set(args.sections):
         try:
             model = load_model()
         except LibraryError as exc:
             _progress(f"cannot load the compiled model: {exc}")
-            for sec in ("model", "plant"):
+            for sec in ("model", "plant", "controller"):
                 if sec in args.sections:
                     results[sec] = {"error": str(exc)}
             status = 1
@@ -691,6 +750,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 results[sec] = fn(model, cfg)
                 results[sec]["quick"] = cfg.quick
                 results[sec]["section_wall_s"] = time.perf_counter() - t0
+    if "controller" in args.sections and model is not None:
+        t0 = time.perf_counter()
+        results["controller"] = bench_controller(cfg.quick)
+        results["controller"]["section_wall_s"] = time.perf_counter() - t0
     if "codegen" in args.sections:
         results["codegen"] = bench_codegen()
         if results["codegen"]["returncode"] != 0:

@@ -69,6 +69,7 @@ class ControllerConfig:
     max_iter: int = 12
     tol: float = 1e-3  # step size (N m) at which Gauss-Newton stops
     architecture: str = "series"  # or "monolithic"
+    compile_nlp: bool = True  # Gauss-Newton evaluates its functions as compiled C (cached)
     solver_options: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:

@@ -202,9 +202,39 @@ class Problem:
         )
         self._sym = (U, P, r_main, c, v)
         self._nlp = None
+        self._c_resjac = self._c_objective = None
         lo, hi = cfg.limits.torque
         self.lb = np.full(self.n_u, lo)
         self.ub = np.full(self.n_u, hi)
+
+    def jit_functions(self) -> list[ca.Function]:
+        """The objective and the residual/Jacobian function with dense outputs, for C."""
+        U, P = self._sym[0], self._sym[1]
+        r, J, c, gc = self.resjac(U, P)
+        return [
+            ca.Function(self.objective.name(), [U, P], [self.objective(U, P)], ["U", "P"],
+                        ["f"]),
+            ca.Function(self.resjac.name(), [U, P],
+                        [ca.densify(r), ca.densify(J), ca.densify(c), ca.densify(gc)],
+                        ["U", "P"], ["r", "J", "c", "grad_c"]),
+        ]
+
+    def attach_compiled(self, functions: dict) -> None:
+        """Use compiled C versions (from :mod:`biped_codegen.control.jit`) of those functions."""
+        self._c_objective = functions[self.objective.name()]
+        self._c_resjac = functions[self.resjac.name()]
+
+    def _f(self, U: np.ndarray, P: np.ndarray) -> float:
+        if self._c_objective is not None:
+            return float(self._c_objective(U, P, check=False)[0][0])
+        return float(self.objective(U, P))
+
+    def _rj(self, U: np.ndarray, P: np.ndarray):
+        if self._c_resjac is not None:
+            r, J, c, gc = self._c_resjac(U, P, check=False)
+            return r, J, float(c[0]), gc
+        r, J, c, gc = self.resjac(U, P)
+        return (np.asarray(r).ravel(), np.asarray(J), float(c), np.asarray(gc).ravel())
 
     # -- solvers ------------------------------------------------------------------------------
     def solve(self, U0: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, SolveInfo]:
@@ -219,16 +249,14 @@ class Problem:
         """Box-constrained Gauss-Newton with an Armijo line search on the true objective."""
         cfg = self.cfg
         U = np.clip(U0, self.lb, self.ub)
-        F = float(self.objective(U, P))
+        F = self._f(U, P)
         if not math.isfinite(F):
             return U, "failed: non-finite objective at the warm start", 0, F
         status = "max_iter"
         it = 0
         for it in range(1, cfg.max_iter + 1):
-            r, J, c, gc = self.resjac(U, P)
-            r = np.asarray(r).ravel()
-            J = np.asarray(J)
-            g = 2.0 * J.T @ r + np.asarray(gc).ravel()
+            r, J, c, gc = self._rj(U, P)
+            g = 2.0 * J.T @ r + gc
             H = 2.0 * J.T @ J
             H[np.diag_indices_from(H)] += 1e-9 * (1.0 + np.trace(H) / len(H))
             d = box_qp(H, g, self.lb - U, self.ub - U)
@@ -241,7 +269,7 @@ class Problem:
             step = 1.0
             while step > 1e-3:
                 U_try = U + step * d
-                F_try = float(self.objective(U_try, P))
+                F_try = self._f(U_try, P)
                 if math.isfinite(F_try) and F_try <= F + 1e-4 * step * slope:
                     break
                 step *= 0.5

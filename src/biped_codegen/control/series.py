@@ -58,6 +58,14 @@ class Controller:
             for dsp in (False, True)
         }
         self.order = [name for name, _, _ in spec]
+        if self.cfg.compile_nlp and self.cfg.solver == "gauss-newton":
+            from biped_codegen.control import jit
+
+            compiled = jit.compile_all(
+                self.model, {p.name: p.jit_functions() for p in self.problems.values()}
+            )
+            for prob in self.problems.values():
+                prob.attach_compiled(compiled)
         self.reset()
 
     def reset(self) -> None:

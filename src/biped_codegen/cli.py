@@ -1,0 +1,260 @@
+"""The ``biped`` command: simulate a scenario, list scenarios, benchmark, compare saved runs.
+
+Exit codes: 0 success (also when the simulated robot fell: the summary says so), 1 the
+compiled library is missing or stale (the message says ``make codegen``), 2 bad input (an
+unknown scenario, an invalid TOML file, a run folder that is not a saved run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+EXIT_OK, EXIT_LIBRARY, EXIT_INPUT = 0, 1, 2
+
+_EPILOG = """\
+examples:
+  biped scenarios
+  biped simulate --scenario nominal
+  biped simulate --config my_run.toml --out results/my_run --no-animate
+  biped compare results/nominal results/nominal-monolithic --out compare.png
+  biped bench --quick
+
+A TOML config holds the tables of a scenario (description, t_max, seed, [params],
+[controller], [plant], [[disturbances]] with a `type`); `base = "NAME"` starts from a named
+scenario and overrides only the keys given.
+
+exit codes: 0 success (also if the robot fell: see the summary), 1 compiled library missing
+or stale (run `make codegen`), 2 bad input.
+"""
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="biped",
+        description="Five-link planar biped: closed-loop NMPC walking simulations on a "
+        "compiled model.",
+        epilog=_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    sim = sub.add_parser(
+        "simulate",
+        help="run a scenario in closed loop and save summary, log, figures and a GIF",
+        description="Run a scenario (plant + controller) until rest, a fall or t_max; save "
+        "summary.json, log.npz, log.csv and scenario.json to the output folder, with figures "
+        "(PNG) and a stick-figure animation (GIF), and print a summary table. Progress lines "
+        "go to stderr.",
+    )
+    which = sim.add_mutually_exclusive_group(required=True)
+    which.add_argument("--scenario", metavar="NAME",
+                       help="a named scenario (see `biped scenarios`)")
+    which.add_argument("--config", metavar="FILE.toml", type=Path,
+                       help="a TOML scenario file (may start from `base = \"NAME\"`)")
+    sim.add_argument("--out", metavar="DIR", type=Path, default=None,
+                     help="output folder (default: results/<scenario name>); replaced "
+                     "atomically")
+    sim.add_argument("--no-plots", action="store_true",
+                     help="do not write the PNG figures")
+    sim.add_argument("--animate", action=argparse.BooleanOptionalAction, default=True,
+                     help="write animation.gif, a stick-figure animation of the run "
+                     "(default: on; --no-animate to skip)")
+    sim.add_argument("--quiet", action="store_true",
+                     help="no progress lines on stderr (the summary table is still printed)")
+
+    sub.add_parser(
+        "scenarios", help="list the named scenarios with a one-line description",
+        description="List the named scenarios (usable with `biped simulate --scenario`, or "
+        "as `base` in a TOML file) with their descriptions.",
+    )
+
+    sub.add_parser(
+        "bench", add_help=False,
+        help="benchmark the compiled model and the plant (arguments go to "
+        "biped_codegen.bench; `biped bench --help` lists them)",
+    )
+
+    cmp_ = sub.add_parser(
+        "compare", help="overlay saved runs in one PNG",
+        description="Overlay saved runs (folders written by `biped simulate`): CoM x and "
+        "speed, hip height and swing-tip height vs time, one legend entry per run (its "
+        "scenario name).",
+    )
+    cmp_.add_argument("dirs", metavar="DIR", nargs="+", type=Path,
+                      help="saved run folders (with summary.json and log.npz)")
+    cmp_.add_argument("--out", metavar="FILE.png", type=Path, required=True,
+                      help="the PNG file to write")
+    return parser
+
+
+# -- output helpers --------------------------------------------------------------------------
+
+
+def _fmt(value: Any, spec: str = ".3f", unit: str = "") -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, int | float):
+        return f"{value:{spec}}{(' ' + unit) if unit else ''}"
+    return str(value)
+
+
+def _range(pair: Any, spec: str, unit: str) -> str:
+    if not pair or any(v is None for v in pair):
+        return "-"
+    return f"{pair[0]:{spec}} .. {pair[1]:{spec}} {unit}"
+
+
+def _lengths(values: Sequence[float] | None) -> str:
+    if not values:
+        return "-"
+    a = [float(v) for v in values]
+    return (f"n {len(a)}, mean {sum(a) / len(a):.3f} m, "
+            f"min {min(a):.3f} m, max {max(a):.3f} m")
+
+
+def summary_table(summary: dict[str, Any]) -> str:
+    """A short human-readable table of a run's summary (SI units, angles in degrees)."""
+    s = summary
+    fell = _fmt(s.get("fell"))
+    if s.get("fell"):
+        fell += f" ({s.get('fall_reason')}, t = {_fmt(s.get('fall_time_s'), '.2f', 's')})"
+    step_ms = s.get("control_step_ms") or {}
+    rows = [
+        ("scenario", str(s.get("scenario", "-"))),
+        ("end", f"{s.get('end_reason', '-')} at t = {_fmt(s.get('duration_s'), '.2f', 's')}"),
+        ("distance", _fmt(s.get("distance_m"), ".3f", "m")),
+        ("steady speed", _fmt(s.get("steady_speed_mps"), ".3f", "m/s")),
+        ("steps", _fmt(s.get("steps"), "d")),
+        ("step lengths", _lengths(s.get("step_lengths_m"))),
+        ("steady step lengths", _lengths(s.get("steady_step_lengths_m"))),
+        ("fell", fell),
+        ("torso range", _range(s.get("torso_deg"), ".2f", "deg")),
+        ("hip height range", _range(s.get("hip_height_m"), ".3f", "m")),
+        ("min vertical reaction", _fmt(s.get("min_vertical_reaction_n"), ".1f", "N")),
+        ("solver failures / solves",
+         f"{_fmt(s.get('solver_failures'), 'd')} / {_fmt(s.get('solves'), 'd')}"),
+        ("control step median / p99",
+         f"{_fmt(step_ms.get('median'), '.2f')} / {_fmt(step_ms.get('p99'), '.2f')} ms"),
+        ("wall time", _fmt(s.get("wall_s"), ".2f", "s")),
+    ]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
+
+
+def _err(msg: str) -> None:
+    print(f"biped: {msg}", file=sys.stderr, flush=True)
+
+
+# -- commands --------------------------------------------------------------------------------
+
+
+def _cmd_scenarios() -> int:
+    from biped_codegen.scenarios import SCENARIOS
+
+    width = max(len(n) for n in SCENARIOS)
+    for name, data in SCENARIOS.items():
+        print(f"{name:<{width}}  {data.get('description', '')}")
+    return EXIT_OK
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from biped_codegen.compiled import LibraryError
+    from biped_codegen.scenarios import ScenarioError, get_scenario, run_scenario
+
+    source = args.scenario if args.scenario is not None else args.config
+    try:
+        sc = get_scenario(source)
+    except ScenarioError as exc:
+        _err(f"invalid scenario: {exc}")
+        return EXIT_INPUT
+    out = args.out if args.out is not None else Path("results") / sc.name
+
+    def progress(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    if not args.quiet:
+        progress(f"simulating {sc.name} (t_max {sc.t_max:g} s) -> {out}")
+    try:
+        result = run_scenario(sc, progress=None if args.quiet else progress)
+    except LibraryError as exc:
+        _err(str(exc))
+        return EXIT_LIBRARY
+    except ScenarioError as exc:
+        _err(f"invalid scenario: {exc}")
+        return EXIT_INPUT
+    folder = result.save(out)
+    written = ["summary.json", "log.npz", "log.csv"]
+    arrays = result.log.arrays()
+    if not args.no_plots:
+        from biped_codegen.plots import plot_run
+
+        t0 = time.perf_counter()
+        paths = plot_run(arrays, result.log.events, result.summary, folder)
+        written += [p.name for p in paths]
+        if not args.quiet:
+            progress(f"  figures: {time.perf_counter() - t0:.1f} s")
+    if args.animate:
+        from biped_codegen.animation import animate
+
+        t0 = time.perf_counter()
+        try:
+            gif = animate(arrays, sc.params, folder / "animation.gif", title=sc.name)
+        except LibraryError as exc:
+            _err(str(exc))
+            return EXIT_LIBRARY
+        written.append(gif.name)
+        if not args.quiet:
+            progress(f"  animation: {time.perf_counter() - t0:.1f} s")
+    print(summary_table(result.summary))
+    print(f"  wrote {folder}/: {', '.join(written)}")
+    return EXIT_OK
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from biped_codegen.plots import load_run, plot_compare
+
+    for d in args.dirs:
+        try:
+            load_run(d)
+        except (OSError, ValueError) as exc:
+            _err(str(exc))
+            return EXIT_INPUT
+    path = plot_compare(list(args.dirs), args.out)
+    print(f"wrote {path}")
+    return EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``biped``; returns the exit code (0 ok, 1 library, 2 bad input)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "bench":  # all further arguments belong to the bench module
+        from biped_codegen import bench
+
+        try:
+            return int(bench.main(argv[1:]) or 0)
+        except SystemExit as exc:  # its argparse: --help or a usage error
+            return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    parser = _parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    if args.command == "scenarios":
+        return _cmd_scenarios()
+    if args.command == "simulate":
+        return _cmd_simulate(args)
+    if args.command == "compare":
+        return _cmd_compare(args)
+    parser.error(f"unknown command {args.command!r}")  # pragma: no cover
+    return EXIT_INPUT  # pragma: no cover
+
+
+if __name__ == "__main__":
+    sys.exit(main())
