@@ -12,6 +12,7 @@ import os
 import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.animation import PillowWriter
@@ -19,6 +20,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from biped_codegen.params import Params
+
+if TYPE_CHECKING:
+    from biped_codegen.compiled import CompiledModel
 
 #: Frame size: ANIM_FIGSIZE inches at ANIM_DPI, i.e. 360 x 180 pixels.
 ANIM_FIGSIZE = (6.0, 3.0)
@@ -54,7 +58,8 @@ def frame_indices(t: np.ndarray, fps: float = 25.0,
 
 
 def world_points(log_arrays: Mapping[str, np.ndarray], params: Params | Sequence[float],
-                 rows: np.ndarray | None = None, model=None) -> np.ndarray:
+                 rows: np.ndarray | None = None,
+                 model: CompiledModel | None = None) -> np.ndarray:
     """World positions (N, 2, 7), m, of ankle, knee1, hip, torso_top, knee2, swing_tip, com
     for the logged theta (all rows or ``rows``)."""
     if model is None:
@@ -73,7 +78,7 @@ def world_points(log_arrays: Mapping[str, np.ndarray], params: Params | Sequence
 
 def animate(log_arrays: Mapping[str, np.ndarray], params: Params | Sequence[float],
             out_file: str | Path, fps: float = 25.0, *, title: str = "",
-            max_frames: int = MAX_FRAMES, model=None) -> Path:
+            max_frames: int = MAX_FRAMES, model: CompiledModel | None = None) -> Path:
     """Write a stick-figure GIF of the run to ``out_file`` (atomically); returns the path.
 
     ``params``: the model parameters (Params or the vector p) used for the link geometry;

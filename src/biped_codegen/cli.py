@@ -33,18 +33,28 @@ or stale (run `make codegen`), 2 bad input.
 """
 
 
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    def __init__(self, prog: str) -> None:
+        super().__init__(prog, max_help_position=30)
+
+
+class _SubFormatter(argparse.HelpFormatter):
+    def __init__(self, prog: str) -> None:
+        super().__init__(prog, max_help_position=30)
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="biped",
         description="Five-link planar biped: closed-loop NMPC walking simulations on a "
         "compiled model.",
         epilog=_EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=_Formatter,
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     sim = sub.add_parser(
-        "simulate",
+        "simulate", formatter_class=_SubFormatter,
         help="run a scenario in closed loop and save summary, log, figures and a GIF",
         description="Run a scenario (plant + controller) until rest, a fall or t_max; save "
         "summary.json, log.npz, log.csv and scenario.json to the output folder, with figures "
@@ -68,7 +78,8 @@ def _parser() -> argparse.ArgumentParser:
                      help="no progress lines on stderr (the summary table is still printed)")
 
     sub.add_parser(
-        "scenarios", help="list the named scenarios with a one-line description",
+        "scenarios", formatter_class=_SubFormatter,
+        help="list the named scenarios with a one-line description",
         description="List the named scenarios (usable with `biped simulate --scenario`, or "
         "as `base` in a TOML file) with their descriptions.",
     )
@@ -80,7 +91,7 @@ def _parser() -> argparse.ArgumentParser:
     )
 
     cmp_ = sub.add_parser(
-        "compare", help="overlay saved runs in one PNG",
+        "compare", formatter_class=_SubFormatter, help="overlay saved runs in one PNG",
         description="Overlay saved runs (folders written by `biped simulate`): CoM x and "
         "speed, hip height and swing-tip height vs time, one legend entry per run (its "
         "scenario name).",
@@ -189,7 +200,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         _err(f"invalid scenario: {exc}")
         return EXIT_INPUT
-    folder = result.save(out)
+    try:
+        folder = result.save(out)
+    except OSError as exc:
+        _err(f"cannot write the output folder {out}: {exc}")
+        return EXIT_INPUT
     written = ["summary.json", "log.npz", "log.csv"]
     arrays = result.log.arrays()
     if not args.no_plots:

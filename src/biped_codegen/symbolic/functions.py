@@ -34,6 +34,34 @@ def _to_casadi(
     return [ca.SX(v) for v in f(*vals)]
 
 
+def spd_solve(A: ca.SX, B: ca.SX) -> ca.SX:
+    """A^-1 B for a symmetric positive definite A by an LDL^T factorisation (no square roots,
+    no pivoting needed), written out symbolically; B may have several columns."""
+    n = A.shape[0]
+    L = [[None] * n for _ in range(n)]
+    d = [None] * n
+    for j in range(n):
+        d[j] = A[j, j] - sum((L[j][k] ** 2 * d[k] for k in range(j)), ca.SX(0))
+        for i in range(j + 1, n):
+            L[i][j] = (A[i, j] - sum((L[i][k] * L[j][k] * d[k] for k in range(j)), ca.SX(0))) / d[j]
+    cols = []
+    for c in range(B.shape[1]):
+        z = [None] * n
+        for i in range(n):  # L z = b
+            z[i] = B[i, c] - sum((L[i][k] * z[k] for k in range(i)), ca.SX(0))
+        x = [None] * n
+        for i in reversed(range(n)):  # D L^T x = z
+            x[i] = z[i] / d[i] - sum((L[k][i] * x[k] for k in range(i + 1, n)), ca.SX(0))
+        cols.append(ca.vertcat(*x))
+    return ca.horzcat(*cols)
+
+
+def _solve2(A: ca.SX, b: ca.SX) -> ca.SX:
+    """A^-1 b for a 2x2 A (Cramer's rule)."""
+    det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    return ca.vertcat(A[1, 1] * b[0] - A[0, 1] * b[1], A[0, 0] * b[1] - A[1, 0] * b[0]) / det
+
+
 def _mat(exprs: list[ca.SX], rows: int, cols: int) -> ca.SX:
     """Row-major list -> (rows, cols) SX."""
     return ca.vertcat(*[ca.horzcat(*exprs[r * cols : (r + 1) * cols]) for r in range(rows)])
@@ -69,6 +97,9 @@ class _Builder:
         for name, (mat, r, c) in blocks.items():
             spans[name] = (len(flat), r, c)
             flat.extend(mat[i, j] for i in range(r) for j in range(c))
+        # cos(th_i - th_j) -> products of sin/cos of single angles: 10 trig evaluations shared
+        # by every entry instead of one per angle pair.
+        flat = [sp.expand_trig(e) for e in flat]
         values = _to_casadi(flat, pairs)
         self.x: dict[str, ca.SX] = {
             name: _mat(values[s : s + r * c], r, c) for name, (s, r, c) in spans.items()
@@ -84,7 +115,7 @@ class _Builder:
 
     def ssp_accel(self, q: ca.SX) -> ca.SX:
         """theta'' for the generalized force q (SSP, eq. 1)."""
-        return ca.solve(self.x["D"], q - self.bias())
+        return spd_solve(self.x["D"], q - self.bias())
 
     def dsp_accel(self, q: ca.SX, rhs2: ca.SX) -> tuple[ca.SX, ca.SX]:
         """(theta'', lambda) for eq. 3 with J theta'' = rhs2 (rhs2 = -Jdot theta' when exact).
@@ -94,9 +125,9 @@ class _Builder:
         at condition 1e6); the 5x5 and 2x2 solves here stay at 1e-13.
         """
         D, J = self.x["D"], self.x["J_tip"]
-        DJ = ca.solve(D, J.T)
-        a0 = ca.solve(D, q - self.bias())
-        lam = ca.solve(ca.mtimes(J, DJ), rhs2 - ca.mtimes(J, a0))
+        sol = spd_solve(D, ca.horzcat(q - self.bias(), J.T))
+        a0, DJ = sol[:, 0], sol[:, 1:]
+        lam = _solve2(ca.mtimes(J, DJ), rhs2 - ca.mtimes(J, a0))
         return a0 + ca.mtimes(DJ, lam), lam
 
 
@@ -133,8 +164,8 @@ def build_functions(model: SymbolicModel | None = None) -> dict[str, list[ca.Fun
     ddth_dsp, lam_dsp = b.dsp_accel(q, -x["Jd_tip"])
     # eq. 5: impulse Lambda with D (dtheta+ - dtheta-) = J^T Lambda and J dtheta+ = 0.
     D, J = x["D"], x["J_tip"]
-    DinvJT = ca.solve(D, J.T)
-    impulse = -ca.solve(ca.mtimes(J, DinvJT), ca.mtimes(J, dth))
+    DinvJT = spd_solve(D, J.T)
+    impulse = -_solve2(ca.mtimes(J, DinvJT), ca.mtimes(J, dth))
     dth_plus = dth + ca.mtimes(DinvJT, impulse)
     total_mass = ca.sum1(p[5:10])
     a_com = ca.mtimes(x["J_com"], ddth) + x["Jd_com"]
