@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup codegen test bench lint clean sim
+.PHONY: setup codegen test bench lint clean sim figures
 
 setup: $(STAMP)
 
@@ -22,6 +22,10 @@ test: codegen
 
 bench: codegen
 	$(PY) -m biped_codegen.bench
+
+# The main job: the nominal walk, its figures and animation in results/nominal/.
+sim: codegen
+	$(VENV)/bin/biped simulate --scenario nominal --out results/nominal
 
 lint: setup
 	$(VENV)/bin/ruff check .

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from biped_codegen.log import Log, write_atomic
+from biped_codegen.log import Log, _umask, write_atomic
 
 
 def _steady_window(t, alpha_vals, touchdowns) -> tuple[float, float] | None:
@@ -116,6 +116,7 @@ class Result:
         folder = Path(folder)
         folder.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}."))
+        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700
         try:
             self.log.save(tmp)
             write_atomic(tmp / "scenario.json",
