@@ -50,6 +50,11 @@ Touchdown (``steps`` grows between two samples): the legs swap labels and the ve
 in the impact. The estimate is held across that interval and relabelled as a generalized force
 on theta (``relabel(None, force=T_hat)``: reversed order); Psi is then re-formed from the
 post-impact rate, Psi = T_hat - c theta'^+, so the impact impulse is not taken as disturbance.
+(A disturbance defined in the current labels, like the plant's ConstantTorque, does not map
+this way: after a touchdown the observer re-converges to it.)
+
+Noise: T_hat = Psi + c theta' passes rate-sensor noise into the estimate with gain ~c (N m per
+rad/s); e.g. case 3's sigma = 0.32 rad/s on theta3' gives ~300 N m of noise on T_hat_3.
 """
 
 from __future__ import annotations

@@ -49,6 +49,30 @@ SCENARIOS: dict[str, dict[str, Any]] = {
         "description": "nominal walk with one NMPC over all five torques (baseline)",
         "controller": {"architecture": "monolithic"},
     },
+    "slow-disturbance": {
+        "description": "case 1: +50 % mass and inertia, CoM displaced 50 %, Coulomb + viscous "
+        "friction and 30 N m on every joint; NDO on",
+        "disturbances": _CASE1,
+        "observer": {"c": 1000.0},
+    },
+    "push": {
+        "description": "case 2: case 1 plus a push at t = 2 s (+5 deg and +1 rad/s on theta3)",
+        "disturbances": [*_CASE1, {"type": "Push", "t": 2.0, "dtheta3_deg": 5.0,
+                                   "ddtheta3": 1.0}],
+        "observer": {"c": 1000.0},
+    },
+    "noise": {
+        "description": "case 3: case 1 plus Gaussian noise on the measured theta3 (variance "
+        "0.01) and its rate (variance 0.1), per sensor sample",
+        "disturbances": [*_CASE1, {"type": "MeasurementNoise", "theta3_var": 0.01,
+                                   "dtheta3_var": 0.1}],
+        "observer": {"c": 1000.0},
+        "seed": 1,
+    },
+    "no-ndo": {
+        "description": "case 1 with the observer off (the paper's Fig. 12: it falls)",
+        "disturbances": _CASE1,
+    },
     "nominal-ipopt": {
         "description": "nominal walk with IPOPT (nlpsol, penalised slacks) in every NMPC",
         "controller": {"solver": "ipopt"},
