@@ -58,6 +58,16 @@ class Log:
     def __init__(self) -> None:
         self._rows: dict[str, list] = {k: [] for k in COLUMNS}
         self.events: list[dict] = []
+        self.extra: dict[str, np.ndarray] = {}  # per-row arrays added by others (e.g. estimate)
+
+    def set_extra(self, name: str, values: np.ndarray) -> None:
+        """Attach a per-row array (one row per log row), saved and loaded with the log."""
+        values = np.asarray(values, dtype=float)
+        if name in COLUMNS or name == "events":
+            raise ValueError(f"log column {name!r} exists already")
+        if values.shape[0] != len(self):
+            raise ValueError(f"{name}: {values.shape[0]} rows, the log has {len(self)}")
+        self.extra[name] = values
 
     def append(self, **row) -> None:
         missing = set(COLUMNS) - set(row)
@@ -84,6 +94,7 @@ class Log:
             if width and a.size == 0:
                 a = a.reshape(0, width)
             out[k] = a
+        out.update(self.extra)
         return out
 
     def save(self, folder: str | Path) -> None:
@@ -93,15 +104,17 @@ class Log:
         buf = io.BytesIO()
         np.savez(buf, **arrays, events=np.array(json.dumps(self.events)))
         write_atomic(folder / "log.npz", buf.getvalue())
+        widths = {**COLUMNS, **{k: (v.shape[1] if v.ndim > 1 else 0)
+                                for k, v in self.extra.items()}}
         header = []
-        for k, width in COLUMNS.items():
+        for k, width in widths.items():
             header += [k] if width == 0 else [f"{k}_{i + 1}" for i in range(width)]
         text = io.StringIO()
         w = csv.writer(text)
         w.writerow(header)
         for r in range(len(self)):
             row = []
-            for k, width in COLUMNS.items():
+            for k, width in widths.items():
                 v = arrays[k][r]
                 row += [repr(v.item())] if width == 0 else [repr(float(x)) for x in v]
             w.writerow(row)
@@ -118,4 +131,7 @@ class Log:
                     raise ValueError(f"{path}: array {k!r} missing")
                 log._rows[k] = list(data[k])
             log.events = json.loads(str(data["events"]))
+            for k in data.files:
+                if k not in COLUMNS and k != "events":
+                    log.extra[k] = data[k]
         return log

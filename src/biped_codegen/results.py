@@ -86,7 +86,65 @@ def summarize(sc, plant, ctrl, end_reason: str, rest_since: float | None, wall: 
         "wall_s": wall,
         "events": [e for e in plant.log.events if e["kind"] != "disturbance"],
     }
+    summary.update(_observer_figures(a, td_times))
+    summary.update(_push_figures(plant.log.events, tds, steady_steps))
+    summary.update(_torque_content(a))
     return _clean(summary)
+
+
+def _observer_figures(a: dict, td_times: list[float]) -> dict:
+    """RMS of (estimate - true disturbance) and of the truth, N m, over single support only
+    (in DSP the part along J^T is carried by the ground and cannot be observed), excluding
+    0.1 s after each impact."""
+    if "estimate" not in a:
+        return {}
+    t = a["t"]
+    keep = a["phase"] == 0
+    for td in td_times:
+        keep &= ~((t >= td) & (t < td + 0.1))
+    keep &= np.all(np.isfinite(a["estimate"]), axis=1)
+    if not keep.any():
+        return {"observer_rms_error_nm": None, "observer_rms_truth_nm": None}
+    err = a["estimate"][keep] - a["disturbance"][keep]
+    return {
+        "observer_rms_error_nm": float(np.sqrt(np.mean(np.sum(err**2, axis=1)))),
+        "observer_rms_truth_nm": float(np.sqrt(np.mean(np.sum(a["disturbance"][keep] ** 2,
+                                                              axis=1)))),
+    }
+
+
+def _push_figures(events: list[dict], tds: list[dict], steady_steps: list[float]) -> dict:
+    """For a run with a push: its phase and the step closed by the first touchdown after it."""
+    pushes = [e for e in events if e["kind"] == "push"]
+    if not pushes:
+        return {}
+    tp = pushes[0]["t"]
+    after = [e for e in tds if e["t"] > tp]
+    before = [e for e in events if e["t"] <= tp and e["kind"] in ("touchdown", "lift-off")]
+    phase = "DSP" if before and before[-1]["kind"] == "touchdown" else "SSP"
+    return {
+        "push_time_s": tp,
+        "push_phase": phase,
+        "push_step_length_m": after[0]["step_length"] if after else None,
+        "mean_steady_step_length_m": float(np.mean(steady_steps)) if steady_steps else None,
+    }
+
+
+def _torque_content(a: dict) -> dict:
+    """Torque RMS (N m) and its RMS above 10 Hz (N m), per joint, from the 50 Hz log."""
+    u = a["u"]
+    if len(u) < 8:
+        return {}
+    dt = float(np.median(np.diff(a["t"])))
+    spec = np.fft.rfft(u - u.mean(axis=0), axis=0)
+    freq = np.fft.rfftfreq(len(u), dt)
+    high = spec.copy()
+    high[freq <= 10.0] = 0.0
+    u_high = np.fft.irfft(high, n=len(u), axis=0)
+    return {
+        "torque_rms_nm": np.sqrt(np.mean(u**2, axis=0)).tolist(),
+        "torque_rms_above_10hz_nm": np.sqrt(np.mean(u_high**2, axis=0)).tolist(),
+    }
 
 
 def _clean(x):

@@ -209,8 +209,10 @@ def run_scenario(
     end_reason = "t_max"
     n_steps = int(round(sc.t_max / sc.plant.dt))
     last_print = time.perf_counter()
+    estimates = []
     for i in range(n_steps):
         u = ctrl.step(meas)
+        estimates.append(observer.estimate if observer is not None else np.full(5, np.nan))
         meas = plant.step(u, lift_off=ctrl.lift_off)
         if plant.fall is not None:
             end_reason = "fall"
@@ -230,5 +232,9 @@ def run_scenario(
             progress(f"  t = {meas.t:5.2f} s  steps {meas.steps:2d}  "
                      f"{solves / max(last_print - wall0, 1e-9):6.0f} solves/s")
     wall = time.perf_counter() - wall0
+    if observer is not None:  # the estimate in use at each logged control instant
+        rows = len(plant.log)
+        est = np.array(estimates + [estimates[-1]] * (rows - len(estimates)))[:rows]
+        plant.log.set_extra("estimate", est)
     summary = summarize(sc, plant, ctrl, end_reason, rest_since, wall)
     return Result(sc, summary, plant.log)
