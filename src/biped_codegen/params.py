@@ -53,6 +53,16 @@ def _five(key: str, value: Any) -> tuple[float, ...]:
     return tuple(out)
 
 
+def read_toml(path: Path, error: type[Exception], what: str) -> dict[str, Any]:
+    """Parse a TOML file; a missing or malformed file raises ``error`` naming the path."""
+    try:
+        return tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise error(f"{path}: no such {what}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{path}: not valid TOML ({exc})") from None
+
+
 @dataclass(frozen=True)
 class Params:
     """Physical parameters of the five links (Table 1 of the paper), SI units.
@@ -177,12 +187,7 @@ class Params:
     def load(cls, path: str | Path) -> Params:
         """Read a TOML file written by :meth:`save` (table ``[params]``, all link keys present)."""
         path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ParamsError(f"{path}: no such parameter file") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ParamsError(f"{path}: not valid TOML ({exc})") from None
+        data = read_toml(path, ParamsError, "parameter file")
         if "params" not in data:
             raise ParamsError(f"{path}: params: missing table [params]")
         try:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import copy
 import math
 import time
-import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -23,7 +22,7 @@ from biped_codegen import disturbances as dist
 from biped_codegen.compiled import load_model
 from biped_codegen.control import Controller, ControllerConfig
 from biped_codegen.control.support import alpha
-from biped_codegen.params import Params
+from biped_codegen.params import Params, read_toml
 from biped_codegen.plant import Plant, PlantConfig
 from biped_codegen.poses import start_pose
 from biped_codegen.results import Result, summarize
@@ -164,12 +163,7 @@ def get_scenario(name_or_config: str | Mapping[str, Any] | Scenario | Path) -> S
         return Scenario.from_dict(text, SCENARIOS[text])
     path = Path(text)
     if path.suffix == ".toml" or path.exists():
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ScenarioError(f"{path}: no such scenario file") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+        data = read_toml(path, ScenarioError, "scenario file")
         base = data.pop("base", None)
         if base is not None:
             if base not in SCENARIOS:
