@@ -630,3 +630,37 @@ def test_samples_through_a_touchdown():
         assert len(s) == 20 and np.all(np.diff(s.t) > 0) and s.t[-1] == mm.t
         assert np.all((s.phase == 1) == (s.t > t_td))
         assert np.all(s.steps == (s.t > t_td))
+
+
+def test_rear_touchdown_starts_dsp_without_swapping_legs():
+    """A swing foot dropped behind the base foot lands there: eq. 5 applies, the labels stay,
+    and DSP begins with that foot as the rear one (how a stopping robot puts its foot down)."""
+    plant = Plant()
+    theta0 = start_pose(hip=(0.0, 0.7), rear_foot=(-0.12, 0.03))
+    plant.reset(theta0, ZERO, "SSP")
+    for _ in range(10):
+        meas = plant.step(ZERO)
+        if meas.phase.name == "DSP" or plant.fall:
+            break
+    kinds = [e["kind"] for e in plant.log.events if e["kind"] != "disturbance"]
+    assert kinds[0] == "rear-touchdown", kinds
+    assert meas.steps == 0  # no relabelling: not a step
+    ev = next(e for e in plant.log.events if e["kind"] == "rear-touchdown")
+    assert ev["offset"] < 0.0
+    s = plant.state
+    assert s.rear_x == pytest.approx(s.base_x + ev["offset"], abs=1e-9)
+    tip = plant.model.points(s.theta, plant.p_true)["swing_tip"]
+    assert abs(tip[1]) <= 1e-6 and tip[0] == pytest.approx(ev["offset"], abs=1e-6)
+
+
+def test_rear_touchdown_needs_clearance():
+    """Right after lift-off a foot that never rose above the clearance does not 'land' again."""
+    plant = Plant(config=PlantConfig(touchdown_clearance=1.0))  # unreachable clearance
+    theta0 = start_pose(hip=(0.0, 0.7), rear_foot=(-0.12, 0.03))
+    plant.reset(theta0, ZERO, "SSP")
+    for _ in range(10):
+        plant.step(ZERO)
+        if plant.fall:
+            break
+    assert all(e["kind"] != "rear-touchdown" for e in plant.log.events)
+    assert plant.validity.scuff_samples > 0

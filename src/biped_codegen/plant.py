@@ -56,6 +56,9 @@ class PlantConfig:
     negative_force_time: float = 0.05  # s of negative contact force that count as a fall
     fall_hip_height: float = 0.5  # m
     fall_torso_deg: float = 45.0
+    rear_touchdown: bool = True  # a swing foot landing behind the base foot starts DSP
+    # without swapping the legs (stopping), once it has been lifted above touchdown_clearance
+    touchdown_clearance: float = 0.005  # m
     foot_back: float = 0.0  # foot extent behind the ankle, m (CoP check)
     foot_front: float | None = None  # in front of the ankle, m (None: params.foot_length)
 
@@ -216,6 +219,7 @@ class Plant:
         self.fall: Fall | None = None
         self.substeps_taken = 0
         self._touched_down_this_interval = False
+        self._swing_peak = max(float(tip[1]), 0.0) if phase is Phase.SSP else 0.0
         for d in self.disturbances:
             self._log.event(t, "disturbance", disturbance=d.describe())
         self._record(np.zeros(5))
@@ -247,6 +251,7 @@ class Plant:
         s = replace(s, theta=theta, dtheta=dtheta)
         if lift_off and s.phase is Phase.DSP:
             s = replace(s, phase=Phase.SSP, rear_x=None)
+            self._swing_peak = 0.0
             self._log.event(t0, "lift-off", cause="controller")
         self._state = s
         self._u_held = u.copy()
@@ -317,8 +322,11 @@ class Plant:
             self.substeps_taken += 1
             if kind == "touchdown":
                 self._touchdown()
+            elif kind == "rear-touchdown":
+                self._rear_touchdown()
             else:
                 self._state = replace(self._state, phase=Phase.SSP, rear_x=None)
+                self._swing_peak = 0.0
                 self._log.event(self._state.t, "lift-off", cause="rear reaction reached zero")
             j = j + k_event  # the grid point after the event is reached next
             if abs(self._state.t - grid[j + 1]) < 1e-15:
@@ -366,9 +374,18 @@ class Plant:
                 tip_x = pts[:, 0, _TIP]
                 y_prev = np.concatenate(([self._points(x0[:5], self.p_true)[0][1, _TIP]],
                                          tip_y[:-1]))
-                down = (tip_y <= 0.0) & (y_prev > 0.0) & (tip_x > 0.0)
+                crossing = (tip_y <= 0.0) & (y_prev > 0.0)
+                down = crossing & (tip_x > 0.0)
+                if cfg.rear_touchdown:
+                    peak = np.maximum.accumulate(np.concatenate(([self._swing_peak], y_prev[1:])))
+                    behind = crossing & (tip_x <= 0.0) & (peak >= cfg.touchdown_clearance)
+                    down = down | behind
                 if down.any():
-                    k_event, kind = int(np.argmax(down)), "touchdown"
+                    k_event = int(np.argmax(down))
+                    kind = "touchdown" if tip_x[k_event] > 0.0 else "rear-touchdown"
+                keep = n if k_event is None else k_event
+                if keep:
+                    self._swing_peak = max(self._swing_peak, float(tip_y[:keep].max()))
             else:
                 lam_y = lam[:, 1]
                 off = lam_y <= 0.0
@@ -451,7 +468,7 @@ class Plant:
                                   [cfg.baumgarte], [tau])[0]
 
         def g(x: np.ndarray) -> float:
-            if kind == "touchdown":
+            if kind in ("touchdown", "rear-touchdown"):
                 return float(self._points(x[:5], self.p_true)[0][1, _TIP])
             lam = self._dsp_acc(x[:5], x[5:], u_act, self.p_true, self.fric, self._contact(s),
                                 [cfg.baumgarte])[1]
@@ -491,6 +508,21 @@ class Plant:
         self._log.event(s.t, "touchdown", step=s.steps + 1, step_length=float(tip[0]),
                         impulse=list(impulse), kinetic_loss=float(k0 - k1),
                         base_x=sw.base_x)
+
+    def _rear_touchdown(self) -> None:
+        """The swing foot lands behind the base foot: impact (eq. 5), DSP with the same labels
+        (the base stays the leading foot, the landed foot is the rear one)."""
+        s = self._state
+        dth_plus, impulse = self.model.impact_impulse(s.theta, s.dtheta, self.p_true)
+        tip = self._points(s.theta, self.p_true)[0][:, _TIP]
+        if impulse[1] < 0.0:
+            self.validity.impact_faults += 1
+            self._log.event(s.t, "fault", what="negative vertical impulse at touchdown",
+                            impulse=list(impulse))
+        self._touched_down_this_interval = True
+        self._state = replace(s, dtheta=dth_plus, phase=Phase.DSP,
+                              rear_x=s.base_x + float(tip[0]))
+        self._log.event(s.t, "rear-touchdown", offset=float(tip[0]), impulse=list(impulse))
 
     # -- outputs -------------------------------------------------------------------------------
     def _make_samples(self, states: list[PlantState], us: list[np.ndarray]) -> Samples:

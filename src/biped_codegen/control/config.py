@@ -59,6 +59,8 @@ class ControllerConfig:
     lift_reward: float = 100.0  # -lift_reward * y_e while the swing foot is behind (0: paper)
     past_step_weight: float = 300.0  # + this * y_e once the swing foot is past L (eq. 18's
     # previous step length): lands near L unless the CoM trigger of eq. 19 fires first (0: paper)
+    past_step_fraction: float = 0.85  # ... the weight starts at this fraction of L (the foot
+    # overshoots while it descends; at 1.0 the steps grew without bound)
     landing_depth: float = 0.01  # ahead of the stance foot, plan the tip down to -this (m):
     # the prediction knows no ground, so with y_e >= 0 it plans to hover (0: paper)
     min_normal_force: float = 50.0  # soft lower bound on the base foot's vertical reaction in

@@ -113,8 +113,8 @@ class Controller:
             plan[:, 0] = 0.0  # the new rear ankle is passive
             self.plan = relabel(None, u=plan).u.T
             self._steps = meas.steps
-            if meas.rear_x is not None:
-                self.step_length = max(abs(meas.base_x - meas.rear_x), 0.05)
+            self.step_length = max(abs(meas.base_x - self._base_x), 0.05)
+        self._base_x = meas.base_x
         if self.observer is not None:
             t_hat = self.observer.update(meas.samples)
             self.tau_hat = np.linalg.solve(_R.T, t_hat)  # R^T tau = T_hat

@@ -15,7 +15,7 @@ import casadi as ca
 
 from biped_codegen.control import nlp
 from biped_codegen.control.nlp import Context, Terms, joint_angles_mx, soft_range
-from biped_codegen.control.support import w2_swing
+from biped_codegen.control.support import alpha, w2_swing
 
 JOINTS = (3, 4)
 
@@ -41,8 +41,10 @@ def terms(ctx: Context) -> Terms:
         dx = y[nlp.Y_DCOM_X]
         ahead = 1.0 / (1.0 + ca.exp(-xe / gw))
         c += ahead * w2_swing(y[nlp.Y_COM_X], cfg) * ye  # (13), (19)
-        c += -cfg.lift_reward * (1.0 - ahead) * ye
-        c += cfg.past_step_weight / (1.0 + ca.exp(-(xe - L) / gw)) * ye
+        # behind: lift while walking, put the foot down when stopping (alpha -> 0)
+        a = alpha(y[nlp.Y_COM_X] + ctx.data["s_offset"], cfg)
+        c += -cfg.lift_reward * (2.0 * a - 1.0) * (1.0 - ahead) * ye
+        c += cfg.past_step_weight / (1.0 + ca.exp(-(xe - cfg.past_step_fraction * L) / gw)) * ye
         floor = lim.swing_height[0] - cfg.landing_depth * ahead
         v += soft_range(ye, (floor, lim.swing_height[1]), cfg.scale_height)  # (16)
         s = ca.sin(math.pi / 2 * ye / h_m)
