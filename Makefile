@@ -27,6 +27,10 @@ bench: codegen
 sim: codegen
 	$(VENV)/bin/biped simulate --scenario nominal --out results/nominal
 
+# The paper's Figs. 4-12 (each from its scenario's run) and the runs, in results/paper/.
+figures: codegen
+	$(VENV)/bin/biped figures --out results/paper
+
 lint: setup
 	$(VENV)/bin/ruff check .
 

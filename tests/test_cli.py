@@ -1,5 +1,6 @@
 """The ``biped`` command line: help, scenario listing, bad configs (exit 2, key named), a
-short TOML-override run writing its files, compare, bench forwarding, library errors."""
+short TOML-override run writing its files, compare, bench forwarding, library errors, the
+paper's figures (on short runs) and compare on their run folders."""
 
 from __future__ import annotations
 
@@ -17,11 +18,11 @@ from biped_codegen.compiled import LibraryError
 def test_help_lists_the_subcommands(capsys):
     assert cli.main(["--help"]) == 0
     out = capsys.readouterr().out
-    for word in ("simulate", "scenarios", "bench", "compare"):
+    for word in ("simulate", "scenarios", "bench", "compare", "figures"):
         assert word in out
 
 
-@pytest.mark.parametrize("command", ["simulate", "compare", "scenarios"])
+@pytest.mark.parametrize("command", ["simulate", "compare", "scenarios", "figures"])
 def test_subcommand_help_explains_every_option(command, capsys):
     assert cli.main([command, "--help"]) == 0
     out = capsys.readouterr().out
@@ -32,6 +33,8 @@ def test_subcommand_help_explains_every_option(command, capsys):
         assert out.count("--out DIR") >= 1 and "results/<scenario name>" in out
     if command == "compare":
         assert "--out FILE.png" in out and "DIR" in out
+    if command == "figures":
+        assert "--out DIR" in out and "results/paper" in out and "--quiet" in out
 
 
 def test_console_script_help_in_a_subprocess():
@@ -146,3 +149,52 @@ def test_bench_forwards_its_arguments(capsys):
     assert cli.main(["bench", "--help"]) == 0
     assert "--quick" in capsys.readouterr().out
     assert cli.main(["bench", "--sections", "nope"]) == 2
+
+
+@pytest.fixture()
+def short_scenarios(monkeypatch):
+    """``run_scenario(name)`` cut to 0.4 s, for the figures command."""
+    import biped_codegen.scenarios as scenarios
+
+    real = scenarios.run_scenario
+    calls = []
+
+    def short(name, *args, **kwargs):
+        calls.append(name)
+        return real({**scenarios.SCENARIOS[name], "name": name, "t_max": 0.4}, *args, **kwargs)
+
+    monkeypatch.setattr(scenarios, "run_scenario", short)
+    return calls
+
+
+def test_figures_writes_the_paper_figures_and_runs(short_scenarios, tmp_path, capsys):
+    from biped_codegen.paper_figures import PAPER_FIGURE_FILES, PAPER_SCENARIOS
+
+    out = tmp_path / "paper"
+    assert cli.main(["figures", "--out", str(out)]) == 0
+    assert short_scenarios == list(PAPER_SCENARIOS)  # each scenario run once
+    for name in PAPER_FIGURE_FILES:
+        assert (out / name).read_bytes()[:4] == b"\x89PNG", name
+    cap = capsys.readouterr()
+    for name in PAPER_SCENARIOS:
+        assert (out / name / "summary.json").is_file() and (out / name / "log.npz").is_file()
+        assert any(line.split()[:1] == [name] for line in cap.out.splitlines()), name
+        assert f"running {name}" in cap.err
+    assert "fig04_com_slow_disturbance.png" in cap.out
+    # `biped compare` reads the run folders the figures command wrote.
+    cmp_png = tmp_path / "cmp.png"
+    dirs = [str(out / name) for name in PAPER_SCENARIOS]
+    assert cli.main(["compare", *dirs, "--out", str(cmp_png)]) == 0
+    assert cmp_png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_figures_quiet_and_library_error(monkeypatch, tmp_path, capsys):
+    import biped_codegen.scenarios as scenarios
+
+    def broken(*args, **kwargs):
+        raise LibraryError("compiled library is stale: run `make codegen`")
+
+    monkeypatch.setattr(scenarios, "run_scenario", broken)
+    assert cli.main(["figures", "--out", str(tmp_path / "p"), "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "make codegen" in err and "running" not in err

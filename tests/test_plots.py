@@ -1,14 +1,17 @@
-"""Figures and the GIF of a short run: written, non-empty, of the expected pixel size, with
-axis labels on every axes."""
+"""Figures and the GIF of a short run, and the paper's Figs. 4-12 from short runs of their
+scenarios: written, non-empty, of the expected pixel size, with axis labels on every axes."""
 
 from __future__ import annotations
+
+import copy
 
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
 from PIL import Image
 
-from biped_codegen import animation, plots
+from biped_codegen import animation, paper_figures, plots
+from biped_codegen.results import Result
 from biped_codegen.scenarios import run_scenario
 
 
@@ -97,3 +100,114 @@ def test_frame_indices_cap_and_real_time():
     assert fps == pytest.approx((len(idx) - 1) / 20.0, rel=0.05)
     idx, fps = animation.frame_indices(t[:51], fps=25)  # 1 s: every other 0.02 s sample
     assert fps == pytest.approx(25.0) and len(idx) == 26
+
+
+# -- the paper's figures ---------------------------------------------------------------------
+
+
+def _short(name: str, t_max: float = 0.6) -> dict:
+    """A named scenario cut to ``t_max`` s (the push moved to 0.3 s so it happens)."""
+    from biped_codegen.scenarios import SCENARIOS
+
+    data = copy.deepcopy(SCENARIOS[name])
+    for d in data.get("disturbances", []):
+        if d["type"] == "Push":
+            d["t"] = 0.3
+    return {**data, "name": name, "t_max": t_max}
+
+
+@pytest.fixture(scope="module")
+def paper_runs():
+    return {name: run_scenario(_short(name)) for name in paper_figures.PAPER_SCENARIOS}
+
+
+def _fallen(result):
+    """A copy of ``result`` that 'fell' at its last sample (to check the fall marking)."""
+    log = copy.deepcopy(result.log)
+    t_fall = float(log.arrays()["t"][-1])
+    log.event(t_fall, "fall", reason="hip below 0.5 m")
+    summary = dict(result.summary, fell=True, fall_time_s=t_fall,
+                   fall_reason="hip below 0.5 m")
+    return Result(result.scenario, summary, log), t_fall
+
+
+def test_make_paper_figures_writes_pngs_and_the_runs(paper_runs, tmp_path):
+    out = tmp_path / "paper"
+    paths = paper_figures.make_paper_figures(out, results=paper_runs)
+    assert [p.name for p in paths] == list(paper_figures.PAPER_FIGURE_FILES)
+    assert [p.name[:5] for p in paths] == [f"fig{n:02d}" for n in range(4, 13)]
+    want = (round(plots.FIGSIZE[0] * plots.DPI), round(plots.FIGSIZE[1] * plots.DPI))
+    for p in paths:
+        assert p.parent == out and p.is_file() and p.stat().st_size > 5000, p
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", p.name
+        assert _png_size(p) == want, p.name
+        assert float(np.std(mpimg.imread(p)[..., :3])) > 0.01, f"{p.name} looks blank"
+    for name in paper_figures.PAPER_SCENARIOS:  # saved runs, readable by `biped compare`
+        summary, arrays, _ = plots.load_run(out / name)
+        assert summary["scenario"] == name and len(arrays["t"]) > 10
+    assert not list(out.glob(".*")), "temporary files left behind"
+
+
+def test_paper_figures_have_labelled_axes_titles_and_shading(paper_runs):
+    figs = paper_figures.paper_figures(paper_runs)
+    assert list(figs) == list(paper_figures.PAPER_FIGURE_FILES)
+    for spec, (name, fig) in zip(paper_figures.PAPER_FIGURES, figs.items(), strict=True):
+        assert fig.get_suptitle().startswith(f"Fig. {spec.number}: "), name
+        data_axes = [ax for ax in fig.get_axes() if ax.axison]
+        assert data_axes, name
+        for ax in data_axes:
+            assert "(" in ax.get_ylabel() and ")" in ax.get_ylabel(), \
+                f"{name}: y label {ax.get_ylabel()!r} without a unit"
+            assert ax.get_lines(), f"{name}: an empty axes"
+            assert ax.patches, f"{name}: no DSP shading (the start is in DSP)"
+        assert any(ax.get_xlabel() == "time (s)" for ax in data_axes), name
+        assert data_axes[-1].get_xlabel() == "time (s)", name
+
+
+def test_paper_figure_contents(paper_runs):
+    figs = paper_figures.paper_figures(paper_runs)
+    # Fig. 7: five joint panels, truth solid and the NDO estimate dashed in each.
+    panels = [ax for ax in figs["fig07_disturbance_estimate_slow_disturbance.png"].axes
+              if ax.axison]
+    n = len(paper_runs["slow-disturbance"].log)
+    assert len(panels) == 5
+    for ax in panels:
+        full = [ln for ln in ax.get_lines() if len(ln.get_xdata()) == n]
+        assert sorted(ln.get_linestyle() for ln in full) == ["-", "--"]
+    # Fig. 8: the push is marked (a labelled line) and named in the title.
+    fig8 = figs["fig08_com_push.png"]
+    assert "push at 0.30 s" in fig8.get_suptitle()
+    assert any(t.get_text().strip() == "push" for t in fig8.axes[0].texts)
+    # Fig. 9: both runs overlaid, the noise level noted.
+    fig9 = figs["fig09_torso_rate_noise.png"]
+    labels = [ln.get_label() for ln in fig9.axes[0].get_lines()]
+    assert any("noise" in lb for lb in labels) and any("slow-disturbance" in lb for lb in labels)
+    assert "σ = 0.32 rad/s" in fig9.get_suptitle()
+    # Figs. 6 and 11: one panel per torque.
+    for name in ("fig06_torques_slow_disturbance.png", "fig11_torques_noise.png"):
+        assert [ax.get_ylabel() for ax in figs[name].axes if ax.axison] == \
+            [f"u{i} (N m)" for i in range(1, 6)]
+
+
+def test_paper_figures_mark_a_fall(paper_runs):
+    fallen, t_fall = _fallen(paper_runs["no-ndo"])
+    fig = paper_figures.paper_figures(dict(paper_runs, **{"no-ndo": fallen}))[
+        "fig12_hip_swing_no_ndo.png"]
+    assert "fell at t = " in fig.get_suptitle() and "hip below 0.5 m" in fig.get_suptitle()
+    top = fig.axes[0]
+    assert any(t.get_text().strip() == "fall" for t in top.texts)
+    assert any(list(ln.get_xdata()) == [t_fall, t_fall] for ln in top.get_lines()), \
+        "no vertical line at the fall"
+
+
+def test_paper_figures_need_their_scenario(paper_runs):
+    runs = {k: v for k, v in paper_runs.items() if k != "noise"}
+    with pytest.raises(KeyError, match="noise"):
+        paper_figures.paper_figures(runs)
+
+
+def test_joint_torques_invert_the_generalized_force():
+    tau = np.array([[1.0, -2.0, 3.0, 30.0, 5.0]])
+    R = np.eye(5) - np.eye(5, k=-1)
+    assert np.allclose(paper_figures.joint_torques(tau @ R), tau)  # rows: Q^T = tau^T R
+    assert np.allclose(paper_figures.joint_torques(np.array([0, 0, 0, 0, 30.0])), 30.0)

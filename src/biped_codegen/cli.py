@@ -1,4 +1,5 @@
-"""The ``biped`` command: simulate a scenario, list scenarios, benchmark, compare saved runs.
+"""The ``biped`` command: simulate a scenario, list scenarios, benchmark, compare saved runs,
+make the paper's figures.
 
 Exit codes: 0 success (also when the simulated robot fell: the summary says so), 1 the
 compiled library is missing or stale (the message says ``make codegen``), 2 bad input (an
@@ -22,6 +23,7 @@ examples:
   biped simulate --scenario nominal
   biped simulate --config my_run.toml --out results/my_run --no-animate
   biped compare results/nominal results/nominal-monolithic --out compare.png
+  biped figures --out results/paper
   biped bench --quick
 
 A TOML config holds the tables of a scenario (description, t_max, seed, [params],
@@ -100,6 +102,19 @@ def _parser() -> argparse.ArgumentParser:
                       help="saved run folders (with summary.json and log.npz)")
     cmp_.add_argument("--out", metavar="FILE.png", type=Path, required=True,
                       help="the PNG file to write")
+
+    figs = sub.add_parser(
+        "figures", formatter_class=_SubFormatter,
+        help="run the paper's scenarios once each and write its Figs. 4-12 (PNG)",
+        description="Run nominal, slow-disturbance, push, noise and no-ndo once each, save "
+        "each run to DIR/<scenario>/ (summary.json, log.npz, log.csv, scenario.json: "
+        "`biped compare` reads them) and write the paper's figures fig04_*.png ... "
+        "fig12_*.png into DIR. Runs that fall are plotted up to the fall, which is marked.",
+    )
+    figs.add_argument("--out", metavar="DIR", type=Path, default=Path("results/paper"),
+                      help="output folder (default: results/paper)")
+    figs.add_argument("--quiet", action="store_true",
+                      help="no progress lines on stderr (the run table is still printed)")
     return parser
 
 
@@ -246,6 +261,37 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_figures(args: argparse.Namespace) -> int:
+    from biped_codegen.compiled import LibraryError
+    from biped_codegen.paper_figures import PAPER_SCENARIOS, make_paper_figures
+    from biped_codegen.results import load_summary
+
+    def progress(line: str) -> None:
+        if not args.quiet:
+            print(line, file=sys.stderr, flush=True)
+
+    progress(f"paper figures -> {args.out}")
+    try:
+        paths = make_paper_figures(args.out, progress=progress)
+    except LibraryError as exc:
+        _err(str(exc))
+        return EXIT_LIBRARY
+    except OSError as exc:
+        _err(f"cannot write the output folder {args.out}: {exc}")
+        return EXIT_INPUT
+    width = max(len(n) for n in PAPER_SCENARIOS)
+    for name in PAPER_SCENARIOS:
+        s = load_summary(Path(args.out) / name)
+        fell = (f"fell at {_fmt(s.get('fall_time_s'), '.2f', 's')} ({s.get('fall_reason')})"
+                if s.get("fell") else f"no fall ({s.get('end_reason')})")
+        print(f"  {name:<{width}}  {_fmt(s.get('distance_m'), '.3f', 'm'):>8}  "
+              f"{_fmt(s.get('steps'), 'd'):>2} steps  {_fmt(s.get('duration_s'), '.2f', 's'):>7}"
+              f"  {fell}")
+    print(f"  wrote {args.out}/: {', '.join(p.name for p in paths)}")
+    print(f"  and the runs {', '.join(f'{args.out}/{n}/' for n in PAPER_SCENARIOS)}")
+    return EXIT_OK
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``biped``; returns the exit code (0 ok, 1 library, 2 bad input)."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -267,6 +313,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _cmd_simulate(args)
     if args.command == "compare":
         return _cmd_compare(args)
+    if args.command == "figures":
+        return _cmd_figures(args)
     parser.error(f"unknown command {args.command!r}")  # pragma: no cover
     return EXIT_INPUT  # pragma: no cover
 

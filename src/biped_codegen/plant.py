@@ -56,6 +56,7 @@ class PlantConfig:
     negative_force_time: float = 0.05  # s of negative contact force that count as a fall
     fall_hip_height: float = 0.5  # m
     fall_torso_deg: float = 45.0
+    fall_scuff_depth: float = 0.02  # m: a swing tip this far below the ground is a fall (trip)
     rear_touchdown: bool = True  # a swing foot landing behind the base foot starts DSP
     # without swapping the legs (stopping), once it has been lifted above touchdown_clearance
     touchdown_clearance: float = 0.005  # m
@@ -446,6 +447,8 @@ class Plant:
                 reason = f"torso tilted past {cfg.fall_torso_deg} deg"
             elif links_y[k].min() < 0.0:
                 reason = "a link point touched the ground"
+            elif s.phase is Phase.SSP and pts[k, 1, _TIP] < -cfg.fall_scuff_depth:
+                reason = f"swing foot more than {cfg.fall_scuff_depth} m below the ground"
             else:
                 v.negative_force_time = v.negative_force_time + h if negative[k] else 0.0
                 if v.negative_force_time > cfg.negative_force_time:

@@ -75,6 +75,7 @@ def summarize(sc, plant, ctrl, end_reason: str, rest_since: float | None, wall: 
         "max_friction_ratio": v.max_friction_ratio,
         "max_cop_excursion_m": v.max_cop_excursion,
         "scuff_substeps": v.scuff_samples,
+        "min_swing_tip_height_m": v.min_swing_tip_height,
         "impact_faults": v.impact_faults,
         "solver_failures": ctrl.stats["failures"],
         "solver_max_iter": ctrl.stats["max_iter"],
