@@ -50,7 +50,8 @@ class ControllerConfig:
     scale_torso: float = math.radians(0.1)  # torso band, rad
     scale_height: float = 1e-3  # hip and swing-tip heights, m
     scale_com: float = 1e-2  # support band, m
-    scale_speed: float = 1e-2  # speed constraints, m/s
+    scale_speed: float = 0.2  # speed constraints, m/s (at 0.01 the swing foot, moving fast,
+    # could not descend without leaving eq. 17's band: steps of 0.5 m with a heavier robot)
     # -- smoothing of the paper's switches (so SQP converges) -----------------------------
     gate_width: float = 0.005  # sigmoid / tanh width for x_e - x_b switches, m
     # -- departures from the literal paper (named, see README) ------------------------------
@@ -61,6 +62,8 @@ class ControllerConfig:
     # previous step length): lands near L unless the CoM trigger of eq. 19 fires first (0: paper)
     past_step_fraction: float = 0.85  # ... the weight starts at this fraction of L (the foot
     # overshoots while it descends; at 1.0 the steps grew without bound)
+    capture_point_landing: bool = True  # the past-step weight starts no earlier than the
+    # capture point x_com + xdot_com / omega, omega = sqrt(g / y_com) (a balance-based minimum)
     landing_depth: float = 0.01  # ahead of the stance foot, plan the tip down to -this (m):
     # the prediction knows no ground, so with y_e >= 0 it plans to hover (0: paper)
     min_normal_force: float = 50.0  # soft lower bound on the base foot's vertical reaction in

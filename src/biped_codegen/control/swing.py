@@ -44,7 +44,11 @@ def terms(ctx: Context) -> Terms:
         # behind: lift while walking, put the foot down when stopping (alpha -> 0)
         a = alpha(y[nlp.Y_COM_X] + ctx.data["s_offset"], cfg)
         c += -cfg.lift_reward * (2.0 * a - 1.0) * (1.0 - ahead) * ye
-        c += cfg.past_step_weight / (1.0 + ca.exp(-(xe - cfg.past_step_fraction * L) / gw)) * ye
+        x_land = cfg.past_step_fraction * L
+        if cfg.capture_point_landing:
+            omega = ca.sqrt(ctx.data["p"][20] / y[nlp.Y_COM_Y])
+            x_land = ca.fmax(x_land, y[nlp.Y_COM_X] + y[nlp.Y_DCOM_X] / omega)
+        c += cfg.past_step_weight / (1.0 + ca.exp(-(xe - x_land) / gw)) * ye
         floor = lim.swing_height[0] - cfg.landing_depth * ahead
         v += soft_range(ye, (floor, lim.swing_height[1]), cfg.scale_height)  # (16)
         s = ca.sin(math.pi / 2 * ye / h_m)
