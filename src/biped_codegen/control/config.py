@@ -69,6 +69,8 @@ class ControllerConfig:
     min_normal_force: float = 50.0  # soft lower bound on the base foot's vertical reaction in
     # the stance NMPC (N); the paper has none and, without it, the ankle pulls the foot down
     scale_force: float = 10.0  # N
+    energy_of: str = "nominal"  # torque energy of the nominal-equivalent torques u + tau_hat
+    # ("nominal") or of the applied ones ("applied"); equal without an observer
     # -- solver ------------------------------------------------------------------------------
     solver: str = "gauss-newton"  # or "ipopt", "sqpmethod" (CasADi nlpsol with slacks)
     max_iter: int = 12
@@ -88,6 +90,8 @@ class ControllerConfig:
             raise ValueError(
                 f"architecture: expected 'series' or 'monolithic', got {self.architecture!r}"
             )
+        if self.energy_of not in ("nominal", "applied"):
+            raise ValueError(f"energy_of: expected 'nominal' or 'applied', got {self.energy_of!r}")
         if self.horizon < 1:
             raise ValueError(f"horizon: must be >= 1, got {self.horizon}")
 

@@ -86,8 +86,17 @@ class Context:
     forces: list[tuple[ca.MX, ca.MX]]  # (base, rear foot) ground forces at interval starts
 
     def u(self, joints: Sequence[int]) -> ca.MX:
-        """Torques of the given joints (0-based) over the horizon, as one vector."""
+        """Applied torques of the given joints (0-based) over the horizon, as one vector."""
         return ca.vec(self.torques[list(joints), :])
+
+    def energy_u(self, joints: Sequence[int]) -> ca.MX:
+        """The torques the energy terms weigh: with ``energy_of = "nominal"`` the applied ones
+        plus the disturbance estimate (what the nominal robot would need: Fig. 3's reading,
+        so an exact estimate gives the nominal problem back), else the applied ones."""
+        if self.cfg.energy_of == "nominal":
+            tau = ca.repmat(self.data["tau_hat"], 1, self.torques.shape[1])
+            return ca.vec(self.torques[list(joints), :] + tau[list(joints), :])
+        return self.u(joints)
 
 
 @dataclass

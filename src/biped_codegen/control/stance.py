@@ -15,7 +15,7 @@ def terms(ctx: Context) -> Terms:
     """Torque energy, CoM speed toward alpha * v_d, and the soft constraints (7)-(11)."""
     cfg = ctx.cfg
     lim = cfg.limits
-    r = [math.sqrt(cfg.w_stance_energy) * ctx.u(JOINTS)]
+    r = [math.sqrt(cfg.w_stance_energy) * ctx.energy_u(JOINTS)]
     v = []
     lo, hi = band(ctx.data["rear_rel"], ctx.dsp, cfg)
     for th, y, (f_base, _) in zip(ctx.theta, ctx.y, ctx.forces, strict=True):

@@ -29,3 +29,9 @@ def band(rear_rel, dsp: bool, cfg: ControllerConfig) -> tuple:
     upper = cfg.foot_length - cfg.front_margin
     lower = rear_rel + cfg.dsp_back if dsp else cfg.ssp_back
     return lower, upper
+
+
+def sigmoid(x):
+    """1 / (1 + exp(-x)) written as (1 + tanh(x / 2)) / 2: no overflow in it or its
+    derivative for large |x|."""
+    return 0.5 * (1.0 + ca.tanh(0.5 * x))

@@ -15,7 +15,7 @@ import casadi as ca
 
 from biped_codegen.control import nlp
 from biped_codegen.control.nlp import Context, Terms, joint_angles_mx, soft_range
-from biped_codegen.control.support import alpha, w2_swing
+from biped_codegen.control.support import alpha, sigmoid, w2_swing
 
 JOINTS = (3, 4)
 
@@ -27,7 +27,7 @@ def terms(ctx: Context) -> Terms:
     h_m = lim.swing_height[1]
     gw = cfg.gate_width
     L = ctx.data["step_length"]
-    r = [math.sqrt(cfg.w_swing_energy) * ctx.u(JOINTS)]
+    r = [math.sqrt(cfg.w_swing_energy) * ctx.energy_u(JOINTS)]
     c = 0
     v = []
     for th, y in zip(ctx.theta, ctx.y, strict=True):
@@ -39,16 +39,16 @@ def terms(ctx: Context) -> Terms:
         xe, ye = y[nlp.Y_TIP_X], y[nlp.Y_TIP_Y]
         dxe, dye = y[nlp.Y_DTIP_X], y[nlp.Y_DTIP_Y]
         dx = y[nlp.Y_DCOM_X]
-        ahead = 1.0 / (1.0 + ca.exp(-xe / gw))
+        ahead = sigmoid(xe / gw)
         c += ahead * w2_swing(y[nlp.Y_COM_X], cfg) * ye  # (13), (19)
         # behind: lift while walking, put the foot down when stopping (alpha -> 0)
         a = alpha(y[nlp.Y_COM_X] + ctx.data["s_offset"], cfg)
         c += -cfg.lift_reward * (2.0 * a - 1.0) * (1.0 - ahead) * ye
         x_land = cfg.past_step_fraction * L
         if cfg.capture_point_landing:
-            omega = ca.sqrt(ctx.data["p"][20] / y[nlp.Y_COM_Y])
+            omega = ca.sqrt(ctx.data["p"][20] / ca.fmax(y[nlp.Y_COM_Y], 0.1))
             x_land = ca.fmax(x_land, y[nlp.Y_COM_X] + y[nlp.Y_DCOM_X] / omega)
-        c += cfg.past_step_weight / (1.0 + ca.exp(-(xe - x_land) / gw)) * ye
+        c += cfg.past_step_weight * sigmoid((xe - x_land) / gw) * ye
         floor = lim.swing_height[0] - cfg.landing_depth * ahead
         v += soft_range(ye, (floor, lim.swing_height[1]), cfg.scale_height)  # (16)
         s = ca.sin(math.pi / 2 * ye / h_m)

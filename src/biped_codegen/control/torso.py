@@ -14,7 +14,7 @@ JOINTS = (2,)
 def terms(ctx: Context) -> Terms:
     """Torque energy with the torso band (22) and the support band (24)."""
     cfg = ctx.cfg
-    r = [math.sqrt(cfg.w_torso_energy) * ctx.u(JOINTS)]
+    r = [math.sqrt(cfg.w_torso_energy) * ctx.energy_u(JOINTS)]
     v = []
     lo, hi = band(ctx.data["rear_rel"], ctx.dsp, cfg)
     for th, y in zip(ctx.theta, ctx.y, strict=True):
