@@ -19,7 +19,7 @@ holds the drift of the rear foot far below 1e-6 m (see the tests).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -34,6 +34,15 @@ from biped_codegen.types import Measurement, Phase, Samples
 _R = np.eye(5) - np.eye(5, k=-1)  # phi = R theta
 # Indices in the points array (CompiledModel.POINT_NAMES order).
 _KNEE1, _HIP, _TOP, _KNEE2, _TIP, _COM = 1, 2, 3, 4, 5, 6
+
+
+def _concat_samples(parts: list[Samples]) -> Samples:
+    """One Samples from consecutive single samples."""
+    if not parts:
+        return Samples(np.zeros(0), np.zeros((0, 5)), np.zeros((0, 5)), np.zeros((0, 5)),
+                       np.zeros(0, dtype=int), np.zeros(0, dtype=int))
+    return Samples(*(np.concatenate([getattr(p, f) for p in parts])
+                     for f in ("t", "theta", "dtheta", "u", "phase", "steps")))
 
 
 class SimulationError(RuntimeError):
@@ -227,10 +236,19 @@ class Plant:
         samples = self._make_samples([self._state], [np.zeros(5)])
         return self._measurement(samples)
 
-    def step(self, u: Sequence[float] | np.ndarray, lift_off: bool = False) -> Measurement:
+    def step(
+        self,
+        u: Sequence[float] | np.ndarray,
+        lift_off: bool = False,
+        inner: Callable[[Samples], np.ndarray] | None = None,
+    ) -> Measurement:
         """Advance one control interval with the actuator torques u (N m) held.
 
         ``lift_off`` asks the plant to lift the rear foot at the start of the interval (DSP).
+        ``inner``, if given, is a sensor-rate inner loop: called at every sensor sample with
+        that one sample (as the sensors give it), it returns the torques to hold until the next
+        sample (e.g. disturbance-observer cancellation at 1 kHz). The plant integrates one
+        sample period per compiled call then.
         """
         if self._state is None:
             raise RuntimeError("Plant.reset(...) must be called first")
@@ -257,8 +275,13 @@ class Plant:
         self._state = s
         self._u_held = u.copy()
         self._touched_down_this_interval = False
+        self._inner = inner
+        self._inner_samples: list[Samples] = []
         states, us = self._integrate(t0)
-        samples = self._make_samples(states, us)
+        if inner is None:
+            samples = self._make_samples(states, us)
+        else:
+            samples = _concat_samples(self._inner_samples)
         self._record(self._u_held)
         return self._measurement(samples)
 
@@ -276,6 +299,8 @@ class Plant:
         while j < n_total:
             s = self._state
             n = min(self._nsub, n_total - j)
+            if self._inner is not None:  # end every chunk on a sample for the inner loop
+                n = min(n, cfg.sample_every - j % cfg.sample_every)
             hs = np.zeros(self._nsub)
             hs[:n] = h
             if s.t != grid[j]:  # after an event: first a partial step back onto the grid
@@ -305,8 +330,8 @@ class Plant:
             for k in range(n_keep):
                 jj = j + 1 + k
                 if jj % cfg.sample_every == 0:
-                    sample_states.append(self._state_at(s, X[:, k], times[k]))
-                    sample_us.append(self._u_held.copy())
+                    self._on_sample(self._state_at(s, X[:, k], times[k]), sample_states,
+                                    sample_us)
             self.substeps_taken += n_keep
             if kind == "fall":
                 self._state = self._state_at(s, X[:, k_event], times[k_event])
@@ -333,11 +358,19 @@ class Plant:
             if abs(self._state.t - grid[j + 1]) < 1e-15:
                 j += 1
                 if j % cfg.sample_every == 0:
-                    sample_states.append(self._state)
-                    sample_us.append(self._u_held.copy())
+                    self._on_sample(self._state, sample_states, sample_us)
         if self.fall is None:
             self._state = replace(self._state, t=t0 + cfg.dt)  # exact interval end
         return sample_states, sample_us
+
+    def _on_sample(self, state: PlantState, states: list, us: list) -> None:
+        """Record a sensor sample; with an inner loop, read it now and take its torques."""
+        states.append(state)
+        us.append(self._u_held.copy())
+        if self._inner is not None:
+            sample = self._make_samples([state], [self._u_held])
+            self._inner_samples.append(sample)
+            self._u_held = self._vec("inner-loop torque", self._inner(sample))
 
     def _contact(self, s: PlantState) -> np.ndarray:
         return np.array([s.rear_x - s.base_x, 0.0])

@@ -207,7 +207,7 @@ def run_scenario(
     for i in range(n_steps):
         u = ctrl.step(meas)
         estimates.append(observer.estimate if observer is not None else np.full(5, np.nan))
-        meas = plant.step(u, lift_off=ctrl.lift_off)
+        meas = plant.step(u, lift_off=ctrl.lift_off, inner=ctrl.inner)
         if plant.fall is not None:
             end_reason = "fall"
             break

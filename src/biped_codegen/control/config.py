@@ -69,6 +69,9 @@ class ControllerConfig:
     min_normal_force: float = 50.0  # soft lower bound on the base foot's vertical reaction in
     # the stance NMPC (N); the paper has none and, without it, the ankle pulls the foot down
     scale_force: float = 10.0  # N
+    observer_loop: str = "control"  # the NDO runs on each interval's samples at the control
+    # instant ("control"), or in a 1 kHz inner loop that also cancels the change of the estimate
+    # since the plan in the applied torque (Fig. 3's cancellation, "sample")
     energy_of: str = "nominal"  # torque energy of the nominal-equivalent torques u + tau_hat
     # ("nominal") or of the applied ones ("applied"); equal without an observer
     # -- solver ------------------------------------------------------------------------------
@@ -89,6 +92,10 @@ class ControllerConfig:
         if self.architecture not in ("series", "monolithic"):
             raise ValueError(
                 f"architecture: expected 'series' or 'monolithic', got {self.architecture!r}"
+            )
+        if self.observer_loop not in ("control", "sample"):
+            raise ValueError(
+                f"observer_loop: expected 'control' or 'sample', got {self.observer_loop!r}"
             )
         if self.energy_of not in ("nominal", "applied"):
             raise ValueError(f"energy_of: expected 'nominal' or 'applied', got {self.energy_of!r}")

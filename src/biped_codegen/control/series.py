@@ -75,7 +75,8 @@ class Controller:
         self._com0: float | None = None
         self.step_length = self.cfg.first_step_length
         self.lift_off = False
-        self.stats = {"solves": 0, "failures": 0, "max_iter": 0,
+        self._observer_started = False
+        self.stats = {"solves": 0, "failures": 0, "max_iter": 0, "inner_clipped": 0,
                       "times": {name: [] for name in self.order}, "step_times": []}
         self.tau_hat = np.zeros(5)
         if self.observer is not None:
@@ -116,7 +117,11 @@ class Controller:
             self.step_length = max(abs(meas.base_x - self._base_x), 0.05)
         self._base_x = meas.base_x
         if self.observer is not None:
-            t_hat = self.observer.update(meas.samples)
+            if self.cfg.observer_loop == "control" or not self._observer_started:
+                t_hat = self.observer.update(meas.samples)
+                self._observer_started = True
+            else:  # the inner loop has read this interval's samples already
+                t_hat = self.observer.estimate
             self.tau_hat = np.linalg.solve(_R.T, t_hat)  # R^T tau = T_hat
         dsp = phase is Phase.DSP
         rear_rel = (meas.rear_x - meas.base_x) if (dsp and meas.rear_x is not None) else 0.0
@@ -144,8 +149,32 @@ class Controller:
             com_rel = self.model.points(theta, self._p)["com"][0]
             self.lift_off = bool(com_rel >= self.cfg.liftoff_margin)
         self.plan[:, :-1] = self.plan[:, 1:].copy()  # warm start of the next interval
+        self._u_plan, self._tau_ref, self._inner_steps = u.copy(), self.tau_hat.copy(), meas.steps
         self.stats["step_times"].append(time.perf_counter() - t_start)
         return u
+
+    @property
+    def inner(self):
+        """The 1 kHz inner loop for ``Plant.step(..., inner=)``, or None (observer_loop =
+        "control", or no observer)."""
+        if self.observer is None or self.cfg.observer_loop != "sample":
+            return None
+        return self._inner_step
+
+    def _inner_step(self, sample) -> np.ndarray:
+        """u = u_plan - R^-T (T_hat(t) - T_hat at the plan), within the actuator limits."""
+        t_hat = self.observer.update(sample)
+        if int(sample.steps[-1]) != self._inner_steps:  # touchdown inside the interval
+            plan = self._u_plan.copy()
+            plan[0] = 0.0  # as the plant does: the new rear ankle is passive
+            self._u_plan = relabel(None, u=plan).u
+            self._tau_ref = np.linalg.solve(_R.T, relabel(None, force=_R.T @ self._tau_ref).force)
+            self._inner_steps = int(sample.steps[-1])
+        u = self._u_plan - (np.linalg.solve(_R.T, t_hat) - self._tau_ref)
+        lo, hi = self.cfg.limits.torque
+        clipped = np.clip(u, lo, hi)
+        self.stats["inner_clipped"] += int(np.any(clipped != u))
+        return clipped
 
     def timing(self) -> dict:
         """Median / p99 / max solve time per NMPC and per control step, ms."""
