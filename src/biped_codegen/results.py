@@ -80,6 +80,7 @@ def summarize(sc, plant, ctrl, end_reason: str, rest_since: float | None, wall: 
         "solver_failures": ctrl.stats["failures"],
         "solver_max_iter": ctrl.stats["max_iter"],
         "solves": ctrl.stats["solves"],
+        "inner_loop_clipped": ctrl.stats["inner_clipped"],
         "control_step_ms": timing["control_step"],
         "nmpc_ms": {k: val for k, val in timing.items() if k != "control_step"},
         "solver": sc.controller.solver,

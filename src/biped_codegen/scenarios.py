@@ -21,7 +21,6 @@ import numpy as np
 from biped_codegen import disturbances as dist
 from biped_codegen.compiled import load_model
 from biped_codegen.control import Controller, ControllerConfig
-from biped_codegen.control.support import alpha
 from biped_codegen.params import Params, read_toml
 from biped_codegen.plant import Plant, PlantConfig
 from biped_codegen.poses import start_pose
@@ -212,7 +211,7 @@ def run_scenario(
             end_reason = "fall"
             break
         v = float(plant.log._rows["dcom"][-1][0])
-        stopping = float(alpha(ctrl.travelled(meas), sc.controller)) < 0.95
+        stopping = ctrl.alpha(meas) < 0.95
         if stopping and meas.phase is Phase.DSP and abs(v) <= 0.02:
             rest_since = meas.t if rest_since is None else rest_since
             if meas.t - rest_since >= 1.0:

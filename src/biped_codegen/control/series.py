@@ -17,6 +17,7 @@ from biped_codegen.compiled import CompiledModel, load_model
 from biped_codegen.control import stance, swing, torso
 from biped_codegen.control.config import ControllerConfig
 from biped_codegen.control.nlp import Layout, Problem, Terms
+from biped_codegen.control.support import alpha
 from biped_codegen.params import Params, default_params
 from biped_codegen.relabel import relabel
 from biped_codegen.types import Measurement, Phase
@@ -89,8 +90,6 @@ class Controller:
 
     def alpha(self, meas: Measurement) -> float:
         """Eq. 12 at the measured state."""
-        from biped_codegen.control.support import alpha
-
         return float(alpha(self.travelled(meas), self.cfg))
 
     def step(self, meas: Measurement) -> np.ndarray:
