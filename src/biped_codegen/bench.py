@@ -90,6 +90,12 @@ def _progress(msg: str) -> None:
     print(f"bench: {msg}", file=sys.stderr, flush=True)
 
 
+def _bar(done: int, total: int, label: str, width: int = 30) -> str:
+    """A text progress bar, e.g. ``[#########.....]  9/15 label``."""
+    k = int(round(width * done / max(total, 1)))
+    return f"[{'#' * k}{'.' * (width - k)}] {done:>{len(str(total))}}/{total} {label}"
+
+
 # -- timing helpers ------------------------------------------------------------------------
 
 
@@ -120,7 +126,10 @@ def interleaved(
     try:
         for fn, _ in contenders.values():  # warm-up
             fn(0)
+        tick = max(rounds // 4, 1)
         for r in range(rounds):
+            if r % tick == 0 and r:
+                _progress("  " + _bar(r, rounds, "rounds"))
             k = r % len(names)
             for name in names[k:] + names[:k]:
                 fn, per = contenders[name]
@@ -398,8 +407,8 @@ def bench_plant(model: CompiledModel, cfg: Settings) -> dict[str, Any]:
         substeps = plant.substeps_taken
         walls.append(wall)
         per_sub.append(wall / substeps * 1e6)
-        _progress(f"plant: run {rep + 1}/{cfg.plant_reps}: {cfg.plant_seconds:g} s simulated "
-                  f"in {wall:.3f} s wall")
+        _progress("plant: " + _bar(rep + 1, cfg.plant_reps,
+                                   f"{cfg.plant_seconds:g} s simulated in {wall:.3f} s wall"))
 
     # The compiled floor: one ssp_steps call integrates one control interval.
     steps_fn = model.fn("ssp_steps")
@@ -506,7 +515,8 @@ def bench_controller(quick: bool) -> dict[str, Any]:
         if key == "monolithic":  # it trips at 0.1 s (foot 3 cm below ground): time the solves
             sc["plant"] = {"fall_scuff_depth": 1.0}  # over a walk long enough to measure
         sc["name"] = name
-        s = run_scenario(sc).summary
+        s = run_scenario(sc, progress=lambda m, n=name: _progress(f"controller: {n} {m.strip()}")
+                         ).summary
         out[key] = {
             "scenario": name,
             "t_max_s": t_max,

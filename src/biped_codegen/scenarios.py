@@ -180,6 +180,11 @@ def get_scenario(name_or_config: str | Mapping[str, Any] | Scenario | Path) -> S
     )
 
 
+def _progress_line(meas, ctrl: Controller, wall: float) -> str:
+    return (f"  t = {meas.t:5.2f} s  steps {meas.steps:2d}  "
+            f"{ctrl.stats['solves'] / max(wall, 1e-9):6.0f} solves/s")
+
+
 def run_scenario(
     name_or_config: str | Mapping[str, Any] | Scenario | Path,
     progress: Callable[[str], None] | None = None,
@@ -201,9 +206,9 @@ def run_scenario(
     rest_since: float | None = None
     end_reason = "t_max"
     n_steps = int(round(sc.t_max / sc.plant.dt))
-    last_print = time.perf_counter()
+    last_print = time.perf_counter()  # progress lines about once a second of wall time
     estimates = []
-    for i in range(n_steps):
+    for _ in range(n_steps):
         u = ctrl.step(meas)
         estimates.append(observer.estimate if observer is not None else np.full(5, np.nan))
         meas = plant.step(u, lift_off=ctrl.lift_off, inner=ctrl.inner)
@@ -219,12 +224,12 @@ def run_scenario(
                 break
         else:
             rest_since = None
-        if progress is not None and (time.perf_counter() - last_print > 2.0 or i == 0):
-            last_print = time.perf_counter()
-            solves = ctrl.stats["solves"]
-            progress(f"  t = {meas.t:5.2f} s  steps {meas.steps:2d}  "
-                     f"{solves / max(last_print - wall0, 1e-9):6.0f} solves/s")
+        if progress is not None and time.perf_counter() - last_print > 1.0:
+            last_print = time.perf_counter()  # progress lines about once a second of wall time
+            progress(_progress_line(meas, ctrl, last_print - wall0))
     wall = time.perf_counter() - wall0
+    if progress is not None:
+        progress(_progress_line(meas, ctrl, wall) + f"  [{end_reason}]")
     if observer is not None:  # the estimate in use at each logged control instant
         rows = len(plant.log)
         est = np.array(estimates + [estimates[-1]] * (rows - len(estimates)))[:rows]
