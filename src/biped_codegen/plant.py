@@ -521,16 +521,22 @@ class Plant:
                 hi, x_hi = mid, x_mid
         return hi, x_hi
 
-    def _touchdown(self) -> None:
-        """Impact (eq. 5), relabel, DSP with the new leading foot as base."""
-        s = self._state
-        m = self.model
-        dth_plus, impulse = m.impact_impulse(s.theta, s.dtheta, self.p_true)
-        tip = self._points(s.theta, self.p_true)[0][:, _TIP]
+    def _impact(self, s: PlantState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Eq. 5 at the landing foot: (dtheta+, impulse (N s), tip position); a negative
+        vertical impulse is recorded as a fault."""
+        dth_plus, impulse = self.model.impact_impulse(s.theta, s.dtheta, self.p_true)
         if impulse[1] < 0.0:
             self.validity.impact_faults += 1
             self._log.event(s.t, "fault", what="negative vertical impulse at touchdown",
                             impulse=list(impulse))
+        self._touched_down_this_interval = True
+        return dth_plus, impulse, self._points(s.theta, self.p_true)[0][:, _TIP]
+
+    def _touchdown(self) -> None:
+        """Impact (eq. 5), relabel, DSP with the new leading foot as base."""
+        s = self._state
+        m = self.model
+        dth_plus, impulse, tip = self._impact(s)
         k0, _ = m.energy(s.theta, s.dtheta, self.p_true)
         k1, _ = m.energy(s.theta, dth_plus, self.p_true)
         # The rear (old stance) ankle is passive in DSP: its torque is dropped, then relabel.
@@ -538,7 +544,6 @@ class Plant:
         u_old[0] = 0.0
         sw = relabel(s.theta, dth_plus, u_old, base_x=s.base_x, tip_x=tip[0])
         self._u_held = sw.u
-        self._touched_down_this_interval = True
         self._state = PlantState(s.t, sw.theta, sw.dtheta, Phase.DSP, sw.base_x, sw.rear_x,
                                  s.steps + 1)
         self._log.event(s.t, "touchdown", step=s.steps + 1, step_length=float(tip[0]),
@@ -549,13 +554,7 @@ class Plant:
         """The swing foot lands behind the base foot: impact (eq. 5), DSP with the same labels
         (the base stays the leading foot, the landed foot is the rear one)."""
         s = self._state
-        dth_plus, impulse = self.model.impact_impulse(s.theta, s.dtheta, self.p_true)
-        tip = self._points(s.theta, self.p_true)[0][:, _TIP]
-        if impulse[1] < 0.0:
-            self.validity.impact_faults += 1
-            self._log.event(s.t, "fault", what="negative vertical impulse at touchdown",
-                            impulse=list(impulse))
-        self._touched_down_this_interval = True
+        dth_plus, impulse, tip = self._impact(s)
         self._state = replace(s, dtheta=dth_plus, phase=Phase.DSP,
                               rear_x=s.base_x + float(tip[0]))
         self._log.event(s.t, "rear-touchdown", offset=float(tip[0]), impulse=list(impulse))
