@@ -376,3 +376,22 @@ def test_paper_start_pose(model):
     for qi, (lo, hi) in zip(q, [lim.q1, lim.q2, lim.q3, lim.q4, lim.q5], strict=True):
         assert lo <= qi <= hi
     assert lim.hip_height[0] <= pts["hip"][1] <= lim.hip_height[1]
+
+
+def test_relabel_held_drops_the_passive_ankle_and_keeps_the_power():
+    """Held torques across a touchdown: the new ankle torque is 0, the others act where they
+    did (u^T phi' unchanged once the old ankle torque is dropped)."""
+    from biped_codegen.relabel import relabel, relabel_held
+
+    rng = np.random.default_rng(3)
+    R = np.eye(5) - np.eye(5, k=-1)
+    for _ in range(20):
+        theta, dtheta, u = rng.normal(size=5), rng.normal(size=5), rng.normal(size=5) * 50
+        held = relabel_held(u)
+        assert held[0] == 0.0
+        sw = relabel(theta, dtheta)
+        u0 = u.copy()
+        u0[0] = 0.0
+        assert held @ (R @ sw.dtheta) == pytest.approx(u0 @ (R @ dtheta), rel=1e-12, abs=1e-9)
+    batch = rng.normal(size=(4, 5))
+    np.testing.assert_array_equal(relabel_held(batch), np.array([relabel_held(b) for b in batch]))

@@ -28,7 +28,7 @@ from biped_codegen.compiled import CompiledModel, load_model
 from biped_codegen.disturbances import Disturbance, combined_friction
 from biped_codegen.log import Log
 from biped_codegen.params import Params, default_params
-from biped_codegen.relabel import relabel
+from biped_codegen.relabel import relabel, relabel_held
 from biped_codegen.types import Measurement, Phase, Samples
 
 _R = np.eye(5) - np.eye(5, k=-1)  # phi = R theta
@@ -539,11 +539,8 @@ class Plant:
         dth_plus, impulse, tip = self._impact(s)
         k0, _ = m.energy(s.theta, s.dtheta, self.p_true)
         k1, _ = m.energy(s.theta, dth_plus, self.p_true)
-        # The rear (old stance) ankle is passive in DSP: its torque is dropped, then relabel.
-        u_old = self._u_held.copy()
-        u_old[0] = 0.0
-        sw = relabel(s.theta, dth_plus, u_old, base_x=s.base_x, tip_x=tip[0])
-        self._u_held = sw.u
+        sw = relabel(s.theta, dth_plus, base_x=s.base_x, tip_x=tip[0])
+        self._u_held = relabel_held(self._u_held)
         self._state = PlantState(s.t, sw.theta, sw.dtheta, Phase.DSP, sw.base_x, sw.rear_x,
                                  s.steps + 1)
         self._log.event(s.t, "touchdown", step=s.steps + 1, step_length=float(tip[0]),

@@ -69,3 +69,12 @@ def relabel(
             raise ValueError("relabel: base_x needs tip_x, the swing tip's x relative to it")
         new_base, rear = float(base_x) + float(tip_x), float(base_x)
     return Swap(new_theta, _rev(dtheta), new_u, _rev(force), new_base, rear)
+
+
+def relabel_held(u: np.ndarray) -> np.ndarray:
+    """Actuator torques held across a touchdown, in the new labels: the old stance ankle is
+    now the passive rear ankle of DSP, so its torque is dropped, and the rest keep acting
+    where they did: (0, -u5, -u4, -u3, -u2). u is (5,) or (N, 5)."""
+    u = np.array(u, dtype=float)
+    u[..., 0] = 0.0
+    return relabel(None, u=u).u

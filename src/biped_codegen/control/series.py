@@ -19,7 +19,7 @@ from biped_codegen.control.config import ControllerConfig
 from biped_codegen.control.nlp import Layout, Problem, Terms
 from biped_codegen.control.support import alpha
 from biped_codegen.params import Params, default_params
-from biped_codegen.relabel import relabel
+from biped_codegen.relabel import relabel, relabel_held
 from biped_codegen.types import Measurement, Phase
 
 _R = np.eye(5) - np.eye(5, k=-1)
@@ -109,9 +109,7 @@ class Controller:
             if phase is Phase.DSP and meas.rear_x is not None:
                 self.step_length = abs(meas.base_x - meas.rear_x)
         elif meas.steps != self._steps:  # touchdown: the legs swapped labels
-            plan = self.plan.T.copy()
-            plan[:, 0] = 0.0  # the new rear ankle is passive
-            self.plan = relabel(None, u=plan).u.T
+            self.plan = relabel_held(self.plan.T).T
             self._steps = meas.steps
             self.step_length = max(abs(meas.base_x - self._base_x), 0.05)
         self._base_x = meas.base_x
@@ -164,9 +162,7 @@ class Controller:
         """u = u_plan - R^-T (T_hat(t) - T_hat at the plan), within the actuator limits."""
         t_hat = self.observer.update(sample)
         if int(sample.steps[-1]) != self._inner_steps:  # touchdown inside the interval
-            plan = self._u_plan.copy()
-            plan[0] = 0.0  # as the plant does: the new rear ankle is passive
-            self._u_plan = relabel(None, u=plan).u
+            self._u_plan = relabel_held(self._u_plan)
             self._tau_ref = np.linalg.solve(_R.T, relabel(None, force=_R.T @ self._tau_ref).force)
             self._inner_steps = int(sample.steps[-1])
         u = self._u_plan - (np.linalg.solve(_R.T, t_hat) - self._tau_ref)
