@@ -82,6 +82,10 @@ class Log:
             raise ValueError("event details must not be named 't' or 'kind'")
         self.events.append({"t": float(t), "kind": kind, **detail})
 
+    def last(self, name: str):
+        """The most recent row of one column."""
+        return self._rows[name][-1]
+
     def __len__(self) -> int:
         return len(self._rows["t"])
 

@@ -215,7 +215,7 @@ def run_scenario(
         if plant.fall is not None:
             end_reason = "fall"
             break
-        v = float(plant.log._rows["dcom"][-1][0])
+        v = float(plant.log.last("dcom")[0])
         stopping = ctrl.alpha(meas) < 0.95
         if stopping and meas.phase is Phase.DSP and abs(v) <= 0.02:
             rest_since = meas.t if rest_since is None else rest_since
