@@ -337,6 +337,28 @@ def test_impact_is_not_taken_as_disturbance():
     record("observer |T_hat| N m through a touchdown (T=0)", worst, 1.0)
 
 
+def test_rear_touchdown_impact_is_not_taken_as_disturbance():
+    """The swing foot lands *behind* the base foot (how the robot stops: DSP, no swap, the
+    labels stay): the estimate is held over the impact as at a normal touchdown."""
+    plant = Plant(P_NOM)
+    obs = Observer(P_NOM)
+    meas = plant.reset(start_pose(hip=(0.0, 0.7), rear_foot=(-0.12, 0.03)), ZERO, "SSP")
+    obs.update(meas.samples)
+    ests, all_s = [], [meas.samples]
+    for _ in range(10):
+        meas = plant.step(ZERO)
+        all_s.append(meas.samples)
+        ests.append(obs.update(meas.samples))
+        assert plant.fall is None
+    s = concat(all_s)
+    assert s.steps[-1] == 0 and s.phase[-1] == 1  # a rear touchdown: DSP, no swap
+    k = int(np.argmax(np.diff(s.phase) > 0))
+    jump = np.linalg.norm(s.dtheta[k + 1] - s.dtheta[k])
+    assert obs.c * jump > 100.0  # what the impact would have put into T_hat
+    worst = float(np.abs(np.array(ests)).max())
+    record("observer |T_hat| N m through a rear touchdown (T=0)", worst, 1.0)
+
+
 # -- eq. 35 --------------------------------------------------------------------------------------
 def test_inertia_matrix_has_the_cosine_structure():
     model = Plant(P_NOM).model

@@ -51,7 +51,9 @@ in the impact. The estimate is held across that interval and relabelled as a gen
 on theta (``relabel(None, force=T_hat)``: reversed order); Psi is then re-formed from the
 post-impact rate, Psi = T_hat - c theta'^+, so the impact impulse is not taken as disturbance.
 (A disturbance defined in the current labels, like the plant's ConstantTorque, does not map
-this way: after a touchdown the observer re-converges to it.)
+this way: after a touchdown the observer re-converges to it.) A touchdown behind the base foot
+(SSP -> DSP with no swap: how the robot stops) is an impact too: the estimate is held over
+that interval in the same labels.
 
 Noise: T_hat = Psi + c theta' passes rate-sensor noise into the estimate with gain ~c (N m per
 rad/s); e.g. case 3's sigma = 0.32 rad/s on theta3' gives ~300 N m of noise on T_hat_3.
@@ -225,10 +227,14 @@ class Observer:
             vt = v.transpose(0, 2, 1)
             e_mat = v @ (decay[:, :, None] * vt)
             w = np.einsum("nij,nj->ni", v @ (gain[:, :, None] * vt), f)
+            # a touchdown behind the base foot (DSP without a swap) is an impact too
+            rear_td = (phase[:-1] == 0) & (phase[1:] == 1) & (dsteps == 0)
             for j in range(n_int):
                 if dsteps[j] > 0:  # touchdown: hold the estimate, swap the labels
                     for _ in range(int(dsteps[j])):
                         t_hat = relabel(None, force=t_hat).force
+                elif rear_td[j]:  # hold the estimate over the impact, keep the labels
+                    continue
                 elif h[j] > 0:
                     t_hat = e_mat[j] @ t_hat + w[j]
         if not np.all(np.isfinite(t_hat)):
