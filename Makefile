@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup codegen test bench lint clean sim figures
+.PHONY: setup codegen test bench lint clean sim figures push-sweep
 
 setup: $(STAMP)
 
@@ -30,6 +30,10 @@ sim: codegen
 # The paper's Figs. 4-12 (each from its scenario's run) and the runs, in results/paper/.
 figures: codegen
 	$(VENV)/bin/biped figures --out results/paper
+
+# The push-recovery map: push sizes x push times over one gait cycle, in results/push-sweep/.
+push-sweep: codegen
+	$(VENV)/bin/biped push-sweep --out results/push-sweep
 
 lint: setup
 	$(VENV)/bin/ruff check .

@@ -1,5 +1,5 @@
 """The ``biped`` command: simulate a scenario, list scenarios, benchmark, compare saved runs,
-make the paper's figures.
+make the paper's figures, map push recovery over a gait cycle (``push-sweep``).
 
 Exit codes: 0 success (also when the simulated robot fell: the summary says so), 1 the
 compiled library is missing or stale (the message says ``make codegen``), 2 bad input (an
@@ -24,6 +24,7 @@ examples:
   biped simulate --config my_run.toml --out results/my_run --no-animate
   biped compare results/nominal results/nominal-monolithic --out compare.png
   biped figures --out results/paper
+  biped push-sweep --magnitudes 0.5,1,2 --phases 4 --out results/push-sweep
   biped bench --quick
 
 A TOML config holds the tables of a scenario (description, t_max, seed, [params],
@@ -115,6 +116,35 @@ def _parser() -> argparse.ArgumentParser:
                       help="output folder (default: results/paper)")
     figs.add_argument("--quiet", action="store_true",
                       help="no progress lines on stderr (the run table is still printed)")
+
+    ps = sub.add_parser(
+        "push-sweep", formatter_class=_SubFormatter,
+        help="the push-recovery map: push sizes x push times across one gait cycle",
+        description="Run the base scenario once without a push (the reference) and take one "
+        "gait cycle from it (touchdowns k and k+2 of the steady walk, before the stop); then, "
+        "in parallel on all cores, one closed-loop run per push magnitude x phase, the push "
+        "being a jump of the torso rate theta3-dot by MAGNITUDE rad/s (theta3 itself "
+        "unchanged) at t = t_start + phase * T_cycle, phase = 0, 1/N, ..., (N-1)/N. Writes "
+        "sweep.csv, sweep.json and push_map.png (survived/fell, each cell annotated with the "
+        "change of the step closed by the first touchdown after the push, in % of the "
+        "reference's mean steady step) into the output folder, and prints the table and the "
+        "largest push survived at each phase. A progress bar goes to stderr.",
+    )
+    ps.add_argument("--base", metavar="NAME", default="nominal",
+                    help="the scenario to push (see `biped scenarios`; default: nominal)")
+    ps.add_argument("--magnitudes", metavar="LIST", default="0.5,1,1.5,2,2.5,3",
+                    help="comma-separated push magnitudes, jumps of theta3-dot in rad/s, each "
+                    "finite and > 0 (default: 0.5,1,1.5,2,2.5,3)")
+    ps.add_argument("--phases", metavar="N", type=int, default=8,
+                    help="number of push times, evenly spaced over one gait cycle, >= 1 "
+                    "(default: 8)")
+    ps.add_argument("--workers", metavar="N", type=int, default=None,
+                    help="parallel processes, >= 1 (default: the number of cores)")
+    ps.add_argument("--out", metavar="DIR", type=Path, default=Path("results/push-sweep"),
+                    help="output folder (default: results/push-sweep); its sweep.* and "
+                    "push_map.png are replaced")
+    ps.add_argument("--quiet", action="store_true",
+                    help="no progress bar on stderr (the table is still printed)")
     return parser
 
 
@@ -292,6 +322,53 @@ def _cmd_figures(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _parse_magnitudes(text: str) -> list[float]:
+    """Comma-separated floats (rad/s); ValueError naming the bad item."""
+    items = [x.strip() for x in text.split(",")]
+    out = []
+    for item in items:
+        try:
+            out.append(float(item))
+        except ValueError:
+            raise ValueError(f"--magnitudes: {item!r} is not a number (expected a comma-"
+                             f"separated list such as 0.5,1,2)") from None
+    return out
+
+
+def _cmd_push_sweep(args: argparse.Namespace) -> int:
+    from biped_codegen.compiled import LibraryError
+    from biped_codegen.scenarios import ScenarioError
+    from biped_codegen.sweep import SweepError, push_sweep
+
+    def progress(line: str) -> None:
+        if not args.quiet:
+            print(line, file=sys.stderr, flush=True)
+
+    try:
+        mags = _parse_magnitudes(args.magnitudes)
+    except ValueError as exc:
+        _err(f"push-sweep: {exc}")
+        return EXIT_INPUT
+    try:
+        result = push_sweep(args.base, mags, args.phases, args.workers, progress=progress)
+    except LibraryError as exc:
+        _err(str(exc))
+        return EXIT_LIBRARY
+    except (SweepError, ScenarioError) as exc:
+        _err(f"push-sweep: {exc}")
+        return EXIT_INPUT
+    try:
+        paths = result.save(args.out)
+    except OSError as exc:
+        _err(f"cannot write the output folder {args.out}: {exc}")
+        return EXIT_INPUT
+    print(result.table())
+    print(f"  {len(result.records)} runs on {result.workers} workers in {result.wall_s:.1f} s "
+          f"(reference included)")
+    print(f"  wrote {args.out}/: {', '.join(p.name for p in paths)}")
+    return EXIT_OK
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``biped``; returns the exit code (0 ok, 1 library, 2 bad input)."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -315,6 +392,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _cmd_compare(args)
     if args.command == "figures":
         return _cmd_figures(args)
+    if args.command == "push-sweep":
+        return _cmd_push_sweep(args)
     parser.error(f"unknown command {args.command!r}")  # pragma: no cover
     return EXIT_INPUT  # pragma: no cover
 
