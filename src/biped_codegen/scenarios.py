@@ -40,7 +40,8 @@ SCENARIOS: dict[str, dict[str, Any]] = {
     "nominal-literal": {
         "description": "the paper read literally: lift-off by the rear reaction, no swing "
         "lift reward, no landing depth (shows the stall)",
-        "controller": {"liftoff_rule": "reaction", "lift_reward": 0.0, "landing_depth": 0.0},
+        "controller": {"liftoff_rule": "reaction", "lift_reward": 0.0, "set_down_weight": 0.0,
+                       "landing_depth": 0.0},
         "t_max": 6.0,
     },
     "nominal-monolithic": {
@@ -66,6 +67,17 @@ SCENARIOS: dict[str, dict[str, Any]] = {
                                    "dtheta3_var": 0.1}],
         "observer": {"c": 1000.0},
         "seed": 1,
+    },
+    **{
+        f"noise-scaled-{k}": {
+            "description": f"case 3 with the noise's standard deviations scaled by {k} "
+            f"(variances {0.01 * k * k:g} and {0.1 * k * k:g})",
+            "disturbances": [*_CASE1, {"type": "MeasurementNoise", "theta3_var": 0.01 * k * k,
+                                       "dtheta3_var": 0.1 * k * k}],
+            "observer": {"c": 1000.0},
+            "seed": 1,
+        }
+        for k in (0.25, 0.5)
     },
     "no-ndo": {
         "description": "case 1 with the observer off (the paper's Fig. 12: it falls)",

@@ -38,6 +38,8 @@ class ControllerConfig:
     w_stance_speed: float = 1e3  # w2^St, per (m/s)^2
     w_swing_energy: float = 1e-4  # w1^Sw
     w_torso_energy: float = 1e-4  # weight of eq. 21
+    w_torque_rate: float = 0.0  # on (u_k - u_{k-1})^2 of each NMPC's own torques, from the
+    # torques applied last, per (N m)^2 (0: the paper)
     # -- support band of eqs. 11 / 24 (Fig. 2 is missing) -----------------------------------
     # SSP: [x_b + ssp_back, x_b + FL - margin]; DSP: [x_rear + dsp_back, x_front + FL - margin]
     # (feet extend from the ankle forward by FL).
@@ -57,7 +59,10 @@ class ControllerConfig:
     # -- departures from the literal paper (named, see README) ------------------------------
     liftoff_rule: str = "com-past-ankle"  # or "reaction" (paper: rear reaction reaches zero)
     liftoff_margin: float = 0.0  # CoM this far past the stance ankle, m
-    lift_reward: float = 100.0  # -lift_reward * y_e while the swing foot is behind (0: paper)
+    lift_reward: float = 100.0  # -lift_reward * (2 alpha - 1) * y_e while the swing foot is
+    # behind and alpha > 1/2 (walking on; 0: paper)
+    set_down_weight: float = 100.0  # + this * min(1 - 2 alpha, 1) * y_e while the swing foot is
+    # behind and alpha < 1/2 (stopping: put the rear foot down; 0: paper)
     past_step_weight: float = 300.0  # + this * y_e once the swing foot is past L (eq. 18's
     # previous step length): lands near L unless the CoM trigger of eq. 19 fires first (0: paper)
     past_step_fraction: float = 0.85  # ... the weight starts at this fraction of L (the foot
@@ -66,12 +71,18 @@ class ControllerConfig:
     # capture point x_com + xdot_com / omega, omega = sqrt(g / y_com) (a balance-based minimum)
     landing_depth: float = 0.01  # ahead of the stance foot, plan the tip down to -this (m):
     # the prediction knows no ground, so with y_e >= 0 it plans to hover (0: paper)
+    land_when_stopping: bool = True  # the landing depth also behind the stance foot once
+    # alpha < 1/2 (stopping), so the rear foot is put down instead of hovering (False: ahead
+    # only)
     min_normal_force: float = 50.0  # soft lower bound on the base foot's vertical reaction in
     # the stance NMPC (N); the paper has none and, without it, the ankle pulls the foot down
     scale_force: float = 10.0  # N
     observer_loop: str = "control"  # the NDO runs on each interval's samples at the control
     # instant ("control"), or in a 1 kHz inner loop that also cancels the change of the estimate
     # since the plan in the applied torque (Fig. 3's cancellation, "sample")
+    estimate_filter_s: float = 0.0  # time constant of a first-order filter on the estimate
+    # the NMPCs plan with, s (0: the estimate as it is, the paper)
+    estimate_filter_joints: tuple = (0, 1, 2, 3, 4)  # the joints (0-based) it filters
     energy_of: str = "nominal"  # torque energy of the nominal-equivalent torques u + tau_hat
     # ("nominal") or of the applied ones ("applied"); equal without an observer
     # -- solver ------------------------------------------------------------------------------
@@ -99,6 +110,13 @@ class ControllerConfig:
             )
         if self.energy_of not in ("nominal", "applied"):
             raise ValueError(f"energy_of: expected 'nominal' or 'applied', got {self.energy_of!r}")
+        for name in ("w_torque_rate", "estimate_filter_s", "set_down_weight"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
+        if not set(self.estimate_filter_joints) <= set(range(5)):
+            raise ValueError(f"estimate_filter_joints: 0-based joint indices 0..4, got "
+                             f"{self.estimate_filter_joints!r}")
         if self.horizon < 1:
             raise ValueError(f"horizon: must be >= 1, got {self.horizon}")
 
@@ -106,6 +124,6 @@ class ControllerConfig:
     def literal(cls, **overrides) -> ControllerConfig:
         """The paper read literally: lift-off by the rear reaction, no swing-height reward."""
         return replace(
-            cls(), liftoff_rule="reaction", lift_reward=0.0, landing_depth=0.0,
-            past_step_weight=0.0, min_normal_force=-math.inf, **overrides
+            cls(), liftoff_rule="reaction", lift_reward=0.0, set_down_weight=0.0,
+            landing_depth=0.0, past_step_weight=0.0, min_normal_force=-math.inf, **overrides
         )

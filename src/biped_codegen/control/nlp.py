@@ -48,6 +48,7 @@ class Layout:
             "rear_rel": 1,  # rear foot x relative to the base foot (DSP), m
             "s_offset": 1,  # base_x - initial CoM x, m (x travelled = com_rel + s_offset)
             "step_length": 1,  # L of eq. 18, m
+            "u_prev": 5,  # torques applied over the last interval (N m), for the rate term
         }
 
     @property
@@ -107,6 +108,13 @@ class Terms:
 
     def __add__(self, other: Terms) -> Terms:
         return Terms(self.r + other.r, self.c + other.c, self.v + other.v)
+
+
+def torque_rate_terms(torques: ca.MX, u_prev: ca.MX, own: Sequence[int], w: float) -> Terms:
+    """sqrt(w) (u_k - u_{k-1}) for the own joints, with u_{-1} the torques applied last."""
+    prev = ca.horzcat(u_prev, torques[:, :-1])
+    own = list(own)
+    return Terms([math.sqrt(w) * ca.vec(torques[own, :] - prev[own, :])], 0.0, [])
 
 
 def soft_range(value, bounds: tuple[float, float] | tuple, scale: float) -> list:
@@ -198,6 +206,8 @@ class Problem:
             ys.append(outputs(x[:5], x[5:], p))
         ctx = Context(cfg, dsp, thetas, dthetas, ys, torques, d, forces)
         t = terms(ctx)
+        if cfg.w_torque_rate > 0:
+            t = t + torque_rate_terms(torques, d["u_prev"], self.own, cfg.w_torque_rate)
         r_main = ca.vertcat(*t.r) if t.r else ca.MX(0, 1)
         v = ca.vertcat(*t.v) if t.v else ca.MX(0, 1)
         c = ca.MX(t.c) if not isinstance(t.c, ca.MX) else t.c

@@ -77,9 +77,11 @@ class Controller:
         self.step_length = self.cfg.first_step_length
         self.lift_off = False
         self._observer_started = False
+        self._filter_started = False
         self.stats = {"solves": 0, "failures": 0, "max_iter": 0, "inner_clipped": 0,
                       "times": {name: [] for name in self.order}, "step_times": []}
         self.tau_hat = np.zeros(5)
+        self.u_prev = np.zeros(5)
         if self.observer is not None:
             self.observer.reset()
 
@@ -110,6 +112,8 @@ class Controller:
                 self.step_length = abs(meas.base_x - meas.rear_x)
         elif meas.steps != self._steps:  # touchdown: the legs swapped labels
             self.plan = relabel_held(self.plan.T).T
+            self.u_prev = relabel_held(self.u_prev)
+            self.tau_hat = np.linalg.solve(_R.T, relabel(None, force=_R.T @ self.tau_hat).force)
             self._steps = meas.steps
             self.step_length = max(abs(meas.base_x - self._base_x), 0.05)
         self._base_x = meas.base_x
@@ -119,12 +123,20 @@ class Controller:
                 self._observer_started = True
             else:  # the inner loop has read this interval's samples already
                 t_hat = self.observer.estimate
-            self.tau_hat = np.linalg.solve(_R.T, t_hat)  # R^T tau = T_hat
+            tau_new = np.linalg.solve(_R.T, t_hat)  # R^T tau = T_hat
+            if self.cfg.estimate_filter_s > 0 and self._filter_started:
+                a = np.ones(5)
+                a[list(self.cfg.estimate_filter_joints)] = -math.expm1(
+                    -self.cfg.dt / self.cfg.estimate_filter_s)
+                self.tau_hat = self.tau_hat + a * (tau_new - self.tau_hat)
+            else:
+                self.tau_hat = tau_new
+            self._filter_started = True
         dsp = phase is Phase.DSP
         rear_rel = (meas.rear_x - meas.base_x) if (dsp and meas.rear_x is not None) else 0.0
         data = dict(x0=np.concatenate((theta, dtheta)), p=self._p, tau_hat=self.tau_hat,
                     rear_rel=rear_rel, s_offset=meas.base_x - self._com0,
-                    step_length=self.step_length)
+                    step_length=self.step_length, u_prev=self.u_prev)
         n = self.cfg.horizon
         for name in self.order:
             prob = self.problems[(name, dsp)]
@@ -141,10 +153,13 @@ class Controller:
                 self.stats["max_iter"] += 1
             self.plan[own, :] = U.reshape(n, len(own)).T
         u = self.plan[:, 0].copy()
+        self.u_prev = u.copy()
         self.lift_off = False
         if dsp and self.cfg.liftoff_rule == "com-past-ankle":
             com_rel = self.model.points(theta, self._p)["com"][0]
-            self.lift_off = bool(com_rel >= self.cfg.liftoff_margin)
+            # no new step once stopping (alpha < 1/2, within ~2 cm of the goal): stay in DSP
+            self.lift_off = bool(com_rel >= self.cfg.liftoff_margin) and (
+                self.alpha(meas) >= 0.5 or self.cfg.set_down_weight <= 0)
         self.plan[:, :-1] = self.plan[:, 1:].copy()  # warm start of the next interval
         self._u_plan, self._tau_ref, self._inner_steps = u.copy(), self.tau_hat.copy(), meas.steps
         self.stats["step_times"].append(time.perf_counter() - t_start)

@@ -43,19 +43,27 @@ def terms(ctx: Context) -> Terms:
         c += ahead * w2_swing(y[nlp.Y_COM_X], cfg) * ye  # (13), (19)
         # behind: lift while walking, put the foot down when stopping (alpha -> 0)
         a = alpha(y[nlp.Y_COM_X] + ctx.data["s_offset"], cfg)
-        c += -cfg.lift_reward * (2.0 * a - 1.0) * (1.0 - ahead) * ye
+        stopping = ca.fmin(ca.fmax(1.0 - 2.0 * a, 0.0), 1.0)  # 0 while alpha >= 1/2, 1 at 0
+        c += (1.0 - ahead) * ye * (-cfg.lift_reward * ca.fmax(2.0 * a - 1.0, 0.0)
+                                   + cfg.set_down_weight * stopping)
         x_land = cfg.past_step_fraction * L
         if cfg.capture_point_landing:
             omega = ca.sqrt(ctx.data["p"][20] / ca.fmax(y[nlp.Y_COM_Y], 0.1))
             x_land = ca.fmax(x_land, y[nlp.Y_COM_X] + y[nlp.Y_DCOM_X] / omega)
         c += cfg.past_step_weight * sigmoid((xe - x_land) / gw) * ye
-        floor = lim.swing_height[0] - cfg.landing_depth * ahead
+        # plan below the ground where the foot is to land: ahead of the stance foot, and
+        # behind it once stopping (alpha < 1/2), or it hovers over the ground it cannot see
+        behind_depth = stopping if cfg.land_when_stopping else 0.0
+        floor = lim.swing_height[0] - cfg.landing_depth * ca.fmax(ahead, behind_depth)
         v += soft_range(ye, (floor, lim.swing_height[1]), cfg.scale_height)  # (16)
         s = ca.sin(math.pi / 2 * ye / h_m)
         v.append((cfg.beta_min * dx * s - dxe) / cfg.scale_speed)  # (17)
         v.append((dxe - cfg.beta_max * dx * s) / cfg.scale_speed)
-        v.append(  # (18)
-            (cfg.delta * dx * ca.sin(math.pi * xe / L) * ca.sin(math.pi * ye / h_m)
-             + ca.tanh(xe / gw) * dye) / cfg.scale_speed
+        # (18); behind the stance foot it makes the foot rise, so it is dropped there once
+        # stopping (with set_down_weight, the rear foot is put down)
+        keep18 = 1.0 - stopping * (1.0 - ahead) if cfg.set_down_weight > 0 else 1.0
+        v.append(keep18 * (
+            cfg.delta * dx * ca.sin(math.pi * xe / L) * ca.sin(math.pi * ye / h_m)
+            + ca.tanh(xe / gw) * dye) / cfg.scale_speed
         )
     return Terms(r, c, v)
