@@ -653,14 +653,27 @@ def test_rear_touchdown_starts_dsp_without_swapping_legs():
     assert abs(tip[1]) <= 1e-6 and tip[0] == pytest.approx(ev["offset"], abs=1e-6)
 
 
-def test_rear_touchdown_needs_clearance():
-    """Right after lift-off a foot that never rose above the clearance does not 'land' again."""
-    plant = Plant(config=PlantConfig(touchdown_clearance=1.0))  # unreachable clearance
-    theta0 = start_pose(hip=(0.0, 0.7), rear_foot=(-0.12, 0.03))
-    plant.reset(theta0, ZERO, "SSP")
+def _drop_behind(config: PlantConfig) -> Plant:
+    plant = Plant(config=config)
+    plant.reset(start_pose(hip=(0.0, 0.7), rear_foot=(-0.12, 0.03)), ZERO, "SSP")
     for _ in range(10):
         plant.step(ZERO)
-        if plant.fall:
+        if plant.fall or plant.state.phase.name == "DSP":
             break
+    return plant
+
+
+def test_rear_touchdown_needs_clearance():
+    """Right after lift-off a foot that never rose above the clearance does not 'land' at the
+    ground again; pushed rear_contact_depth into it, it touches down there instead."""
+    plant = _drop_behind(PlantConfig(touchdown_clearance=1.0))  # unreachable clearance
+    events = [e for e in plant.log.events if e["kind"] == "rear-touchdown"]
+    assert len(events) == 1 and events[0]["cause"].startswith("pushed"), events
+    tip = plant.model.points(plant.state.theta, plant.p_true)["swing_tip"]
+    d = plant.config.rear_contact_depth  # caught there; Baumgarte then lifts it toward 0
+    assert -d - 1e-6 <= tip[1] <= -0.5 * d, tip
+    assert plant.state.phase.name == "DSP"
+    # With that catch out of reach the foot sinks into the ground (counted as scuffing).
+    plant = _drop_behind(PlantConfig(touchdown_clearance=1.0, rear_contact_depth=1.0))
     assert all(e["kind"] != "rear-touchdown" for e in plant.log.events)
     assert plant.validity.scuff_samples > 0

@@ -69,6 +69,10 @@ class PlantConfig:
     rear_touchdown: bool = True  # a swing foot landing behind the base foot starts DSP
     # without swapping the legs (stopping), once it has been lifted above touchdown_clearance
     touchdown_clearance: float = 0.005  # m
+    rear_contact_depth: float = 0.003  # m: a tip behind the base foot that sinks this far
+    # below the height it lifted off from (<= 0) without having cleared touchdown_clearance (a
+    # foot pushed back down right after a lift-off) touches down there, instead of sinking
+    # through the ground
     foot_back: float = 0.0  # foot extent behind the ankle, m (CoP check)
     foot_front: float | None = None  # in front of the ankle, m (None: params.foot_length)
 
@@ -77,6 +81,9 @@ class PlantConfig:
             raise ValueError(f"PlantConfig.dt must be > 0, got {self.dt}")
         if self.substeps < 1 or self.sample_every < 1 or self.substeps % self.sample_every:
             raise ValueError("PlantConfig.substeps must be a positive multiple of sample_every")
+        if not (self.rear_contact_depth > 0 and math.isfinite(self.rear_contact_depth)):
+            raise ValueError(f"PlantConfig.rear_contact_depth must be > 0, got "
+                             f"{self.rear_contact_depth}")
 
     @property
     def h(self) -> float:
@@ -230,6 +237,7 @@ class Plant:
         self.substeps_taken = 0
         self._touched_down_this_interval = False
         self._swing_peak = max(float(tip[1]), 0.0) if phase is Phase.SSP else 0.0
+        self._liftoff_y = min(float(tip[1]), 0.0) if phase is Phase.SSP else 0.0
         for d in self.disturbances:
             self._log.event(t, "disturbance", disturbance=d.describe())
         self._record(np.zeros(5))
@@ -270,7 +278,7 @@ class Plant:
         s = replace(s, theta=theta, dtheta=dtheta)
         if lift_off and s.phase is Phase.DSP:
             s = replace(s, phase=Phase.SSP, rear_x=None)
-            self._swing_peak = 0.0
+            self._lifted(s)
             self._log.event(t0, "lift-off", cause="controller")
         self._state = s
         self._u_held = u.copy()
@@ -348,11 +356,11 @@ class Plant:
             self.substeps_taken += 1
             if kind == "touchdown":
                 self._touchdown()
-            elif kind == "rear-touchdown":
-                self._rear_touchdown()
+            elif kind in ("rear-touchdown", "rear-contact"):
+                self._rear_touchdown(kind)
             else:
                 self._state = replace(self._state, phase=Phase.SSP, rear_x=None)
-                self._swing_peak = 0.0
+                self._lifted(self._state)
                 self._log.event(self._state.t, "lift-off", cause="rear reaction reached zero")
             j = j + k_event  # the grid point after the event is reached next
             if abs(self._state.t - grid[j + 1]) < 1e-15:
@@ -371,6 +379,12 @@ class Plant:
             sample = self._make_samples([state], [self._u_held])
             self._inner_samples.append(sample)
             self._u_held = self._vec("inner-loop torque", self._inner(sample))
+
+    def _lifted(self, s: PlantState) -> None:
+        """The rear foot left the ground: restart the swing's peak and remember the height it
+        left from (<= 0 m; a foot pushed rear_contact_depth below it touches down again)."""
+        self._swing_peak = 0.0
+        self._liftoff_y = min(float(self._points(s.theta, self.p_true)[0][1, _TIP]), 0.0)
 
     def _contact(self, s: PlantState) -> np.ndarray:
         return np.array([s.rear_x - s.base_x, 0.0])
@@ -413,10 +427,14 @@ class Plant:
                 if cfg.rear_touchdown:
                     peak = np.maximum.accumulate(np.concatenate(([self._swing_peak], y_prev[1:])))
                     behind = crossing & (tip_x <= 0.0) & (peak >= cfg.touchdown_clearance)
-                    down = down | behind
+                    d = self._liftoff_y - cfg.rear_contact_depth  # below where it left
+                    pushed = (tip_y <= d) & (y_prev > d) & (tip_x <= 0.0)
+                    down = down | behind | pushed
                 if down.any():
                     k_event = int(np.argmax(down))
                     kind = "touchdown" if tip_x[k_event] > 0.0 else "rear-touchdown"
+                    if kind == "rear-touchdown" and not behind[k_event]:
+                        kind = "rear-contact"
                 keep = n if k_event is None else k_event
                 if keep:
                     self._swing_peak = max(self._swing_peak, float(tip_y[:keep].max()))
@@ -506,6 +524,9 @@ class Plant:
         def g(x: np.ndarray) -> float:
             if kind in ("touchdown", "rear-touchdown"):
                 return float(self._points(x[:5], self.p_true)[0][1, _TIP])
+            if kind == "rear-contact":
+                y = float(self._points(x[:5], self.p_true)[0][1, _TIP])
+                return y - (self._liftoff_y - cfg.rear_contact_depth)
             lam = self._dsp_acc(x[:5], x[5:], u_act, self.p_true, self.fric, self._contact(s),
                                 [cfg.baumgarte])[1]
             return float(lam[1])
@@ -547,14 +568,17 @@ class Plant:
                         impulse=list(impulse), kinetic_loss=float(k0 - k1),
                         base_x=sw.base_x)
 
-    def _rear_touchdown(self) -> None:
+    def _rear_touchdown(self, kind: str = "rear-touchdown") -> None:
         """The swing foot lands behind the base foot: impact (eq. 5), DSP with the same labels
-        (the base stays the leading foot, the landed foot is the rear one)."""
+        (the base stays the leading foot, the landed foot is the rear one). ``kind`` is
+        "rear-contact" when the foot was pushed back into the ground before clearing it."""
         s = self._state
         dth_plus, impulse, tip = self._impact(s)
         self._state = replace(s, dtheta=dth_plus, phase=Phase.DSP,
                               rear_x=s.base_x + float(tip[0]))
-        self._log.event(s.t, "rear-touchdown", offset=float(tip[0]), impulse=list(impulse))
+        self._log.event(s.t, "rear-touchdown", offset=float(tip[0]), impulse=list(impulse),
+                        cause="landed" if kind == "rear-touchdown" else
+                        f"pushed {self.config.rear_contact_depth} m into the ground")
 
     # -- outputs -------------------------------------------------------------------------------
     def _make_samples(self, states: list[PlantState], us: list[np.ndarray]) -> Samples:

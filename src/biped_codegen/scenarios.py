@@ -41,7 +41,7 @@ SCENARIOS: dict[str, dict[str, Any]] = {
         "description": "the paper read literally: lift-off by the rear reaction, no swing "
         "lift reward, no landing depth (shows the stall)",
         "controller": {"liftoff_rule": "reaction", "lift_reward": 0.0, "set_down_weight": 0.0,
-                       "landing_depth": 0.0},
+                       "landing_depth": 0.0, "hip_band": None, "w_torque_rate": 0.0},
         "t_max": 6.0,
     },
     "nominal-monolithic": {
@@ -66,6 +66,7 @@ SCENARIOS: dict[str, dict[str, Any]] = {
         "disturbances": [*_CASE1, {"type": "MeasurementNoise", "theta3_var": 0.01,
                                    "dtheta3_var": 0.1}],
         "observer": {"c": 1000.0},
+        "controller": {"measurement_filter": [0.05, 0.01]},
         "seed": 1,
     },
     **{
@@ -75,6 +76,7 @@ SCENARIOS: dict[str, dict[str, Any]] = {
             "disturbances": [*_CASE1, {"type": "MeasurementNoise", "theta3_var": 0.01 * k * k,
                                        "dtheta3_var": 0.1 * k * k}],
             "observer": {"c": 1000.0},
+            "controller": {"measurement_filter": [0.05, 0.01]},
             "seed": 1,
         }
         for k in (0.25, 0.5)

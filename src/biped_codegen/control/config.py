@@ -33,12 +33,15 @@ class ControllerConfig:
     epsilon: float = 0.01  # eq. 19 (paper: unstated), m
     first_step_length: float = 0.1  # L of eq. 18 before any step: the initial feet distance, m
     limits: Limits = field(default_factory=default_limits)
+    hip_band: tuple[float, float] | None = (0.69, 0.72)  # the hip-height band eq. 9 keeps, m
+    # (None: Table 2's h_hip, 0.68-0.72); its upper part bends the knees less: case 1's heavy
+    # robot needs ~290 N m at the stance knee at 0.68 m
     # -- weights (the paper gives none) ----------------------------------------------------
     w_stance_energy: float = 1e-4  # w1^St, per (N m)^2
-    w_stance_speed: float = 1e3  # w2^St, per (m/s)^2
+    w_stance_speed: float = 500.0  # w2^St, per (m/s)^2
     w_swing_energy: float = 1e-4  # w1^Sw
     w_torso_energy: float = 1e-4  # weight of eq. 21
-    w_torque_rate: float = 0.0  # on (u_k - u_{k-1})^2 of each NMPC's own torques, from the
+    w_torque_rate: float = 3e-4  # on (u_k - u_{k-1})^2 of each NMPC's own torques, from the
     # torques applied last, per (N m)^2 (0: the paper)
     # -- support band of eqs. 11 / 24 (Fig. 2 is missing) -----------------------------------
     # SSP: [x_b + ssp_back, x_b + FL - margin]; DSP: [x_rear + dsp_back, x_front + FL - margin]
@@ -59,7 +62,7 @@ class ControllerConfig:
     # -- departures from the literal paper (named, see README) ------------------------------
     liftoff_rule: str = "com-past-ankle"  # or "reaction" (paper: rear reaction reaches zero)
     liftoff_margin: float = 0.0  # CoM this far past the stance ankle, m
-    lift_reward: float = 100.0  # -lift_reward * (2 alpha - 1) * y_e while the swing foot is
+    lift_reward: float = 400.0  # -lift_reward * (2 alpha - 1) * y_e while the swing foot is
     # behind and alpha > 1/2 (walking on; 0: paper)
     set_down_weight: float = 100.0  # + this * min(1 - 2 alpha, 1) * y_e while the swing foot is
     # behind and alpha < 1/2 (stopping: put the rear foot down; 0: paper)
@@ -77,12 +80,17 @@ class ControllerConfig:
     min_normal_force: float = 50.0  # soft lower bound on the base foot's vertical reaction in
     # the stance NMPC (N); the paper has none and, without it, the ankle pulls the foot down
     scale_force: float = 10.0  # N
-    observer_loop: str = "control"  # the NDO runs on each interval's samples at the control
+    observer_loop: str = "sample"  # the NDO runs on each interval's samples at the control
     # instant ("control"), or in a 1 kHz inner loop that also cancels the change of the estimate
     # since the plan in the applied torque (Fig. 3's cancellation, "sample")
-    estimate_filter_s: float = 0.0  # time constant of a first-order filter on the estimate
-    # the NMPCs plan with, s (0: the estimate as it is, the paper)
+    estimate_filter_s: float = 0.15  # time constant of a first-order filter on the estimate
+    # the NMPCs plan with, s (0: the estimate as it is, the paper); with observer_loop =
+    # "sample" the inner loop still cancels the unfiltered estimate's change since the plan
     estimate_filter_joints: tuple = (0, 1, 2, 3, 4)  # the joints (0-based) it filters
+    measurement_filter: tuple[float, float] | None = None  # (tau_angle, tau_rate), s: the
+    # controller and the observer see filtered angles / rates (control/filter.py); None: off
+    measurement_filter_joints: tuple = (2,)  # the joints (0-based) filtered: the torso, whose
+    # sensor case 3 makes noisy
     energy_of: str = "nominal"  # torque energy of the nominal-equivalent torques u + tau_hat
     # ("nominal") or of the applied ones ("applied"); equal without an observer
     # -- solver ------------------------------------------------------------------------------
@@ -114,9 +122,25 @@ class ControllerConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
+        if self.hip_band is not None:
+            lo, hi = (float(x) for x in self.hip_band)
+            if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
+                raise ValueError(f"hip_band: expected (low, high) with 0 < low < high (m), got "
+                                 f"{self.hip_band!r}")
+            object.__setattr__(self, "hip_band", (lo, hi))
         if not set(self.estimate_filter_joints) <= set(range(5)):
             raise ValueError(f"estimate_filter_joints: 0-based joint indices 0..4, got "
                              f"{self.estimate_filter_joints!r}")
+        object.__setattr__(self, "estimate_filter_joints",
+                           tuple(int(j) for j in self.estimate_filter_joints))
+        if self.measurement_filter is not None:
+            ta, tr = (float(x) for x in self.measurement_filter)
+            if not (math.isfinite(ta) and math.isfinite(tr) and ta > 0 and tr > 0):
+                raise ValueError(f"measurement_filter: expected (tau_angle, tau_rate) > 0 (s), "
+                                 f"got {self.measurement_filter!r}")
+            object.__setattr__(self, "measurement_filter", (ta, tr))
+        object.__setattr__(self, "measurement_filter_joints",
+                           tuple(int(j) for j in self.measurement_filter_joints))
         if self.horizon < 1:
             raise ValueError(f"horizon: must be >= 1, got {self.horizon}")
 
@@ -125,5 +149,6 @@ class ControllerConfig:
         """The paper read literally: lift-off by the rear reaction, no swing-height reward."""
         return replace(
             cls(), liftoff_rule="reaction", lift_reward=0.0, set_down_weight=0.0,
-            landing_depth=0.0, past_step_weight=0.0, min_normal_force=-math.inf, **overrides
+            landing_depth=0.0, past_step_weight=0.0, min_normal_force=-math.inf,
+            hip_band=None, w_torque_rate=0.0, estimate_filter_s=0.0, **overrides
         )

@@ -16,6 +16,7 @@ import numpy as np
 from biped_codegen.compiled import CompiledModel, load_model
 from biped_codegen.control import stance, swing, torso
 from biped_codegen.control.config import ControllerConfig
+from biped_codegen.control.filter import MeasurementFilter
 from biped_codegen.control.nlp import Layout, Problem, Terms
 from biped_codegen.control.support import alpha
 from biped_codegen.params import Params, default_params
@@ -67,6 +68,9 @@ class Controller:
             )
             for prob in self.problems.values():
                 prob.attach_compiled(compiled)
+        mf = self.cfg.measurement_filter
+        self.mfilter = None if mf is None else MeasurementFilter(
+            mf[0], mf[1], self.cfg.measurement_filter_joints)
         self.reset()
 
     def reset(self) -> None:
@@ -82,8 +86,11 @@ class Controller:
                       "times": {name: [] for name in self.order}, "step_times": []}
         self.tau_hat = np.zeros(5)
         self.u_prev = np.zeros(5)
+        self._filtered: tuple[np.ndarray, np.ndarray] | None = None  # last filtered sample
         if self.observer is not None:
             self.observer.reset()
+        if self.mfilter is not None:
+            self.mfilter.reset()
 
     def travelled(self, meas: Measurement) -> float:
         """CoM x travelled since the first measurement (nominal model), m."""
@@ -105,6 +112,15 @@ class Controller:
         if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(dtheta))):
             raise ValueError("measurement contains NaN or infinity")
         phase = Phase.parse(meas.phase)
+        samples = meas.samples
+        if self.mfilter is not None:  # the controller and the observer see filtered samples
+            if self.inner is not None and self._filtered is not None:
+                theta, dtheta = self._filtered  # the inner loop has filtered them already
+            else:
+                samples = self.mfilter.update(meas.samples)
+                if len(samples):
+                    theta, dtheta = samples.theta[-1].copy(), samples.dtheta[-1].copy()
+                    self._filtered = (theta, dtheta)
         if self._steps is None:
             self._steps = meas.steps
             self._com0 = float(self.model.points(theta, self._p)["com"][0] + meas.base_x)
@@ -119,7 +135,7 @@ class Controller:
         self._base_x = meas.base_x
         if self.observer is not None:
             if self.cfg.observer_loop == "control" or not self._observer_started:
-                t_hat = self.observer.update(meas.samples)
+                t_hat = self.observer.update(samples)
                 self._observer_started = True
             else:  # the inner loop has read this interval's samples already
                 t_hat = self.observer.estimate
@@ -175,6 +191,9 @@ class Controller:
 
     def _inner_step(self, sample) -> np.ndarray:
         """u = u_plan - R^-T (T_hat(t) - T_hat at the plan), within the actuator limits."""
+        if self.mfilter is not None:
+            sample = self.mfilter.update(sample)
+            self._filtered = (sample.theta[-1].copy(), sample.dtheta[-1].copy())
         t_hat = self.observer.update(sample)
         if int(sample.steps[-1]) != self._inner_steps:  # touchdown inside the interval
             self._u_plan = relabel_held(self._u_plan)

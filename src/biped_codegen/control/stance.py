@@ -26,7 +26,7 @@ def terms(ctx: Context) -> Terms:
         v += soft_range(q[0], lim.q1, cfg.scale_angle)  # (7)
         v += soft_range(q[1], lim.q2, cfg.scale_angle)
         v.append(-y[nlp.Y_DCOM_X] / cfg.scale_speed)  # (8) moving forward
-        v += soft_range(y[nlp.Y_HIP_Y], lim.hip_height, cfg.scale_height)  # (9)
+        v += soft_range(y[nlp.Y_HIP_Y], cfg.hip_band or lim.hip_height, cfg.scale_height)  # (9)
         v += soft_range(y[nlp.Y_COM_X], (lo, hi), cfg.scale_com)  # (11)
         if math.isfinite(cfg.min_normal_force):  # departure: a unilateral base foot
             v.append((cfg.min_normal_force - f_base[1]) / cfg.scale_force)

@@ -1,0 +1,75 @@
+"""A measurement filter inside the controller (case 3: noisy torso sensors).
+
+Per filtered joint, at each sensor sample (step h):
+
+    rate:   w_f <- w_f + (1 - exp(-h / tau_rate)) (w_meas - w_f)
+    angle:  p = th_f + h w_f;   th_f <- p + (1 - exp(-h / tau_angle)) (th_meas - p)
+
+a first-order low-pass on the rate and a complementary filter on the angle (it integrates the
+filtered rate and is pulled toward the measured angle). White noise of standard deviation s per
+sample comes out at about s sqrt(h / (2 tau)): case 3's 0.1 rad on theta3 at tau_angle = 50 ms
+and h = 1 ms gives ~0.01 rad. The cost is lag: about tau_rate on the rate.
+
+The filter follows the legs' relabelling: at a touchdown (``steps`` grows) its angles are
+relabelled with the state and its rates restart from the measured (post-impact) ones; at a
+touchdown behind the base foot (SSP -> DSP, no swap) the rates restart too.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from biped_codegen.relabel import relabel
+from biped_codegen.types import Samples
+
+
+class MeasurementFilter:
+    """Filters ``theta``/``dtheta`` of sensor samples on the given joints (0-based; angles in
+    rad, rates in rad/s); time constants in s, both > 0."""
+
+    def __init__(self, tau_angle: float, tau_rate: float, joints: Sequence[int]) -> None:
+        for name, v in (("tau_angle", tau_angle), ("tau_rate", tau_rate)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"MeasurementFilter.{name} must be > 0 (s), got {v!r}")
+        self.tau_angle = float(tau_angle)
+        self.tau_rate = float(tau_rate)
+        self.joints = np.array(sorted(set(int(j) for j in joints)), dtype=int)
+        if self.joints.size and not (0 <= self.joints.min() and self.joints.max() <= 4):
+            raise ValueError(f"MeasurementFilter.joints: 0-based indices 0..4, got {joints!r}")
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the state: the next sample is taken as it is."""
+        self._last: tuple[float, np.ndarray, np.ndarray, int, int] | None = None
+
+    def update(self, samples: Samples) -> Samples:
+        """The samples with theta / dtheta filtered on the filter's joints (the rest, and t,
+        u, phase, steps, unchanged)."""
+        theta = np.array(samples.theta, dtype=float).reshape(-1, 5)
+        dtheta = np.array(samples.dtheta, dtype=float).reshape(-1, 5)
+        t = np.asarray(samples.t, dtype=float).reshape(-1)
+        phase = np.asarray(samples.phase, dtype=int).reshape(-1)
+        steps = np.asarray(samples.steps, dtype=int).reshape(-1)
+        j = self.joints
+        for k in range(t.shape[0]):
+            if self._last is None:
+                self._last = (t[k], theta[k].copy(), dtheta[k].copy(), phase[k], steps[k])
+                continue
+            t0, th_f, w_f, ph0, st0 = self._last
+            th_f, w_f = th_f.copy(), w_f.copy()
+            for _ in range(int(steps[k] - st0)):  # touchdown(s): the legs swapped labels
+                th_f = relabel(th_f, w_f).theta
+            h = t[k] - t0
+            if steps[k] != st0 or (ph0 == 0 and phase[k] == 1) or h <= 0:
+                w_f[j] = dtheta[k, j]  # an impact: the rates jumped
+            else:
+                w_f[j] += -math.expm1(-h / self.tau_rate) * (dtheta[k, j] - w_f[j])
+            pred = th_f[j] + h * w_f[j]
+            th_f[j] = pred + -math.expm1(-h / self.tau_angle) * (theta[k, j] - pred)
+            theta[k, j], dtheta[k, j] = th_f[j], w_f[j]
+            self._last = (t[k], theta[k].copy(), dtheta[k].copy(), phase[k], steps[k])
+        return Samples(t=samples.t, theta=theta, dtheta=dtheta, u=samples.u,
+                       phase=samples.phase, steps=samples.steps)

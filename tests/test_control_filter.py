@@ -1,0 +1,111 @@
+"""The controller's measurement filter (control/filter.py) and its settings."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from biped_codegen.control.config import ControllerConfig
+from biped_codegen.control.filter import MeasurementFilter
+from biped_codegen.relabel import relabel
+from biped_codegen.types import Samples
+
+H = 1e-3  # s, the sensor rate
+
+
+def _samples(t, theta, dtheta, phase=None, steps=None) -> Samples:
+    n = len(t)
+    return Samples(np.asarray(t, float), np.asarray(theta, float), np.asarray(dtheta, float),
+                   np.zeros((n, 5)), np.zeros(n, int) if phase is None else np.asarray(phase),
+                   np.zeros(n, int) if steps is None else np.asarray(steps))
+
+
+def test_noise_is_reduced_as_documented_and_other_joints_pass_through():
+    rng = np.random.default_rng(3)
+    n = 4000
+    t = np.arange(n) * H
+    theta = np.tile([0.1, -0.2, 0.0, 3.0, 3.2], (n, 1))
+    dtheta = np.zeros((n, 5))
+    noisy_th, noisy_w = theta.copy(), dtheta.copy()
+    noisy_th[:, 2] += rng.normal(0.0, 0.1, n)
+    noisy_w[:, 2] += rng.normal(0.0, math.sqrt(0.1), n)
+    f = MeasurementFilter(0.05, 0.01, joints=(2,))
+    out = f.update(_samples(t, noisy_th, noisy_w))
+    settled = slice(1000, None)
+    sd_th = out.theta[settled, 2].std()
+    sd_w = out.dtheta[settled, 2].std()
+    assert sd_w <= 1.5 * math.sqrt(0.1) * math.sqrt(H / (2 * 0.01))  # ~0.07 rad/s
+    assert sd_th <= 0.1 / 3  # at least 3x less than the 0.1 rad of the sensor
+    np.testing.assert_array_equal(out.theta[:, [0, 1, 3, 4]], noisy_th[:, [0, 1, 3, 4]])
+    np.testing.assert_array_equal(out.dtheta[:, [0, 1, 3, 4]], noisy_w[:, [0, 1, 3, 4]])
+
+
+def test_a_ramp_is_followed_with_the_rate_lag_only():
+    n = 500
+    t = np.arange(n) * H
+    rate = 1.0  # rad/s
+    theta = np.zeros((n, 5))
+    theta[:, 2] = rate * t
+    dtheta = np.zeros((n, 5))
+    dtheta[:, 2] = rate
+    f = MeasurementFilter(0.05, 0.01, joints=(2,))
+    # split across two calls: the state carries over
+    a = f.update(_samples(t[:250], theta[:250], dtheta[:250]))
+    b = f.update(_samples(t[250:], theta[250:], dtheta[250:]))
+    out_th = np.concatenate((a.theta[:, 2], b.theta[:, 2]))
+    out_w = np.concatenate((a.dtheta[:, 2], b.dtheta[:, 2]))
+    assert abs(out_w[-1] - rate) < 1e-9  # a constant rate is reproduced exactly
+    assert abs(out_th[-1] - theta[-1, 2]) < 1e-6
+
+
+def test_touchdown_relabels_the_state_and_restarts_the_rates():
+    f = MeasurementFilter(0.05, 0.01, joints=range(5))
+    th = np.array([0.3, -0.4, 0.02, 2.8, 3.5])
+    w = np.array([0.5, -0.2, 0.1, 1.0, 2.0])
+    f.update(_samples([0.0], th[None], w[None]))
+    sw = relabel(th, w)
+    w_plus = np.array([-0.3, 0.4, -0.1, 0.2, 0.1])  # after the impact
+    out = f.update(_samples([H], sw.theta[None], w_plus[None], phase=[1], steps=[1]))
+    np.testing.assert_allclose(out.dtheta[0], w_plus)  # rates restart at the measured ones
+    np.testing.assert_allclose(out.theta[0], sw.theta + H * w_plus, atol=1e-3)
+
+
+def test_bad_settings_are_rejected():
+    with pytest.raises(ValueError, match="tau_angle"):
+        MeasurementFilter(0.0, 0.01, joints=(2,))
+    with pytest.raises(ValueError, match="joints"):
+        MeasurementFilter(0.05, 0.01, joints=(7,))
+    with pytest.raises(ValueError, match="measurement_filter"):
+        ControllerConfig(measurement_filter=(0.05, -1.0))
+    with pytest.raises(ValueError, match="hip_band"):
+        ControllerConfig(hip_band=(0.72, 0.69))
+    for name in ("w_torque_rate", "estimate_filter_s", "set_down_weight"):
+        with pytest.raises(ValueError, match=name):
+            ControllerConfig(**{name: -1.0})
+    # lists (as from TOML) become tuples
+    assert ControllerConfig(measurement_filter=[0.05, 0.01]).measurement_filter == (0.05, 0.01)
+
+
+def test_literal_undoes_the_robustness_settings():
+    lit = ControllerConfig.literal()
+    assert lit.hip_band is None and lit.w_torque_rate == 0.0 and lit.estimate_filter_s == 0.0
+    assert lit.set_down_weight == 0.0 and lit.lift_reward == 0.0
+
+
+def test_torque_rate_term_weighs_the_change_from_the_torques_applied_last():
+    import casadi as ca
+
+    from biped_codegen.control.nlp import torque_rate_terms
+
+    tq = ca.MX.sym("u", 5, 3)
+    prev = ca.MX.sym("p", 5)
+    terms = torque_rate_terms(tq, prev, (3, 4), 4e-4)
+    f = ca.Function("r", [tq, prev], [ca.vertcat(*terms.r)])
+    u = np.arange(15.0).reshape(5, 3, order="F")
+    p = np.array([1.0, 2.0, 3.0, 10.0, -5.0])
+    r = np.asarray(f(u, p)).ravel()
+    expect = [u[3, 0] - p[3], u[4, 0] - p[4], u[3, 1] - u[3, 0], u[4, 1] - u[4, 0],
+              u[3, 2] - u[3, 1], u[4, 2] - u[4, 1]]
+    np.testing.assert_allclose(r, 0.02 * np.array(expect))  # sqrt(4e-4) = 0.02
