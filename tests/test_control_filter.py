@@ -109,3 +109,26 @@ def test_torque_rate_term_weighs_the_change_from_the_torques_applied_last():
     expect = [u[3, 0] - p[3], u[4, 0] - p[4], u[3, 1] - u[3, 0], u[4, 1] - u[4, 0],
               u[3, 2] - u[3, 1], u[4, 2] - u[4, 1]]
     np.testing.assert_allclose(r, 0.02 * np.array(expect))  # sqrt(4e-4) = 0.02
+
+
+def test_controller_refuses_to_run_its_observer_without_the_inner_loop():
+    from biped_codegen.control import Controller
+    from biped_codegen.observer import Observer
+    from biped_codegen.params import default_params
+    from biped_codegen.plant import Plant
+    from biped_codegen.poses import start_pose
+
+    p = default_params()
+    ctrl = Controller(p, ControllerConfig(), observer=Observer(p))
+    plant = Plant(p)
+    meas = plant.reset(start_pose(p), np.zeros(5), "DSP")
+    meas = plant.step(ctrl.step(meas), lift_off=ctrl.lift_off)  # inner loop not passed
+    with pytest.raises(RuntimeError, match="inner=ctrl.inner"):
+        ctrl.step(meas)
+    # with it, the observer sees every sample and the controller runs on
+    ctrl.reset()
+    plant = Plant(p)
+    meas = plant.reset(start_pose(p), np.zeros(5), "DSP")
+    for _ in range(3):
+        meas = plant.step(ctrl.step(meas), lift_off=ctrl.lift_off, inner=ctrl.inner)
+    assert ctrl.observer.state["t"] == pytest.approx(meas.samples.t[-1])

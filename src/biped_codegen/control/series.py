@@ -138,6 +138,13 @@ class Controller:
                 t_hat = self.observer.update(samples)
                 self._observer_started = True
             else:  # the inner loop has read this interval's samples already
+                seen = self.observer.state["t"]
+                if len(meas.samples) and (seen is None or seen < float(meas.samples.t[-1])):
+                    raise RuntimeError(
+                        "observer_loop = 'sample': the observer has not seen this interval's "
+                        "samples; pass the controller's inner loop to the plant, "
+                        "plant.step(u, lift_off=ctrl.lift_off, inner=ctrl.inner), or use "
+                        "ControllerConfig(observer_loop='control')")
                 t_hat = self.observer.estimate
             tau_new = np.linalg.solve(_R.T, t_hat)  # R^T tau = T_hat
             if self.cfg.estimate_filter_s > 0 and self._filter_started:
