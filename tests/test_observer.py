@@ -314,13 +314,12 @@ def test_touchdown_relabels_the_estimate(ssp_run):
         obs.update(Samples(*(getattr(samples, f)[k + 1 : k + 2] for f in FIELDS)))
 
 
-def test_impact_is_not_taken_as_disturbance():
-    """A dropped swing leg lands (no disturbance, exact model): T_dist = 0 throughout, and the
-    estimate stays near 0 through the impact, whose velocity jump alone would put c |dtheta
-    jump| into T_hat."""
+def _drop_swing_leg(rear_foot: tuple[float, float]):
+    """Drop the swing leg from ``rear_foot`` (no disturbance, exact model) for 0.2 s, the
+    observer fed every interval: (all samples, the estimates, the observer)."""
     plant = Plant(P_NOM)
     obs = Observer(P_NOM)
-    meas = plant.reset(start_pose(hip=(0.0, 0.7), rear_foot=(0.12, 0.03)), ZERO, "SSP")
+    meas = plant.reset(start_pose(hip=(0.0, 0.7), rear_foot=rear_foot), ZERO, "SSP")
     obs.update(meas.samples)
     ests, all_s = [], [meas.samples]
     for _ in range(10):
@@ -328,35 +327,30 @@ def test_impact_is_not_taken_as_disturbance():
         all_s.append(meas.samples)
         ests.append(obs.update(meas.samples))
         assert plant.fall is None
-    s = concat(all_s)
+    return concat(all_s), np.array(ests), obs
+
+
+def test_impact_is_not_taken_as_disturbance():
+    """A dropped swing leg lands ahead (T_dist = 0 throughout): the estimate stays near 0
+    through the impact, whose velocity jump alone would put c |dtheta jump| into T_hat."""
+    s, ests, obs = _drop_swing_leg((0.12, 0.03))
     assert s.steps[-1] == 1 and s.phase[-1] == 1
     k = int(np.argmax(np.diff(s.steps) > 0))
     jump = np.linalg.norm(relabel(None, s.dtheta[k]).dtheta - s.dtheta[k + 1])
     assert obs.c * jump > 100.0
-    worst = float(np.abs(np.array(ests)).max())
-    record("observer |T_hat| N m through a touchdown (T=0)", worst, 1.0)
+    record("observer |T_hat| N m through a touchdown (T=0)", float(np.abs(ests).max()), 1.0)
 
 
 def test_rear_touchdown_impact_is_not_taken_as_disturbance():
     """The swing foot lands *behind* the base foot (how the robot stops: DSP, no swap, the
     labels stay): the estimate is held over the impact as at a normal touchdown."""
-    plant = Plant(P_NOM)
-    obs = Observer(P_NOM)
-    meas = plant.reset(start_pose(hip=(0.0, 0.7), rear_foot=(-0.12, 0.03)), ZERO, "SSP")
-    obs.update(meas.samples)
-    ests, all_s = [], [meas.samples]
-    for _ in range(10):
-        meas = plant.step(ZERO)
-        all_s.append(meas.samples)
-        ests.append(obs.update(meas.samples))
-        assert plant.fall is None
-    s = concat(all_s)
+    s, ests, obs = _drop_swing_leg((-0.12, 0.03))
     assert s.steps[-1] == 0 and s.phase[-1] == 1  # a rear touchdown: DSP, no swap
     k = int(np.argmax(np.diff(s.phase) > 0))
     jump = np.linalg.norm(s.dtheta[k + 1] - s.dtheta[k])
     assert obs.c * jump > 100.0  # what the impact would have put into T_hat
-    worst = float(np.abs(np.array(ests)).max())
-    record("observer |T_hat| N m through a rear touchdown (T=0)", worst, 1.0)
+    record("observer |T_hat| N m through a rear touchdown (T=0)", float(np.abs(ests).max()),
+           1.0)
 
 
 # -- eq. 35 --------------------------------------------------------------------------------------
