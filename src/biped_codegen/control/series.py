@@ -26,6 +26,11 @@ from biped_codegen.types import Measurement, Phase
 _R = np.eye(5) - np.eye(5, k=-1)
 
 
+def _relabel_joint_torque(tau: np.ndarray) -> np.ndarray:
+    """A joint-space torque tau (generalized force R^T tau) in the labels after a touchdown."""
+    return np.linalg.solve(_R.T, relabel(None, force=_R.T @ tau).force)
+
+
 def _monolithic_terms(ctx) -> Terms:
     return stance.terms(ctx) + swing.terms(ctx) + torso.terms(ctx)
 
@@ -129,7 +134,7 @@ class Controller:
         elif meas.steps != self._steps:  # touchdown: the legs swapped labels
             self.plan = relabel_held(self.plan.T).T
             self.u_prev = relabel_held(self.u_prev)
-            self.tau_hat = np.linalg.solve(_R.T, relabel(None, force=_R.T @ self.tau_hat).force)
+            self.tau_hat = _relabel_joint_torque(self.tau_hat)
             self._steps = meas.steps
             self.step_length = max(abs(meas.base_x - self._base_x), 0.05)
         self._base_x = meas.base_x
@@ -204,7 +209,7 @@ class Controller:
         t_hat = self.observer.update(sample)
         if int(sample.steps[-1]) != self._inner_steps:  # touchdown inside the interval
             self._u_plan = relabel_held(self._u_plan)
-            self._tau_ref = np.linalg.solve(_R.T, relabel(None, force=_R.T @ self._tau_ref).force)
+            self._tau_ref = _relabel_joint_torque(self._tau_ref)
             self._inner_steps = int(sample.steps[-1])
         u = self._u_plan - (np.linalg.solve(_R.T, t_hat) - self._tau_ref)
         lo, hi = self.cfg.limits.torque
