@@ -512,7 +512,7 @@ def bench_controller(quick: bool) -> dict[str, Any]:
         sc = dict(SCENARIOS[name])
         if t_max:
             sc["t_max"] = t_max
-        if key == "monolithic":  # it trips at 0.1 s (foot 3 cm below ground): time the solves
+        if key == "monolithic":  # it trips within 0.3 s (foot 2 cm below ground): time the solves
             sc["plant"] = {"fall_scuff_depth": 1.0}  # over a walk long enough to measure
         sc["name"] = name
         s = run_scenario(sc, progress=lambda m, n=name: _progress(f"controller: {n} {m.strip()}")
