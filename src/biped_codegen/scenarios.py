@@ -62,7 +62,8 @@ SCENARIOS: dict[str, dict[str, Any]] = {
     },
     "noise": {
         "description": "case 3: case 1 plus Gaussian noise on the measured theta3 (variance "
-        "0.01) and its rate (variance 0.1), per sensor sample",
+        "0.01) and its rate (variance 0.1), per sensor sample; the controller filters the "
+        "torso sensor",
         "disturbances": [*_CASE1, {"type": "MeasurementNoise", "theta3_var": 0.01,
                                    "dtheta3_var": 0.1}],
         "observer": {"c": 1000.0},
@@ -72,7 +73,8 @@ SCENARIOS: dict[str, dict[str, Any]] = {
     **{
         f"noise-scaled-{k}": {
             "description": f"case 3 with the noise's standard deviations scaled by {k} "
-            f"(variances {0.01 * k * k:g} and {0.1 * k * k:g})",
+            f"(variances {0.01 * k * k:g} and {0.1 * k * k:g}); the controller filters the "
+            "torso sensor",
             "disturbances": [*_CASE1, {"type": "MeasurementNoise", "theta3_var": 0.01 * k * k,
                                        "dtheta3_var": 0.1 * k * k}],
             "observer": {"c": 1000.0},

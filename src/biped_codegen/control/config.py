@@ -146,7 +146,8 @@ class ControllerConfig:
 
     @classmethod
     def literal(cls, **overrides) -> ControllerConfig:
-        """The paper read literally: lift-off by the rear reaction, no swing-height reward."""
+        """The paper read literally: lift-off by the rear reaction, no swing-height reward or
+        stopping rule, Table 2's hip band, no torque-rate term, the estimate unfiltered."""
         return replace(
             cls(), liftoff_rule="reaction", lift_reward=0.0, set_down_weight=0.0,
             landing_depth=0.0, past_step_weight=0.0, min_normal_force=-math.inf,
