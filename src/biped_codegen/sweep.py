@@ -386,10 +386,14 @@ def push_map_figure(result: SweepResult):
             marks[-1] = (marks[-1][0], marks[-1][1] + "+" + tag)
         else:
             marks.append((ph, tag))
-    for ph, tag in marks:
+    close = [b[0] - a[0] < 0.06 for a, b in zip(marks, marks[1:], strict=False)]
+    for i, (ph, tag) in enumerate(marks):
         ax.axvline(ph, color="0.3", ls="-" if tag.startswith("TD") else ":", lw=0.9)
-        ax.text(ph, len(mags) - 0.5, tag, fontsize=7, va="bottom", ha="center", color="0.3",
-                clip_on=False)
+        # two close labels sit left and right of their lines instead of on top of each other
+        ha, dx = ("right", -2) if i < len(close) and close[i] else (
+            ("left", 2) if i > 0 and close[i - 1] else ("center", 0))
+        ax.annotate(tag, (ph, len(mags) - 0.5), xytext=(dx, 1), textcoords="offset points",
+                    fontsize=7, va="bottom", ha=ha, color="0.3", annotation_clip=False)
     ax.set_xticks(phases, [f"{p:.3g}" for p in phases])
     ax.set_yticks(range(len(mags)), [f"{m:g}" for m in mags])
     ax.set_xlim(x_edges[0], x_edges[-1])
