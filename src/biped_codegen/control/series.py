@@ -86,7 +86,6 @@ class Controller:
         self.step_length = self.cfg.first_step_length
         self.lift_off = False
         self._observer_started = False
-        self._filter_started = False
         self.stats = {"solves": 0, "failures": 0, "max_iter": 0, "inner_clipped": 0,
                       "times": {name: [] for name in self.order}, "step_times": []}
         self.tau_hat = np.zeros(5)
@@ -139,7 +138,8 @@ class Controller:
             self.step_length = max(abs(meas.base_x - self._base_x), 0.05)
         self._base_x = meas.base_x
         if self.observer is not None:
-            if self.cfg.observer_loop == "control" or not self._observer_started:
+            first = not self._observer_started  # the filter starts at the first estimate
+            if self.cfg.observer_loop == "control" or first:
                 t_hat = self.observer.update(samples)
                 self._observer_started = True
             else:  # the inner loop has read this interval's samples already
@@ -152,14 +152,13 @@ class Controller:
                         "ControllerConfig(observer_loop='control')")
                 t_hat = self.observer.estimate
             tau_new = np.linalg.solve(_R.T, t_hat)  # R^T tau = T_hat
-            if self.cfg.estimate_filter_s > 0 and self._filter_started:
+            if self.cfg.estimate_filter_s > 0 and not first:
                 a = np.ones(5)
                 a[list(self.cfg.estimate_filter_joints)] = -math.expm1(
                     -self.cfg.dt / self.cfg.estimate_filter_s)
                 self.tau_hat = self.tau_hat + a * (tau_new - self.tau_hat)
             else:
                 self.tau_hat = tau_new
-            self._filter_started = True
         dsp = phase is Phase.DSP
         rear_rel = (meas.rear_x - meas.base_x) if (dsp and meas.rear_x is not None) else 0.0
         data = dict(x0=np.concatenate((theta, dtheta)), p=self._p, tau_hat=self.tau_hat,
