@@ -31,6 +31,8 @@ class ControllerConfig:
     delta: float = 1.5  # eq. 18
     eta: float = 1.0  # eq. 19 (paper: unstated)
     epsilon: float = 0.01  # eq. 19 (paper: unstated), m
+    step_length_memory: int = 1  # L of eq. 18 is the mean of this many last steps (1: the
+    # paper's previous step; 2 damps a short-long alternation that L = last step feeds)
     first_step_length: float = 0.1  # L of eq. 18 before any step: the initial feet distance, m
     limits: Limits = field(default_factory=default_limits)
     hip_band: tuple[float, float] | None = (0.69, 0.72)  # the hip-height band eq. 9 keeps, m
@@ -72,6 +74,11 @@ class ControllerConfig:
     # overshoots while it descends; at 1.0 the steps grew without bound)
     capture_point_landing: bool = True  # the past-step weight starts no earlier than the
     # capture point x_com + xdot_com / omega, omega = sqrt(g / y_com) (a balance-based minimum)
+    eq18_past_step: str = "paper"  # beyond x_e = L, eq. 18's sin(pi x_e / L) < 0 asks the foot
+    # to rise: "paper" keeps it, "hold" clips x_e at L there (no vertical-speed demand)
+    capture_overshoot_weight: float = 0.0  # + this * y_e once the swing foot is past the
+    # capture point + capture_overshoot_margin (an upper bound on the step, for pushes; 0: off)
+    capture_overshoot_margin: float = 0.05  # m
     landing_depth: float = 0.01  # ahead of the stance foot, plan the tip down to -this (m):
     # the prediction knows no ground, so with y_e >= 0 it plans to hover (0: paper)
     land_when_stopping: bool = True  # the landing depth also behind the stance foot once
@@ -141,6 +148,11 @@ class ControllerConfig:
             object.__setattr__(self, "measurement_filter", (ta, tr))
         object.__setattr__(self, "measurement_filter_joints",
                            tuple(int(j) for j in self.measurement_filter_joints))
+        if self.step_length_memory < 1:
+            raise ValueError(f"step_length_memory: must be >= 1, got {self.step_length_memory}")
+        if self.eq18_past_step not in ("paper", "hold"):
+            raise ValueError(f"eq18_past_step: expected 'paper' or 'hold', got "
+                             f"{self.eq18_past_step!r}")
         if self.horizon < 1:
             raise ValueError(f"horizon: must be >= 1, got {self.horizon}")
 

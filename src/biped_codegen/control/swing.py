@@ -47,10 +47,14 @@ def terms(ctx: Context) -> Terms:
         c += (1.0 - ahead) * ye * (-cfg.lift_reward * ca.fmax(2.0 * a - 1.0, 0.0)
                                    + cfg.set_down_weight * stopping)
         x_land = cfg.past_step_fraction * L
+        omega = ca.sqrt(ctx.data["p"][20] / ca.fmax(y[nlp.Y_COM_Y], 0.1))
+        x_cap = y[nlp.Y_COM_X] + y[nlp.Y_DCOM_X] / omega
         if cfg.capture_point_landing:
-            omega = ca.sqrt(ctx.data["p"][20] / ca.fmax(y[nlp.Y_COM_Y], 0.1))
-            x_land = ca.fmax(x_land, y[nlp.Y_COM_X] + y[nlp.Y_DCOM_X] / omega)
+            x_land = ca.fmax(x_land, x_cap)
         c += cfg.past_step_weight * sigmoid((xe - x_land) / gw) * ye
+        if cfg.capture_overshoot_weight > 0:
+            c += (cfg.capture_overshoot_weight
+                  * sigmoid((xe - x_cap - cfg.capture_overshoot_margin) / gw) * ye)
         # plan below the ground where the foot is to land: ahead of the stance foot, and
         # behind it once stopping (alpha < 1/2), or it hovers over the ground it cannot see
         behind_depth = stopping if cfg.land_when_stopping else 0.0
@@ -61,9 +65,10 @@ def terms(ctx: Context) -> Terms:
         v.append((dxe - cfg.beta_max * dx * s) / cfg.scale_speed)
         # (18); behind the stance foot it makes the foot rise, so it is dropped there once
         # stopping (with set_down_weight, the rear foot is put down)
+        x18 = ca.fmin(xe, L) if cfg.eq18_past_step == "hold" else xe
         keep18 = 1.0 - stopping * (1.0 - ahead) if cfg.set_down_weight > 0 else 1.0
         v.append(keep18 * (
-            cfg.delta * dx * ca.sin(math.pi * xe / L) * ca.sin(math.pi * ye / h_m)
+            cfg.delta * dx * ca.sin(math.pi * x18 / L) * ca.sin(math.pi * ye / h_m)
             + ca.tanh(xe / gw) * dye) / cfg.scale_speed
         )
     return Terms(r, c, v)

@@ -1,0 +1,105 @@
+"""The swing NMPC's terms (control/swing.py) evaluated at chosen outputs, one horizon step."""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from biped_codegen.control import nlp, swing
+from biped_codegen.control.config import ControllerConfig
+from biped_codegen.params import default_params
+
+
+def evaluate(cfg: ControllerConfig, y: dict[int, float], step_length: float,
+             s_offset: float = 0.3) -> tuple[float, np.ndarray]:
+    """(c, v) of the swing terms in SSP at outputs ``y`` (index -> value, the rest 0)."""
+    th, dth, yy = ca.MX.sym("th", 5), ca.MX.sym("dth", 5), ca.MX.sym("y", 10)
+    data = {"step_length": ca.MX(step_length), "s_offset": ca.MX(s_offset),
+            "p": ca.MX(ca.DM(default_params().vector())), "tau_hat": ca.MX.zeros(5)}
+    ctx = nlp.Context(cfg, False, [th], [dth], [yy], ca.MX.zeros(5, 1), data, [])
+    t = swing.terms(ctx)
+    f = ca.Function("f", [th, yy], [t.c, ca.vertcat(*t.v)])
+    yv = np.zeros(10)
+    for k, val in y.items():
+        yv[k] = val
+    theta = np.array([0.3, -0.3, 0.0, 2.8, 3.5])
+    c, v = f(theta, yv)
+    return float(c), np.asarray(v).ravel()
+
+
+def outputs(xe: float, ye: float, dye: float = 0.0, com_x: float = 0.1, dcom_x: float = 0.3,
+            com_y: float = 0.9) -> dict[int, float]:
+    return {nlp.Y_TIP_X: xe, nlp.Y_TIP_Y: ye, nlp.Y_DTIP_Y: dye, nlp.Y_COM_X: com_x,
+            nlp.Y_DCOM_X: dcom_x, nlp.Y_COM_Y: com_y}
+
+
+def eq18(v: np.ndarray) -> float:
+    """The normalised residual of eq. 18, the last soft constraint of the step."""
+    return float(v[-1])
+
+
+def test_eq18_as_printed_asks_a_foot_past_L_to_rise():
+    cfg = ControllerConfig(eq18_past_step="paper")
+    L = 0.2
+    # hovering (dy_e = 0) past L: delta xdot sin(pi x_e / L) sin(pi y_e / h) < 0, so the
+    # constraint asks dy_e = -that > 0
+    assert eq18(evaluate(cfg, outputs(1.3 * L, 0.02), L)[1]) < -1e-3
+    # within L the same hover is asked to descend
+    assert eq18(evaluate(cfg, outputs(0.5 * L, 0.02), L)[1]) > 1e-3
+
+
+def test_eq18_hold_asks_nothing_of_a_hovering_foot_past_L():
+    cfg = ControllerConfig(eq18_past_step="hold")
+    L = 0.2
+    assert eq18(evaluate(cfg, outputs(1.3 * L, 0.02), L)[1]) == pytest.approx(0.0, abs=1e-12)
+    # within L it is the paper's
+    paper = ControllerConfig(eq18_past_step="paper")
+    for xe in (-0.5 * L, 0.3 * L, 0.9 * L):
+        a = eq18(evaluate(cfg, outputs(xe, 0.02, -0.05), L)[1])
+        b = eq18(evaluate(paper, outputs(xe, 0.02, -0.05), L)[1])
+        assert a == pytest.approx(b, rel=1e-12, abs=1e-12)
+
+
+def test_capture_overshoot_weight_acts_past_the_capture_point_only():
+    on = ControllerConfig(capture_overshoot_weight=1000.0, capture_overshoot_margin=0.05)
+    off = ControllerConfig(capture_overshoot_weight=0.0)
+    com_x, dcom_x, com_y = 0.05, 0.3, 0.9
+    x_cap = com_x + dcom_x / math.sqrt(default_params().vector()[20] / com_y)
+    ye = 0.03
+    L = 0.5  # past-step weight far away
+    for xe, expect in ((x_cap + 0.05 + 0.03, 1000.0 * ye), (x_cap + 0.05 - 0.03, 0.0)):
+        y = outputs(xe, ye, com_x=com_x, dcom_x=dcom_x, com_y=com_y)
+        extra = evaluate(on, y, L)[0] - evaluate(off, y, L)[0]
+        assert extra == pytest.approx(expect, rel=1e-2, abs=0.01 * 1000 * ye)
+
+
+def test_bad_swing_options_are_rejected():
+    with pytest.raises(ValueError, match="eq18_past_step"):
+        ControllerConfig(eq18_past_step="clip")
+    with pytest.raises(ValueError, match="step_length_memory"):
+        ControllerConfig(step_length_memory=0)
+
+
+def test_step_length_memory_averages_the_last_steps():
+    from biped_codegen.control import Controller
+    from biped_codegen.plant import Plant
+    from biped_codegen.poses import start_pose
+
+    params = default_params()
+    ctrl = Controller(params, ControllerConfig(step_length_memory=2))
+    plant = Plant(params)
+    meas = plant.reset(start_pose(), np.zeros(5), "DSP")
+    bases, steps = [meas.base_x], meas.steps
+    while meas.t < 4.0 and len(bases) < 4:
+        meas = plant.step(ctrl.step(meas), lift_off=ctrl.lift_off)
+        if meas.steps != steps:
+            steps = meas.steps
+            bases.append(meas.base_x)
+            ctrl.step(meas)  # the controller sees the touchdown
+            lengths = np.abs(np.diff(bases))
+            assert ctrl.step_length == pytest.approx(np.mean(lengths[-2:]), abs=1e-12)
+        assert plant.fall is None
+    assert len(bases) == 4
