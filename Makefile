@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup codegen test bench lint clean sim figures push-sweep
+.PHONY: setup codegen test bench lint clean sim figures push-sweep family
 
 setup: $(STAMP)
 
@@ -34,6 +34,11 @@ figures: codegen
 # The push-recovery map: push sizes x push times over one gait cycle, in results/push-sweep/.
 push-sweep: codegen
 	$(VENV)/bin/biped push-sweep --out results/push-sweep
+
+# The acceptance lines over a family of 16 runs (nominal, 12 case-1 versions, 3 pushes), in
+# results/family/. Other settings: .venv/bin/biped family --set eq18_past_step=hold --out DIR
+family: codegen
+	$(VENV)/bin/biped family --out results/family
 
 lint: setup
 	$(VENV)/bin/ruff check .

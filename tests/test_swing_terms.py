@@ -41,26 +41,36 @@ def eq18(v: np.ndarray) -> float:
     return float(v[-1])
 
 
-def test_eq18_as_printed_asks_a_foot_past_L_to_rise():
+def test_eq18_as_printed_lets_a_foot_past_L_rise():
+    """Eq. 18 is v <= 0: within L a hovering foot violates it (it must descend); past L a
+    rising one satisfies it."""
     cfg = ControllerConfig(eq18_past_step="paper")
     L = 0.2
-    # hovering (dy_e = 0) past L: delta xdot sin(pi x_e / L) sin(pi y_e / h) < 0, so the
-    # constraint asks dy_e = -that > 0
-    assert eq18(evaluate(cfg, outputs(1.3 * L, 0.02), L)[1]) < -1e-3
-    # within L the same hover is asked to descend
     assert eq18(evaluate(cfg, outputs(0.5 * L, 0.02), L)[1]) > 1e-3
+    assert eq18(evaluate(cfg, outputs(1.3 * L, 0.02, dye=+0.01), L)[1]) < -1e-3
 
 
-def test_eq18_hold_asks_nothing_of_a_hovering_foot_past_L():
+def test_eq18_hold_forbids_rising_past_L_and_keeps_the_paper_within_it():
     cfg = ControllerConfig(eq18_past_step="hold")
     L = 0.2
     assert eq18(evaluate(cfg, outputs(1.3 * L, 0.02), L)[1]) == pytest.approx(0.0, abs=1e-12)
-    # within L it is the paper's
+    assert eq18(evaluate(cfg, outputs(1.3 * L, 0.02, dye=+0.01), L)[1]) > 1e-3
     paper = ControllerConfig(eq18_past_step="paper")
-    for xe in (-0.5 * L, 0.3 * L, 0.9 * L):
-        a = eq18(evaluate(cfg, outputs(xe, 0.02, -0.05), L)[1])
-        b = eq18(evaluate(paper, outputs(xe, 0.02, -0.05), L)[1])
-        assert a == pytest.approx(b, rel=1e-12, abs=1e-12)
+    for mode in (cfg, ControllerConfig(eq18_past_step="descend")):
+        for xe in (-0.5 * L, 0.3 * L, 0.9 * L):
+            a = eq18(evaluate(mode, outputs(xe, 0.02, -0.05), L)[1])
+            b = eq18(evaluate(paper, outputs(xe, 0.02, -0.05), L)[1])
+            assert a == pytest.approx(b, rel=1e-12, abs=1e-12)
+
+
+def test_eq18_descend_asks_a_foot_past_L_to_come_down():
+    cfg = ControllerConfig(eq18_past_step="descend")
+    L = 0.2
+    # hovering at 1.5 L violates the bound as hovering at 0.5 L does, by the same amount
+    past = eq18(evaluate(cfg, outputs(1.5 * L, 0.02), L)[1])
+    within = eq18(evaluate(cfg, outputs(0.5 * L, 0.02), L)[1])
+    assert past > 1e-3
+    assert past == pytest.approx(within, rel=1e-9)
 
 
 def test_capture_overshoot_weight_acts_past_the_capture_point_only():

@@ -1,5 +1,6 @@
 """The ``biped`` command: simulate a scenario, list scenarios, benchmark, compare saved runs,
-make the paper's figures, map push recovery over a gait cycle (``push-sweep``).
+make the paper's figures, map push recovery over a gait cycle (``push-sweep``), count the
+acceptance lines kept over a family of perturbed runs (``family``).
 
 Exit codes: 0 success (also when the simulated robot fell: the summary says so), 1 the
 compiled library is missing or stale (the message says ``make codegen``), 2 bad input (an
@@ -25,6 +26,7 @@ examples:
   biped compare results/nominal results/nominal-monolithic --out compare.png
   biped figures --out results/paper
   biped push-sweep --magnitudes 0.5,1,2 --phases 4 --out results/push-sweep
+  biped family --set eq18_past_step=hold --out results/family-hold
   biped bench --quick
 
 A TOML config holds the tables of a scenario (description, t_max, seed, [params],
@@ -145,6 +147,29 @@ def _parser() -> argparse.ArgumentParser:
                     "push_map.png are replaced")
     ps.add_argument("--quiet", action="store_true",
                     help="no progress bar on stderr (the table is still printed)")
+
+    fam = sub.add_parser(
+        "family", formatter_class=_SubFormatter,
+        help="the acceptance lines over a family of runs: nominal, case 1 and 11 versions of "
+        "it, the push on three",
+        description="Run, in parallel on all cores, the nominal walk, case 1 and 11 perturbed "
+        "versions of it (mass/inertia/CoM scale 1.4-1.6, Coulomb friction 40-60 N m, constant "
+        "torque 25 or 35 N m, 48 plant sub-steps) and the push on case 1 and on its scale-1.45 "
+        "and 1.55 versions, all with one controller configuration; print which acceptance "
+        "lines each run keeps and how many runs keep each, and write family.json.",
+    )
+    fam.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                     dest="overrides",
+                     help="a ControllerConfig field for every run, repeatable; VALUE is read "
+                     "as JSON when it parses (numbers, true, [0.69, 0.72]), else as text")
+    fam.add_argument("--only", metavar="LABEL", action="append", default=None,
+                     help="run only this member (its label in the table), repeatable")
+    fam.add_argument("--workers", metavar="N", type=int, default=None,
+                     help="parallel processes, >= 1 (default: the number of cores)")
+    fam.add_argument("--out", metavar="DIR", type=Path, default=Path("results/family"),
+                     help="output folder (default: results/family); family.json is replaced")
+    fam.add_argument("--quiet", action="store_true",
+                     help="no progress lines on stderr (the table is still printed)")
     return parser
 
 
@@ -369,6 +394,49 @@ def _cmd_push_sweep(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _parse_overrides(items: Sequence[str]) -> dict[str, Any]:
+    import json
+
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
+        try:
+            out[key.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key.strip()] = value
+    return out
+
+
+def _cmd_family(args: argparse.Namespace) -> int:
+    from biped_codegen.compiled import LibraryError
+    from biped_codegen.robustness import FamilyError, run_family
+
+    def progress(line: str) -> None:
+        if not args.quiet:
+            print(line, file=sys.stderr, flush=True)
+
+    try:
+        overrides = _parse_overrides(args.overrides)
+        result = run_family(overrides, args.workers, progress=progress, only=args.only)
+    except LibraryError as exc:
+        _err(str(exc))
+        return EXIT_LIBRARY
+    except (FamilyError, ValueError) as exc:
+        _err(f"family: {exc}")
+        return EXIT_INPUT
+    try:
+        path = result.save(args.out)
+    except OSError as exc:
+        _err(f"cannot write the output folder {args.out}: {exc}")
+        return EXIT_INPUT
+    print(result.table())
+    print(f"  {len(result.rows)} runs on {result.workers} workers in {result.wall_s:.1f} s")
+    print(f"  wrote {path}")
+    return EXIT_OK
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``biped``; returns the exit code (0 ok, 1 library, 2 bad input)."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -394,6 +462,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _cmd_figures(args)
     if args.command == "push-sweep":
         return _cmd_push_sweep(args)
+    if args.command == "family":
+        return _cmd_family(args)
     parser.error(f"unknown command {args.command!r}")  # pragma: no cover
     return EXIT_INPUT  # pragma: no cover
 

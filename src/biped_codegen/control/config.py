@@ -74,8 +74,11 @@ class ControllerConfig:
     # overshoots while it descends; at 1.0 the steps grew without bound)
     capture_point_landing: bool = True  # the past-step weight starts no earlier than the
     # capture point x_com + xdot_com / omega, omega = sqrt(g / y_com) (a balance-based minimum)
-    eq18_past_step: str = "paper"  # beyond x_e = L, eq. 18's sin(pi x_e / L) < 0 asks the foot
-    # to rise: "paper" keeps it, "hold" clips x_e at L there (no vertical-speed demand)
+    eq18_past_step: str = "paper"  # eq. 18 bounds the swing foot's vertical speed ahead of
+    # the stance foot, dy_e <= -delta xdot sin(pi x_e / L) sin(pi y_e / h_m): a minimum descent
+    # within L; past L the bound turns positive and lets the foot rise. "paper" keeps that;
+    # "hold" clips x_e at L (past L the foot may not rise); "descend" mirrors the bound past L
+    # (a minimum descent there too)
     capture_overshoot_weight: float = 0.0  # + this * y_e once the swing foot is past the
     # capture point + capture_overshoot_margin (an upper bound on the step, for pushes; 0: off)
     capture_overshoot_margin: float = 0.05  # m
@@ -150,8 +153,8 @@ class ControllerConfig:
                            tuple(int(j) for j in self.measurement_filter_joints))
         if self.step_length_memory < 1:
             raise ValueError(f"step_length_memory: must be >= 1, got {self.step_length_memory}")
-        if self.eq18_past_step not in ("paper", "hold"):
-            raise ValueError(f"eq18_past_step: expected 'paper' or 'hold', got "
+        if self.eq18_past_step not in ("paper", "hold", "descend"):
+            raise ValueError(f"eq18_past_step: expected 'paper', 'hold' or 'descend', got "
                              f"{self.eq18_past_step!r}")
         if self.horizon < 1:
             raise ValueError(f"horizon: must be >= 1, got {self.horizon}")

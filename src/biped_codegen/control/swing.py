@@ -65,10 +65,14 @@ def terms(ctx: Context) -> Terms:
         v.append((dxe - cfg.beta_max * dx * s) / cfg.scale_speed)
         # (18); behind the stance foot it makes the foot rise, so it is dropped there once
         # stopping (with set_down_weight, the rear foot is put down)
-        x18 = ca.fmin(xe, L) if cfg.eq18_past_step == "hold" else xe
+        sin18 = ca.sin(math.pi * xe / L)
+        if cfg.eq18_past_step == "hold":  # past L: sin(pi) = 0, the foot may not rise
+            sin18 = ca.sin(math.pi * ca.fmin(xe, L) / L)
+        elif cfg.eq18_past_step == "descend":  # past L: the descent bound mirrored
+            sin18 = ca.if_else(xe > L, -sin18, sin18)
         keep18 = 1.0 - stopping * (1.0 - ahead) if cfg.set_down_weight > 0 else 1.0
         v.append(keep18 * (
-            cfg.delta * dx * ca.sin(math.pi * x18 / L) * ca.sin(math.pi * ye / h_m)
+            cfg.delta * dx * sin18 * ca.sin(math.pi * ye / h_m)
             + ca.tanh(xe / gw) * dye) / cfg.scale_speed
         )
     return Terms(r, c, v)

@@ -1,0 +1,241 @@
+"""Families of runs around the issue's scenarios, and how many of them keep each acceptance line.
+
+One run per scenario says little about a closed loop whose outcome flips with small changes
+(README, "How sensitive the closed loop is"). A family is the nominal walk, case 1 and 11
+perturbed versions of it (mass/inertia/CoM scale 1.4-1.6, Coulomb friction 40-60 N m, constant
+torque 25 or 35 N m, 48 plant sub-steps), and the push on case 1 and on its versions with
+scale 1.45 and 1.55: 16 closed-loop runs, in parallel over the cores, all with one controller
+configuration. The acceptance lines are those of the walking and robustness issues.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import multiprocessing
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+GROUPS = ("nominal", "case1", "push")
+
+
+class FamilyError(ValueError):
+    """Bad arguments for a family run."""
+
+
+# -- the acceptance lines, on a run's summary ---------------------------------------------------
+def _distance_ok(s: Mapping[str, Any], tol: float) -> bool:
+    return (not s["fell"]) and abs(s["distance_m"] - 1.20) <= tol
+
+
+def _constraints_ok(s: Mapping[str, Any]) -> bool:
+    lo, hi = s["hip_height_m"]
+    t_lo, t_hi = s["torso_deg"]
+    reaction = s.get("min_vertical_reaction_n")
+    return bool(lo >= 0.675 and hi <= 0.725 and t_lo >= -3.5 and t_hi <= 3.5
+                and s["max_abs_torque_nm"] <= 300.0 + 1e-9
+                and (reaction is None or reaction >= -1.0)
+                and s["solver_failures"] <= 0.01 * s["solves"])
+
+
+def nominal_lines(s: Mapping[str, Any]) -> dict[str, bool]:
+    """The walking issue's lines: walk (no fall, 1.20 +- 0.05 m), rest, speed and settling
+    (0.30 +- 0.03 m/s, >= 3 steps, last two steady steps within 10 %), constraints."""
+    v = s.get("steady_speed_mps")
+    steady = s.get("steady_step_lengths_m") or []
+    settle = len(steady) >= 2 and abs(steady[-1] - steady[-2]) <= 0.10 * max(steady[-2:])
+    return {"walk": _distance_ok(s, 0.05), "rest": bool(s["ended_at_rest"]),
+            "speed_and_settling": bool(v is not None and abs(v - 0.30) <= 0.03
+                                       and s["steps"] >= 3 and settle),
+            "constraints": _constraints_ok(s)}
+
+
+def case1_lines(s: Mapping[str, Any]) -> dict[str, bool]:
+    """Case 1's lines: walk (no fall, 1.20 +- 0.05 m), rest, the nominal's constraints, and
+    the observer's RMS error <= 25 % of the true disturbance's RMS."""
+    err, truth = s.get("observer_rms_error_nm"), s.get("observer_rms_truth_nm")
+    observer = err is not None and truth is not None and truth > 0 and err <= 0.25 * truth
+    return {"walk": _distance_ok(s, 0.05), "rest": bool(s["ended_at_rest"]),
+            "constraints": _constraints_ok(s), "observer": bool(observer)}
+
+
+def push_lines(s: Mapping[str, Any]) -> dict[str, bool]:
+    """The push's lines: survived (no fall, 1.20 +- 0.10 m), and the step closed by the first
+    touchdown after the push at least 10 % shorter than the mean steady step."""
+    step, mean = s.get("push_step_length_m"), s.get("mean_steady_step_length_m")
+    survived = _distance_ok(s, 0.10)
+    return {"survived": survived,
+            "shorter_step": bool(survived and step is not None and mean
+                                 and step <= 0.9 * mean)}
+
+
+_LINES = {"nominal": nominal_lines, "case1": case1_lines, "push": push_lines}
+
+
+# -- the members ---------------------------------------------------------------------------------
+def _case1_version(base: str, scale: float | None = None, k1: float | None = None,
+                   torque: float | None = None, substeps: int | None = None) -> dict[str, Any]:
+    from biped_codegen.scenarios import SCENARIOS
+
+    sc = copy.deepcopy(SCENARIOS[base])
+    for d in sc["disturbances"]:
+        if d["type"] == "ParameterMismatch" and scale is not None:
+            d.update(mass_scale=scale, inertia_scale=scale, com_scale=scale)
+        if d["type"] == "JointFriction" and k1 is not None:
+            d["k1"] = k1
+        if d["type"] == "ConstantTorque" and torque is not None:
+            d["torque"] = torque
+    if substeps is not None:
+        sc.setdefault("plant", {})["substeps"] = substeps
+    return sc
+
+
+def members() -> list[tuple[str, str, dict[str, Any]]]:
+    """(group, label, scenario dict) of the family, in order."""
+    from biped_codegen.scenarios import SCENARIOS
+
+    out: list[tuple[str, str, dict[str, Any]]] = [
+        ("nominal", "nominal", copy.deepcopy(SCENARIOS["nominal"]))]
+    for x in (1.4, 1.45, 1.5, 1.55, 1.6):
+        label = "case 1" if x == 1.5 else f"case 1, mass/inertia/CoM x{x:g}"
+        out.append(("case1", label, _case1_version("slow-disturbance", scale=x)))
+    for k1 in (40.0, 45.0, 55.0, 60.0):
+        out.append(("case1", f"case 1, Coulomb {k1:g} N m",
+                    _case1_version("slow-disturbance", k1=k1)))
+    for tq in (25.0, 35.0):
+        out.append(("case1", f"case 1, constant {tq:g} N m",
+                    _case1_version("slow-disturbance", torque=tq)))
+    out.append(("case1", "case 1, 48 plant sub-steps",
+                _case1_version("slow-disturbance", substeps=48)))
+    for x in (1.5, 1.45, 1.55):
+        label = "push" if x == 1.5 else f"push, mass/inertia/CoM x{x:g}"
+        out.append(("push", label, _case1_version("push", scale=x)))
+    return out
+
+
+def _run(job: tuple[str, dict[str, Any]]) -> dict[str, Any]:
+    from biped_codegen.scenarios import run_scenario
+
+    name, scenario = job
+    return run_scenario({**scenario, "name": name}).summary
+
+
+_KEPT = ("fell", "fall_reason", "fall_time_s", "distance_m", "ended_at_rest", "steps",
+         "step_lengths_m", "torso_deg", "hip_height_m", "min_vertical_reaction_n",
+         "observer_rms_error_nm", "observer_rms_truth_nm", "push_step_length_m",
+         "mean_steady_step_length_m", "steady_speed_mps")
+
+
+@dataclass
+class FamilyResult:
+    """The rows of a family run: group, label, lines (name -> kept), and summary values."""
+
+    controller: dict[str, Any]
+    rows: list[dict[str, Any]]
+    workers: int
+    wall_s: float
+
+    def counts(self) -> dict[str, dict[str, tuple[int, int]]]:
+        """Per group, per line: (runs that keep it, runs)."""
+        out: dict[str, dict[str, tuple[int, int]]] = {}
+        for group in GROUPS:
+            rows = [r for r in self.rows if r["group"] == group]
+            if not rows:
+                continue
+            names = list(rows[0]["lines"])
+            out[group] = {n: (sum(r["lines"][n] for r in rows), len(rows)) for n in names}
+            out[group]["all"] = (sum(all(r["lines"].values()) for r in rows), len(rows))
+        return out
+
+    def table(self) -> str:
+        """One line per run, then the counts."""
+        lines = [f"  controller overrides: {self.controller or '(defaults)'}"]
+        width = max(len(r["label"]) for r in self.rows)
+        for r in self.rows:
+            s = r["summary"]
+            missed = [n for n, ok in r["lines"].items() if not ok]
+            what = (f"fell at {s['fall_time_s']:.2f} s" if s["fell"]
+                    else f"{s['distance_m']:.3f} m")
+            lines.append(f"  {r['label']:<{width}}  {what:<16} "
+                         f"{'all lines' if not missed else 'misses ' + ', '.join(missed)}")
+        for group, c in self.counts().items():
+            parts = ", ".join(f"{n} {k}/{m}" for n, (k, m) in c.items())
+            lines.append(f"  {group}: {parts}")
+        return "\n".join(lines)
+
+    def to_json(self) -> dict[str, Any]:
+        counts = {g: {n: list(v) for n, v in c.items()} for g, c in self.counts().items()}
+        return {"controller": self.controller, "workers": self.workers,
+                "wall_s": self.wall_s, "counts": counts, "rows": self.rows}
+
+    def save(self, folder: str | Path) -> Path:
+        """Write ``family.json`` into ``folder`` (created); returns its path."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / "family.json"
+        path.write_text(json.dumps(self.to_json(), indent=2, allow_nan=False) + "\n")
+        return path
+
+
+def run_family(
+    controller: Mapping[str, Any] | None = None,
+    workers: int | None = None,
+    progress: Callable[[str], None] | None = None,
+    only: Sequence[str] | None = None,
+    t_max: float | None = None,
+) -> FamilyResult:
+    """Run the family with the controller ``overrides`` (ControllerConfig fields) on top of
+    each scenario's own, on ``workers`` processes (default: all cores). ``only`` keeps the
+    members whose label is listed; ``t_max`` (s) caps each run (default: the scenarios')."""
+    from biped_codegen.control.config import ControllerConfig
+
+    overrides = dict(controller or {})
+    try:
+        ControllerConfig(**overrides)
+    except (TypeError, ValueError) as exc:  # an unknown field, or a bad value
+        raise FamilyError(f"controller: {exc}") from None
+    n_workers = workers if workers is not None else (os.cpu_count() or 1)
+    if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
+        raise FamilyError(f"workers: must be an integer >= 1, got {workers!r}")
+    if t_max is not None and not (math.isfinite(t_max) and t_max > 0):
+        raise FamilyError(f"t_max: must be finite and > 0 (s), got {t_max!r}")
+    chosen = members()
+    if only is not None:
+        known = {label for _, label, _ in chosen}
+        unknown = [x for x in only if x not in known]
+        if unknown:
+            raise FamilyError(f"only: unknown members {unknown}; known: {sorted(known)}")
+        chosen = [m for m in chosen if m[1] in only]
+    jobs = []
+    for _, label, sc in chosen:
+        sc["controller"] = {**sc.get("controller", {}), **overrides}
+        if t_max is not None:
+            sc["t_max"] = t_max
+        jobs.append((label, sc))
+    say = progress or (lambda _line: None)
+    t0 = time.perf_counter()
+    n_workers = min(n_workers, len(jobs))
+    say(f"family: {len(jobs)} runs on {n_workers} workers ...")
+    summaries: list[dict[str, Any] | None] = [None] * len(jobs)
+    ctx = multiprocessing.get_context("spawn")  # no fork of a process holding the library
+    with ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx) as pool:
+        futures = {pool.submit(_run, job): i for i, job in enumerate(jobs)}
+        done = 0
+        for fut in as_completed(futures):
+            i = futures[fut]
+            summaries[i] = fut.result()
+            done += 1
+            say(f"family: {done}/{len(jobs)} {jobs[i][0]} "
+                f"({time.perf_counter() - t0:.1f} s elapsed)")
+    rows = []
+    for (group, label, _), s in zip(chosen, summaries, strict=True):
+        assert s is not None
+        rows.append({"group": group, "label": label, "lines": _LINES[group](s),
+                     "summary": {k: s.get(k) for k in _KEPT}})
+    return FamilyResult(overrides, rows, n_workers, time.perf_counter() - t0)

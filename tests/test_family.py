@@ -1,0 +1,108 @@
+"""The family runner (biped_codegen.robustness) and its acceptance-line checks."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from biped_codegen.cli import main
+from biped_codegen.robustness import (
+    FamilyError,
+    case1_lines,
+    members,
+    nominal_lines,
+    push_lines,
+    run_family,
+)
+from biped_codegen.scenarios import SCENARIOS
+
+
+def good_summary(**changes) -> dict:
+    s = {"fell": False, "distance_m": 1.21, "ended_at_rest": True, "steady_speed_mps": 0.29,
+         "steps": 6, "steady_step_lengths_m": [0.2, 0.21, 0.2], "hip_height_m": [0.68, 0.72],
+         "torso_deg": [-3.2, 3.4], "max_abs_torque_nm": 300.0, "min_vertical_reaction_n": 5.0,
+         "solver_failures": 1, "solves": 300, "observer_rms_error_nm": 20.0,
+         "observer_rms_truth_nm": 100.0, "push_step_length_m": 0.17,
+         "mean_steady_step_length_m": 0.2}
+    s.update(changes)
+    return s
+
+
+def test_good_summaries_keep_every_line():
+    assert all(nominal_lines(good_summary()).values())
+    assert all(case1_lines(good_summary()).values())
+    assert all(push_lines(good_summary()).values())
+
+
+@pytest.mark.parametrize("change, line", [
+    ({"fell": True}, "walk"),
+    ({"distance_m": 1.26}, "walk"),
+    ({"ended_at_rest": False}, "rest"),
+    ({"steady_speed_mps": 0.34}, "speed_and_settling"),
+    ({"steady_step_lengths_m": [0.2, 0.24, 0.2]}, "speed_and_settling"),
+    ({"steps": 2}, "speed_and_settling"),
+    ({"hip_height_m": [0.674, 0.72]}, "constraints"),
+    ({"torso_deg": [-3.6, 3.0]}, "constraints"),
+    ({"min_vertical_reaction_n": -1.5}, "constraints"),
+    ({"solver_failures": 4}, "constraints"),
+])
+def test_each_nominal_line_can_fail(change, line):
+    lines = nominal_lines(good_summary(**change))
+    assert not lines[line]
+    assert all(ok for name, ok in lines.items() if name != line)
+
+
+def test_case1_and_push_lines_can_fail():
+    assert not case1_lines(good_summary(observer_rms_error_nm=26.0))["observer"]
+    assert not case1_lines(good_summary(observer_rms_truth_nm=None))["observer"]
+    assert push_lines(good_summary(distance_m=1.29))["survived"]  # +-0.10 for the push
+    assert not push_lines(good_summary(distance_m=1.31))["survived"]
+    assert not push_lines(good_summary(push_step_length_m=0.181))["shorter_step"]
+    assert not push_lines(good_summary(fell=True))["shorter_step"]
+
+
+def test_members_are_the_documented_family():
+    ms = members()
+    groups = [g for g, _, _ in ms]
+    assert (groups.count("nominal"), groups.count("case1"), groups.count("push")) == (1, 12, 3)
+    by_label = {label: sc for _, label, sc in ms}
+    assert by_label["case 1"]["disturbances"] == SCENARIOS["slow-disturbance"]["disturbances"]
+    assert by_label["push"]["disturbances"] == SCENARIOS["push"]["disturbances"]
+    pm = by_label["case 1, mass/inertia/CoM x1.4"]["disturbances"][0]
+    assert (pm["mass_scale"], pm["inertia_scale"], pm["com_scale"]) == (1.4, 1.4, 1.4)
+    assert by_label["case 1, 48 plant sub-steps"]["plant"]["substeps"] == 48
+    assert len(by_label) == len(ms)
+
+
+def test_a_short_family_runs_counts_and_saves(tmp_path):
+    result = run_family({"lift_reward": 350.0}, workers=2, only=["nominal", "push"], t_max=0.3)
+    assert [r["label"] for r in result.rows] == ["nominal", "push"]
+    counts = result.counts()
+    assert counts["nominal"]["rest"] == (0, 1)  # 0.3 s: not at rest yet
+    assert counts["push"]["survived"] == (0, 1)
+    assert "lift_reward" in result.table()
+    data = json.loads(result.save(tmp_path).read_text())
+    assert data["controller"] == {"lift_reward": 350.0}
+    assert data["rows"][0]["summary"]["distance_m"] == pytest.approx(
+        result.rows[0]["summary"]["distance_m"])
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"controller": {"no_such_field": 1}}, "no_such_field"),
+    ({"workers": 0}, "workers"),
+    ({"only": ["nobody"]}, "nobody"),
+    ({"t_max": -1.0}, "t_max"),
+])
+def test_bad_family_arguments_are_rejected(kwargs, match):
+    with pytest.raises(FamilyError, match=match):
+        run_family(**kwargs)
+
+
+def test_family_cli_rejects_bad_input(capsys):
+    assert main(["family", "--set", "no_such_field=1", "--quiet"]) == 2
+    assert "no_such_field" in capsys.readouterr().err
+    assert main(["family", "--set", "novalue", "--quiet"]) == 2
+    assert "KEY=VALUE" in capsys.readouterr().err
+    assert main(["family", "--set", "eq18_past_step=sideways", "--quiet"]) == 2
+    assert "eq18_past_step" in capsys.readouterr().err
