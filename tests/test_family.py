@@ -92,6 +92,7 @@ def test_a_short_family_runs_counts_and_saves(tmp_path):
     ({"controller": {"no_such_field": 1}}, "no_such_field"),
     ({"workers": 0}, "workers"),
     ({"only": ["nobody"]}, "nobody"),
+    ({"only": []}, "no member"),
     ({"t_max": -1.0}, "t_max"),
 ])
 def test_bad_family_arguments_are_rejected(kwargs, match):

@@ -89,8 +89,9 @@ def test_capture_overshoot_weight_acts_past_the_capture_point_only():
 def test_bad_swing_options_are_rejected():
     with pytest.raises(ValueError, match="eq18_past_step"):
         ControllerConfig(eq18_past_step="clip")
-    with pytest.raises(ValueError, match="step_length_memory"):
-        ControllerConfig(step_length_memory=0)
+    for bad in (0, 2.0, True):
+        with pytest.raises(ValueError, match="step_length_memory"):
+            ControllerConfig(step_length_memory=bad)
 
 
 def test_step_length_memory_averages_the_last_steps():

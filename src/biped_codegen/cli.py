@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -321,10 +321,7 @@ def _cmd_figures(args: argparse.Namespace) -> int:
     from biped_codegen.paper_figures import PAPER_SCENARIOS, make_paper_figures
     from biped_codegen.results import load_summary
 
-    def progress(line: str) -> None:
-        if not args.quiet:
-            print(line, file=sys.stderr, flush=True)
-
+    progress = _stderr_progress(args.quiet)
     progress(f"paper figures -> {args.out}")
     try:
         paths = make_paper_figures(args.out, progress=progress)
@@ -360,33 +357,52 @@ def _parse_magnitudes(text: str) -> list[float]:
     return out
 
 
-def _cmd_push_sweep(args: argparse.Namespace) -> int:
+def _stderr_progress(quiet: bool) -> Callable[[str], None]:
+    """Progress lines to stderr, unless ``quiet``."""
+    def progress(line: str) -> None:
+        if not quiet:
+            print(line, file=sys.stderr, flush=True)
+    return progress
+
+
+def _run_and_save(name: str, run: Callable[[], Any], out: Path,
+                  input_errors: tuple[type[Exception], ...]) -> tuple[Any, Any] | int:
+    """``run()`` then ``result.save(out)``: (result, what save returned), or the exit code
+    after printing the error (a missing/stale library, one of ``input_errors``, an unwritable
+    folder)."""
     from biped_codegen.compiled import LibraryError
+
+    try:
+        result = run()
+    except LibraryError as exc:
+        _err(str(exc))
+        return EXIT_LIBRARY
+    except input_errors as exc:
+        _err(f"{name}: {exc}")
+        return EXIT_INPUT
+    try:
+        return result, result.save(out)
+    except OSError as exc:
+        _err(f"cannot write the output folder {out}: {exc}")
+        return EXIT_INPUT
+
+
+def _cmd_push_sweep(args: argparse.Namespace) -> int:
     from biped_codegen.scenarios import ScenarioError
     from biped_codegen.sweep import SweepError, push_sweep
-
-    def progress(line: str) -> None:
-        if not args.quiet:
-            print(line, file=sys.stderr, flush=True)
 
     try:
         mags = _parse_magnitudes(args.magnitudes)
     except ValueError as exc:
         _err(f"push-sweep: {exc}")
         return EXIT_INPUT
-    try:
-        result = push_sweep(args.base, mags, args.phases, args.workers, progress=progress)
-    except LibraryError as exc:
-        _err(str(exc))
-        return EXIT_LIBRARY
-    except (SweepError, ScenarioError) as exc:
-        _err(f"push-sweep: {exc}")
-        return EXIT_INPUT
-    try:
-        paths = result.save(args.out)
-    except OSError as exc:
-        _err(f"cannot write the output folder {args.out}: {exc}")
-        return EXIT_INPUT
+    progress = _stderr_progress(args.quiet)
+    done = _run_and_save("push-sweep", lambda: push_sweep(
+        args.base, mags, args.phases, args.workers, progress=progress), args.out,
+        (SweepError, ScenarioError))
+    if isinstance(done, int):
+        return done
+    result, paths = done
     print(result.table())
     print(f"  {len(result.records)} runs on {result.workers} workers in {result.wall_s:.1f} s "
           f"(reference included)")
@@ -410,27 +426,19 @@ def _parse_overrides(items: Sequence[str]) -> dict[str, Any]:
 
 
 def _cmd_family(args: argparse.Namespace) -> int:
-    from biped_codegen.compiled import LibraryError
     from biped_codegen.robustness import FamilyError, run_family
-
-    def progress(line: str) -> None:
-        if not args.quiet:
-            print(line, file=sys.stderr, flush=True)
 
     try:
         overrides = _parse_overrides(args.overrides)
-        result = run_family(overrides, args.workers, progress=progress, only=args.only)
-    except LibraryError as exc:
-        _err(str(exc))
-        return EXIT_LIBRARY
-    except (FamilyError, ValueError) as exc:
+    except ValueError as exc:
         _err(f"family: {exc}")
         return EXIT_INPUT
-    try:
-        path = result.save(args.out)
-    except OSError as exc:
-        _err(f"cannot write the output folder {args.out}: {exc}")
-        return EXIT_INPUT
+    progress = _stderr_progress(args.quiet)
+    done = _run_and_save("family", lambda: run_family(
+        overrides, args.workers, progress=progress, only=args.only), args.out, (FamilyError,))
+    if isinstance(done, int):
+        return done
+    result, path = done
     print(result.table())
     print(f"  {len(result.rows)} runs on {result.workers} workers in {result.wall_s:.1f} s")
     print(f"  wrote {path}")

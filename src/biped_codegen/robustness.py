@@ -212,6 +212,8 @@ def run_family(
         if unknown:
             raise FamilyError(f"only: unknown members {unknown}; known: {sorted(known)}")
         chosen = [m for m in chosen if m[1] in only]
+        if not chosen:
+            raise FamilyError("only: no member chosen")
     jobs = []
     for _, label, sc in chosen:
         sc["controller"] = {**sc.get("controller", {}), **overrides}

@@ -151,8 +151,9 @@ class ControllerConfig:
             object.__setattr__(self, "measurement_filter", (ta, tr))
         object.__setattr__(self, "measurement_filter_joints",
                            tuple(int(j) for j in self.measurement_filter_joints))
-        if self.step_length_memory < 1:
-            raise ValueError(f"step_length_memory: must be >= 1, got {self.step_length_memory}")
+        m = self.step_length_memory
+        if isinstance(m, bool) or not isinstance(m, int) or m < 1:
+            raise ValueError(f"step_length_memory: must be an integer >= 1, got {m!r}")
         if self.eq18_past_step not in ("paper", "hold", "descend"):
             raise ValueError(f"eq18_past_step: expected 'paper', 'hold' or 'descend', got "
                              f"{self.eq18_past_step!r}")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 
 import numpy as np
 
@@ -84,7 +85,7 @@ class Controller:
         self._steps: int | None = None
         self._com0: float | None = None
         self.step_length = self.cfg.first_step_length
-        self._step_history: list[float] = []
+        self._step_history: deque[float] = deque(maxlen=self.cfg.step_length_memory)
         self.lift_off = False
         self._observer_started = False
         self.stats = {"solves": 0, "failures": 0, "max_iter": 0, "inner_clipped": 0,
@@ -137,8 +138,7 @@ class Controller:
             self.tau_hat = _relabel_joint_torque(self.tau_hat)
             self._steps = meas.steps
             self._step_history.append(max(abs(meas.base_x - self._base_x), 0.05))
-            recent = self._step_history[-self.cfg.step_length_memory:]
-            self.step_length = float(np.mean(recent))
+            self.step_length = float(np.mean(self._step_history))  # L of eq. 18
         self._base_x = meas.base_x
         if self.observer is not None:
             first = not self._observer_started  # the filter starts at the first estimate

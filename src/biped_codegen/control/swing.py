@@ -4,7 +4,9 @@ Smoothing (documented in README): the switch of eq. 19 on x_e > x_b is a sigmoid
 ``gate_width``, sgn(x_e - x_b) of eq. 18 a tanh of the same width; eq. 19's denominator is
 saturated at epsilon so the weight only grows. Departure (option ``lift_reward``): a reward
 -lift_reward * y_e while the foot is behind the stance foot, where the paper's cost is zero
-and gives no reason to lift the foot.
+and gives no reason to lift the foot. Options off by default (README, "Departures"):
+``eq18_past_step`` (what eq. 18 asks past x_e = L), ``capture_overshoot_weight`` (an upper
+bound on the step from the capture point).
 """
 
 from __future__ import annotations
