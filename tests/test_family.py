@@ -107,3 +107,13 @@ def test_family_cli_rejects_bad_input(capsys):
     assert "KEY=VALUE" in capsys.readouterr().err
     assert main(["family", "--set", "eq18_past_step=sideways", "--quiet"]) == 2
     assert "eq18_past_step" in capsys.readouterr().err
+
+
+def test_non_finite_summary_values_are_saved_as_null(tmp_path):
+    from biped_codegen.robustness import FamilyResult, _finite_or_none
+
+    assert _finite_or_none([1.0, float("nan")]) == [1.0, None]
+    row = {"group": "case1", "label": "case 1", "lines": case1_lines(good_summary()),
+           "summary": {"observer_rms_error_nm": _finite_or_none(float("nan"))}}
+    data = json.loads(FamilyResult({}, [row], 1, 0.0).save(tmp_path).read_text())
+    assert data["rows"][0]["summary"]["observer_rms_error_nm"] is None

@@ -105,12 +105,12 @@ def test_step_length_memory_averages_the_last_steps():
     meas = plant.reset(start_pose(), np.zeros(5), "DSP")
     bases, steps = [meas.base_x], meas.steps
     while meas.t < 4.0 and len(bases) < 4:
-        meas = plant.step(ctrl.step(meas), lift_off=ctrl.lift_off)
-        if meas.steps != steps:
+        u = ctrl.step(meas)
+        if meas.steps != steps:  # the controller has just seen this touchdown
             steps = meas.steps
             bases.append(meas.base_x)
-            ctrl.step(meas)  # the controller sees the touchdown
             lengths = np.abs(np.diff(bases))
             assert ctrl.step_length == pytest.approx(np.mean(lengths[-2:]), abs=1e-12)
+        meas = plant.step(u, lift_off=ctrl.lift_off)
         assert plant.fall is None
     assert len(bases) == 4

@@ -132,6 +132,15 @@ _KEPT = ("fell", "fall_reason", "fall_time_s", "distance_m", "ended_at_rest", "s
          "mean_steady_step_length_m", "steady_speed_mps")
 
 
+def _finite_or_none(value: Any) -> Any:
+    """A summary value for JSON: non-finite floats (an RMS over no sample) become None."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, list | tuple):
+        return [_finite_or_none(v) for v in value]
+    return value
+
+
 @dataclass
 class FamilyResult:
     """The rows of a family run: group, label, lines (name -> kept), and summary values."""
@@ -239,5 +248,5 @@ def run_family(
     for (group, label, _), s in zip(chosen, summaries, strict=True):
         assert s is not None
         rows.append({"group": group, "label": label, "lines": _LINES[group](s),
-                     "summary": {k: s.get(k) for k in _KEPT}})
+                     "summary": {k: _finite_or_none(s.get(k)) for k in _KEPT}})
     return FamilyResult(overrides, rows, n_workers, time.perf_counter() - t0)
