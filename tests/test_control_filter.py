@@ -132,3 +132,48 @@ def test_controller_refuses_to_run_its_observer_without_the_inner_loop():
     for _ in range(3):
         meas = plant.step(ctrl.step(meas), lift_off=ctrl.lift_off, inner=ctrl.inner)
     assert ctrl.observer.state["t"] == pytest.approx(meas.samples.t[-1])
+
+
+def test_a_known_start_replaces_the_first_samples_noise_on_the_filtered_joints():
+    """With ``start`` the filter begins at the known state; without it, at the first sample."""
+    th0 = np.array([0.4, -0.6, 0.0, 2.7, 3.8])
+    noisy = th0 + np.array([0.01, 0.02, 0.3, 0.04, 0.05])
+    rates = np.array([0.1, 0.2, 2.0, 0.3, 0.4])
+    first = _samples([0.0], [noisy], [rates])
+    f = MeasurementFilter(0.05, 0.01, joints=(2,))
+    f.reset(start=(th0, np.zeros(5)))
+    out = f.update(first)
+    assert out.theta[0, 2] == th0[2] and out.dtheta[0, 2] == 0.0
+    np.testing.assert_array_equal(out.theta[0, [0, 1, 3, 4]], noisy[[0, 1, 3, 4]])
+    np.testing.assert_array_equal(out.dtheta[0, [0, 1, 3, 4]], rates[[0, 1, 3, 4]])
+    # the next sample is filtered from the known start, not from the noisy first one
+    out = f.update(_samples([H], [noisy], [rates]))
+    assert abs(out.theta[0, 2] - th0[2]) < 0.05 * abs(noisy[2] - th0[2])
+    f.reset()
+    assert f.update(first).theta[0, 2] == noisy[2]
+    with pytest.raises(ValueError, match="NaN"):
+        f.reset(start=(np.full(5, np.nan), np.zeros(5)))
+
+
+def test_torso_regulation_adds_angle_and_rate_residuals_to_the_torso_nmpc_only_when_asked():
+    import casadi as ca
+
+    from biped_codegen.control import nlp, torso
+    from biped_codegen.params import default_params
+
+    def residuals(cfg: ControllerConfig, theta3: float, dtheta3: float) -> np.ndarray:
+        th, dth, y = ca.MX.sym("th", 5), ca.MX.sym("dth", 5), ca.MX.sym("y", 10)
+        data = {"rear_rel": ca.MX(0.0), "p": ca.MX(ca.DM(default_params().vector())),
+                "tau_hat": ca.MX.zeros(5)}
+        ctx = nlp.Context(cfg, False, [th], [dth], [y], ca.MX.zeros(5, 1), data, [])
+        f = ca.Function("r", [th, dth, y], [ca.vertcat(*torso.terms(ctx).r)])
+        theta = np.array([0.3, -0.3, theta3, 2.8, 3.5])
+        dtheta = np.array([0.0, 0.0, dtheta3, 0.0, 0.0])
+        return np.asarray(f(theta, dtheta, np.zeros(10))).ravel()
+
+    paper = residuals(ControllerConfig(w_torso_angle=0.0, w_torso_rate=0.0), 0.03, -0.2)
+    on = residuals(ControllerConfig(w_torso_angle=400.0, w_torso_rate=25.0), 0.03, -0.2)
+    assert on.size == paper.size + 2
+    np.testing.assert_allclose(on[-2:], [20.0 * 0.03, 5.0 * -0.2])  # sqrt(400), sqrt(25)
+    with pytest.raises(ValueError, match="w_torso_angle"):
+        ControllerConfig(w_torso_angle=-1.0)

@@ -107,16 +107,16 @@ def test_slow_disturbance_observer_error(runs):
 
 
 # -- case 2 (not reached: README, "The disturbance cases") -----------------------------------
-@pytest.mark.xfail(strict=True, reason="measured: push falls at 3.1 s (hip below 0.5 m), "
-                   "1.1 s after the push, after 0.44 m")
+@pytest.mark.xfail(strict=True, reason="measured: push falls at 2.9 s (swing foot 2 cm into the "
+                   "ground), 0.9 s after the push, after 1.20 m")
 def test_push_survives(runs):
     s = runs["push"]
     assert not s["fell"], s["fall_reason"]
     assert _distance_error(s) <= 0.10, s["distance_m"]
 
 
-@pytest.mark.xfail(strict=True, reason="measured: the step after the push is 0.253 m, 9 % "
-                   "shorter than the mean steady step (0.277 m), and the run falls")
+@pytest.mark.xfail(strict=True, reason="measured: the step after the push is 0.356 m, 82 % "
+                   "longer than the mean steady step (0.195 m), and the run falls")
 def test_push_shortens_the_step(runs):
     s = runs["push"]
     assert not s["fell"], s["fall_reason"]
@@ -126,25 +126,24 @@ def test_push_shortens_the_step(runs):
 
 
 # -- case 3 ---------------------------------------------------------------------------------------
-@pytest.mark.xfail(strict=True, reason="measured: at the paper's noise the walk falls at 4.2 s "
-                   "(torso past 45 deg) after 0.09 m")
 def test_noise_at_the_papers_level(runs):
     s = runs["noise"]
     assert not s["fell"], s["fall_reason"]
     assert _distance_error(s) <= 0.10, s["distance_m"]
 
 
-def test_a_quarter_of_the_papers_noise_is_survived(runs):
-    """The largest noise level that survives (0.5x falls: README); the filter of the torso
-    sensor is the noise scenarios' only controller difference."""
-    s = runs["noise-scaled-0.25"]
+@pytest.mark.parametrize("name", ["noise-scaled-0.25", "noise-scaled-0.5"])
+def test_scaled_noise_is_survived(runs, name):
+    """The smaller noise levels too (the filter of the torso sensor is the noise scenarios'
+    only controller difference)."""
+    s = runs[name]
     assert not s["fell"], s["fall_reason"]
     assert _distance_error(s) <= 0.10, s["distance_m"]
 
 
 def test_noise_costs_high_frequency_torque(runs):
-    """Fig. 11: with sensor noise the torques carry more content above 10 Hz than in case 1
-    alone (compared over the runs' own lengths: RMS, not energy)."""
-    hf_noise = np.linalg.norm(runs["noise-scaled-0.25"]["torque_rms_above_10hz_nm"])
+    """Fig. 11: with the paper's sensor noise the torques carry more content above 10 Hz than
+    in case 1 alone (compared over the runs' own lengths: RMS, not energy)."""
+    hf_noise = np.linalg.norm(runs["noise"]["torque_rms_above_10hz_nm"])
     hf_case1 = np.linalg.norm(runs["slow-disturbance"]["torque_rms_above_10hz_nm"])
     assert hf_noise > hf_case1, (hf_noise, hf_case1)

@@ -77,9 +77,8 @@ def test_reference_walks_and_the_pushes_act_only_from_their_time(sweep):
         after = x["touchdowns_s"][len(before):len(before) + 2]
         ref_after = ref_tds[len(before):len(before) + 2]
         assert x["fell"] or not np.allclose(after, ref_after, atol=1e-6, rtol=0)
-        if x["fell"]:
+        if x["fell"]:  # (a pushed robot may fall after walking further than the reference)
             assert x["fall_time_s"] > x["t_push_applied_s"]
-            assert x["distance_m"] < ref["distance_m"]
 
 
 def test_step_change_is_relative_to_the_mean_steady_step(sweep):

@@ -218,7 +218,9 @@ def run_scenario(
             if sc.observer.get("on", True) else None
     ctrl = Controller(sc.params, replace(sc.controller, dt=sc.plant.dt), model=model,
                       observer=observer)
-    meas = plant.reset(start_pose(sc.params), np.zeros(5), Phase.DSP)
+    theta0 = start_pose(sc.params)
+    meas = plant.reset(theta0, np.zeros(5), Phase.DSP)
+    ctrl.reset(start=(theta0, np.zeros(5)))  # placed at rest in the start pose
     rest_since: float | None = None
     end_reason = "t_max"
     n_steps = int(round(sc.t_max / sc.plant.dt))

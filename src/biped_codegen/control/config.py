@@ -43,6 +43,11 @@ class ControllerConfig:
     w_stance_speed: float = 500.0  # w2^St, per (m/s)^2
     w_swing_energy: float = 1e-4  # w1^Sw
     w_torso_energy: float = 1e-4  # weight of eq. 21
+    w_torso_angle: float = 600.0  # departure: + this * theta3^2 in the torso NMPC, per
+    # rad^2 (0: the paper, whose torso NMPC only keeps the band of eq. 22: the torso drifts
+    # to the band's edges and is braked there by the penalty, in bursts of up to 300 N m
+    # that the noisy torso sensor of case 3 sets off)
+    w_torso_rate: float = 150.0  # + this * dtheta3^2, per (rad/s)^2 (0: the paper)
     w_torque_rate: float = 3e-4  # on (u_k - u_{k-1})^2 of each NMPC's own torques, from the
     # torques applied last, per (N m)^2 (0: the paper)
     # -- support band of eqs. 11 / 24 (Fig. 2 is missing) -----------------------------------
@@ -128,7 +133,8 @@ class ControllerConfig:
             )
         if self.energy_of not in ("nominal", "applied"):
             raise ValueError(f"energy_of: expected 'nominal' or 'applied', got {self.energy_of!r}")
-        for name in ("w_torque_rate", "estimate_filter_s", "set_down_weight"):
+        for name in ("w_torque_rate", "estimate_filter_s", "set_down_weight", "w_torso_angle",
+                     "w_torso_rate"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
@@ -163,9 +169,11 @@ class ControllerConfig:
     @classmethod
     def literal(cls, **overrides) -> ControllerConfig:
         """The paper read literally: lift-off by the rear reaction, no swing-height reward or
-        stopping rule, Table 2's hip band, no torque-rate term, the estimate unfiltered."""
+        stopping rule, Table 2's hip band, no torque-rate term or torso regulation, the
+        estimate unfiltered."""
         return replace(
             cls(), liftoff_rule="reaction", lift_reward=0.0, set_down_weight=0.0,
             landing_depth=0.0, past_step_weight=0.0, min_normal_force=-math.inf,
-            hip_band=None, w_torque_rate=0.0, estimate_filter_s=0.0, **overrides
+            hip_band=None, w_torque_rate=0.0, estimate_filter_s=0.0, w_torso_angle=0.0,
+            w_torso_rate=0.0, **overrides
         )

@@ -41,9 +41,18 @@ class MeasurementFilter:
             raise ValueError(f"MeasurementFilter.joints: 0-based indices 0..4, got {joints!r}")
         self.reset()
 
-    def reset(self) -> None:
-        """Forget the state: the next sample is taken as it is."""
+    def reset(self, start: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """Forget the state. Without ``start`` the next sample is taken as it is; with
+        ``start = (theta, dtheta)``, a state known at the first sample's instant (the robot
+        placed at rest in its start pose), the filter starts from it on its joints and the
+        first sample's noise is not taken in."""
         self._last: tuple[float, np.ndarray, np.ndarray, int, int] | None = None
+        self._start = None
+        if start is not None:
+            th0, dth0 = (np.array(x, dtype=float).reshape(5) for x in start)
+            if not (np.all(np.isfinite(th0)) and np.all(np.isfinite(dth0))):
+                raise ValueError("MeasurementFilter.reset: start contains NaN or infinity")
+            self._start = (th0, dth0)
 
     def update(self, samples: Samples) -> Samples:
         """The samples with theta / dtheta filtered on the filter's joints (the rest, and t,
@@ -56,6 +65,8 @@ class MeasurementFilter:
         j = self.joints
         for k in range(t.shape[0]):
             if self._last is None:
+                if self._start is not None:  # the known start state on the filtered joints
+                    theta[k, j], dtheta[k, j] = self._start[0][j], self._start[1][j]
                 self._last = (t[k], theta[k].copy(), dtheta[k].copy(), phase[k], steps[k])
                 continue
             t0, th_f, w_f, ph0, st0 = self._last

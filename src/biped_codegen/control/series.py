@@ -79,8 +79,10 @@ class Controller:
             mf[0], mf[1], self.cfg.measurement_filter_joints)
         self.reset()
 
-    def reset(self) -> None:
-        """Forget warm starts, the step history and the statistics."""
+    def reset(self, start: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """Forget warm starts, the step history and the statistics. ``start = (theta,
+        dtheta)`` (rad, rad/s): the state the robot is placed in, known to the measurement
+        filter (if any) at the first measurement instead of that sample's noise."""
         self.plan = np.zeros((5, self.cfg.horizon))
         self._steps: int | None = None
         self._com0: float | None = None
@@ -96,7 +98,7 @@ class Controller:
         if self.observer is not None:
             self.observer.reset()
         if self.mfilter is not None:
-            self.mfilter.reset()
+            self.mfilter.reset(start)
 
     def travelled(self, meas: Measurement) -> float:
         """CoM x travelled since the first measurement (nominal model), m."""
