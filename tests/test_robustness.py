@@ -1,10 +1,8 @@
 """End to end: the paper's three disturbance cases and the run without the NDO (issue:
 robustness). Each acceptance line of the issue is one test; the runs are shared.
 
-Lines this controller does not reach yet are marked ``xfail(strict=True)`` with the measured
-value in the reason: they still run and assert the issue's target, and the day one passes,
-the strict mark turns it into a failure so the mark is removed (README, "The disturbance
-cases").
+Every line of the issue is reached by the default controller (README, "The disturbance
+cases", for the measured values and how sensitive they are).
 """
 
 from __future__ import annotations
@@ -106,18 +104,16 @@ def test_slow_disturbance_observer_error(runs):
         s["observer_rms_error_nm"], s["observer_rms_truth_nm"])
 
 
-# -- case 2 (not reached: README, "The disturbance cases") -----------------------------------
-@pytest.mark.xfail(strict=True, reason="measured: push falls at 2.9 s (swing foot 2 cm into the "
-                   "ground), 0.9 s after the push, after 1.20 m")
+# -- case 2 ---------------------------------------------------------------------------------------
 def test_push_survives(runs):
     s = runs["push"]
     assert not s["fell"], s["fall_reason"]
     assert _distance_error(s) <= 0.10, s["distance_m"]
 
 
-@pytest.mark.xfail(strict=True, reason="measured: the step after the push is 0.356 m, 82 % "
-                   "longer than the mean steady step (0.195 m), and the run falls")
 def test_push_shortens_the_step(runs):
+    """Fig. 8: the foot lands early; the step closed by the first touchdown after the push is
+    at least 10 % shorter than the mean steady step."""
     s = runs["push"]
     assert not s["fell"], s["fall_reason"]
     assert s["push_step_length_m"] is not None and s["mean_steady_step_length_m"] is not None

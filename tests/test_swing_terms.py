@@ -86,12 +86,31 @@ def test_capture_overshoot_weight_acts_past_the_capture_point_only():
         assert extra == pytest.approx(expect, rel=1e-2, abs=0.01 * 1000 * ye)
 
 
+def test_swing_speed_cap_bounds_the_com_speed_of_eqs_17_and_18():
+    """Above the cap, eqs. 17-18 (the last three soft constraints) are those at the cap;
+    below it, the paper's."""
+    cap = ControllerConfig(swing_speed_cap=0.4)
+    paper = ControllerConfig(swing_speed_cap=math.inf)
+    L = 0.2
+    fast = evaluate(cap, outputs(0.3 * L, 0.03, dcom_x=0.9), L)[1][-3:]
+    at_cap = evaluate(paper, outputs(0.3 * L, 0.03, dcom_x=0.4), L)[1][-3:]
+    uncapped = evaluate(paper, outputs(0.3 * L, 0.03, dcom_x=0.9), L)[1][-3:]
+    np.testing.assert_allclose(fast, at_cap, rtol=1e-12, atol=1e-12)
+    assert np.max(np.abs(fast - uncapped)) > 0.1
+    slow = evaluate(cap, outputs(0.3 * L, 0.03, dcom_x=0.25), L)[1]
+    np.testing.assert_array_equal(slow, evaluate(paper, outputs(0.3 * L, 0.03, dcom_x=0.25),
+                                                 L)[1])
+
+
 def test_bad_swing_options_are_rejected():
     with pytest.raises(ValueError, match="eq18_past_step"):
         ControllerConfig(eq18_past_step="clip")
     for bad in (0, 2.0, True):
         with pytest.raises(ValueError, match="step_length_memory"):
             ControllerConfig(step_length_memory=bad)
+    for bad in (0.0, -0.3, math.nan):
+        with pytest.raises(ValueError, match="swing_speed_cap"):
+            ControllerConfig(swing_speed_cap=bad)
 
 
 def test_step_length_memory_averages_the_last_steps():

@@ -43,7 +43,7 @@ class ControllerConfig:
     w_stance_speed: float = 500.0  # w2^St, per (m/s)^2
     w_swing_energy: float = 1e-4  # w1^Sw
     w_torso_energy: float = 1e-4  # weight of eq. 21
-    w_torso_angle: float = 600.0  # departure: + this * theta3^2 in the torso NMPC, per
+    w_torso_angle: float = 1200.0  # departure: + this * theta3^2 in the torso NMPC, per
     # rad^2 (0: the paper, whose torso NMPC only keeps the band of eq. 22: the torso drifts
     # to the band's edges and is braked there by the penalty, in bursts of up to 300 N m
     # that the noisy torso sensor of case 3 sets off)
@@ -84,6 +84,10 @@ class ControllerConfig:
     # within L; past L the bound turns positive and lets the foot rise. "paper" keeps that;
     # "hold" clips x_e at L (past L the foot may not rise); "descend" mirrors the bound past L
     # (a minimum descent there too)
+    swing_speed_cap: float = 0.4  # departure: eqs. 17-18 scale the swing foot's speeds with
+    # the CoM speed; above this (m/s, 4/3 of the desired speed) they use this instead, so a
+    # push that doubles the CoM speed does not drag the swing foot forward faster than it can
+    # lift (inf: the paper)
     capture_overshoot_weight: float = 0.0  # + this * y_e once the swing foot is past the
     # capture point + capture_overshoot_margin (an upper bound on the step, for pushes; 0: off)
     capture_overshoot_margin: float = 0.05  # m
@@ -163,17 +167,20 @@ class ControllerConfig:
         if self.eq18_past_step not in ("paper", "hold", "descend"):
             raise ValueError(f"eq18_past_step: expected 'paper', 'hold' or 'descend', got "
                              f"{self.eq18_past_step!r}")
+        if not (self.swing_speed_cap > 0):  # inf allowed (off); NaN and <= 0 are not
+            raise ValueError(f"swing_speed_cap: must be > 0 (m/s, inf: off), got "
+                             f"{self.swing_speed_cap!r}")
         if self.horizon < 1:
             raise ValueError(f"horizon: must be >= 1, got {self.horizon}")
 
     @classmethod
     def literal(cls, **overrides) -> ControllerConfig:
         """The paper read literally: lift-off by the rear reaction, no swing-height reward or
-        stopping rule, Table 2's hip band, no torque-rate term or torso regulation, the
-        estimate unfiltered."""
+        stopping rule, Table 2's hip band, no torque-rate term, torso regulation or swing
+        speed cap, the estimate unfiltered."""
         return replace(
             cls(), liftoff_rule="reaction", lift_reward=0.0, set_down_weight=0.0,
             landing_depth=0.0, past_step_weight=0.0, min_normal_force=-math.inf,
             hip_band=None, w_torque_rate=0.0, estimate_filter_s=0.0, w_torso_angle=0.0,
-            w_torso_rate=0.0, **overrides
+            w_torso_rate=0.0, swing_speed_cap=math.inf, **overrides
         )

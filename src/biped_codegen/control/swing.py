@@ -41,6 +41,8 @@ def terms(ctx: Context) -> Terms:
         xe, ye = y[nlp.Y_TIP_X], y[nlp.Y_TIP_Y]
         dxe, dye = y[nlp.Y_DTIP_X], y[nlp.Y_DTIP_Y]
         dx = y[nlp.Y_DCOM_X]
+        if math.isfinite(cfg.swing_speed_cap):  # the CoM speed eqs. 17-18 scale with
+            dx = ca.fmin(dx, cfg.swing_speed_cap)
         ahead = sigmoid(xe / gw)
         c += ahead * w2_swing(y[nlp.Y_COM_X], cfg) * ye  # (13), (19)
         # behind: lift while walking, put the foot down when stopping (alpha -> 0)
