@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 
@@ -117,3 +118,8 @@ def test_non_finite_summary_values_are_saved_as_null(tmp_path):
            "summary": {"observer_rms_error_nm": _finite_or_none(float("nan"))}}
     data = json.loads(FamilyResult({}, [row], 1, 0.0).save(tmp_path).read_text())
     assert data["rows"][0]["summary"]["observer_rms_error_nm"] is None
+    # an infinite override (--set swing_speed_cap=Infinity) is saved as the text --set reads
+    data = json.loads(FamilyResult({"swing_speed_cap": math.inf}, [row], 1, 0.0)
+                      .save(tmp_path).read_text())
+    assert data["controller"] == {"swing_speed_cap": "Infinity"}
+    assert json.loads(data["controller"]["swing_speed_cap"]) == math.inf

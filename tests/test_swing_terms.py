@@ -108,7 +108,7 @@ def test_bad_swing_options_are_rejected():
     for bad in (0, 2.0, True):
         with pytest.raises(ValueError, match="step_length_memory"):
             ControllerConfig(step_length_memory=bad)
-    for bad in (0.0, -0.3, math.nan):
+    for bad in (0.0, -0.3, math.nan, "inf", True):
         with pytest.raises(ValueError, match="swing_speed_cap"):
             ControllerConfig(swing_speed_cap=bad)
 

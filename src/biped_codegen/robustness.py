@@ -141,6 +141,16 @@ def _finite_or_none(value: Any) -> Any:
     return value
 
 
+def _override_for_json(value: Any) -> Any:
+    """A controller override for JSON: a non-finite float as the text --set reads back
+    ("Infinity", "-Infinity", "NaN"); the rest unchanged."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return json.dumps(value)
+    if isinstance(value, list | tuple):
+        return [_override_for_json(v) for v in value]
+    return value
+
+
 @dataclass
 class FamilyResult:
     """The rows of a family run: group, label, lines (name -> kept), and summary values."""
@@ -180,7 +190,8 @@ class FamilyResult:
 
     def to_json(self) -> dict[str, Any]:
         counts = {g: {n: list(v) for n, v in c.items()} for g, c in self.counts().items()}
-        return {"controller": self.controller, "workers": self.workers,
+        return {"controller": {k: _override_for_json(v) for k, v in self.controller.items()},
+                "workers": self.workers,
                 "wall_s": self.wall_s, "counts": counts, "rows": self.rows}
 
     def save(self, folder: str | Path) -> Path:

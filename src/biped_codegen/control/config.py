@@ -167,9 +167,10 @@ class ControllerConfig:
         if self.eq18_past_step not in ("paper", "hold", "descend"):
             raise ValueError(f"eq18_past_step: expected 'paper', 'hold' or 'descend', got "
                              f"{self.eq18_past_step!r}")
-        if not (self.swing_speed_cap > 0):  # inf allowed (off); NaN and <= 0 are not
-            raise ValueError(f"swing_speed_cap: must be > 0 (m/s, inf: off), got "
-                             f"{self.swing_speed_cap!r}")
+        cap = self.swing_speed_cap  # inf allowed (off); NaN, <= 0 and non-numbers are not
+        if isinstance(cap, bool) or not isinstance(cap, int | float) or not cap > 0:
+            raise ValueError(f"swing_speed_cap: must be a number > 0 (m/s; inf: off), got "
+                             f"{cap!r}")
         if self.horizon < 1:
             raise ValueError(f"horizon: must be >= 1, got {self.horizon}")
 
