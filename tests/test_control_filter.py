@@ -92,6 +92,8 @@ def test_literal_undoes_the_robustness_settings():
     lit = ControllerConfig.literal()
     assert lit.hip_band is None and lit.w_torque_rate == 0.0 and lit.estimate_filter_s == 0.0
     assert lit.set_down_weight == 0.0 and lit.lift_reward == 0.0
+    assert lit.w_torso_angle == 0.0 and lit.w_torso_rate == 0.0
+    assert lit.swing_speed_cap == math.inf
 
 
 def test_torque_rate_term_weighs_the_change_from_the_torques_applied_last():

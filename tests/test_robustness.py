@@ -104,16 +104,36 @@ def test_slow_disturbance_observer_error(runs):
         s["observer_rms_error_nm"], s["observer_rms_truth_nm"])
 
 
-# -- case 2 ---------------------------------------------------------------------------------------
-def test_push_survives(runs):
-    s = runs["push"]
+# -- cases 2 and 3: survived within 0.10 m ---------------------------------------------------------
+@pytest.mark.parametrize("name", ["push", "noise", "noise-scaled-0.25", "noise-scaled-0.5"])
+def test_push_and_noise_are_survived(runs, name):
+    """No fall and 1.20 +- 0.10 m: the push, the paper's noise and the smaller noise levels
+    (the filter of the torso sensor is the noise scenarios' only controller difference)."""
+    s = runs[name]
     assert not s["fell"], s["fall_reason"]
     assert _distance_error(s) <= 0.10, s["distance_m"]
 
 
+def _first_touchdown_after(s, t: float) -> dict:
+    return next(e for e in s["events"] if e["kind"] == "touchdown" and e["t"] > t)
+
+
+def test_push_lands_the_next_foot_early(runs):
+    """Fig. 8: the foot of the step after the push lands earlier than the same step of
+    unpushed case 1 (same run until the push)."""
+    s, ref = runs["push"], runs["slow-disturbance"]
+    t_push = next(e["t"] for e in s["events"] if e["kind"] == "push")
+    before = [[e["t"] for e in r["events"] if e["kind"] == "touchdown" and e["t"] < t_push]
+              for r in (s, ref)]
+    assert before[0] == pytest.approx(before[1], abs=1e-9)  # the same walk until the push
+    early = _first_touchdown_after(ref, t_push)["t"] - _first_touchdown_after(s, t_push)["t"]
+    assert early > 0.1, early
+
+
 def test_push_shortens_the_step(runs):
-    """Fig. 8: the foot lands early; the step closed by the first touchdown after the push is
-    at least 10 % shorter than the mean steady step."""
+    """The issue's line: the step closed by the first touchdown after the push is at least
+    10 % shorter than the mean steady step (README: against the same step of unpushed case 1
+    it is not shorter; it lands early)."""
     s = runs["push"]
     assert not s["fell"], s["fall_reason"]
     assert s["push_step_length_m"] is not None and s["mean_steady_step_length_m"] is not None
@@ -122,21 +142,6 @@ def test_push_shortens_the_step(runs):
 
 
 # -- case 3 ---------------------------------------------------------------------------------------
-def test_noise_at_the_papers_level(runs):
-    s = runs["noise"]
-    assert not s["fell"], s["fall_reason"]
-    assert _distance_error(s) <= 0.10, s["distance_m"]
-
-
-@pytest.mark.parametrize("name", ["noise-scaled-0.25", "noise-scaled-0.5"])
-def test_scaled_noise_is_survived(runs, name):
-    """The smaller noise levels too (the filter of the torso sensor is the noise scenarios'
-    only controller difference)."""
-    s = runs[name]
-    assert not s["fell"], s["fall_reason"]
-    assert _distance_error(s) <= 0.10, s["distance_m"]
-
-
 def test_noise_costs_high_frequency_torque(runs):
     """Fig. 11: with the paper's sensor noise the torques carry more content above 10 Hz than
     in case 1 alone (compared over the runs' own lengths: RMS, not energy)."""

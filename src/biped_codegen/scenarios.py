@@ -41,7 +41,8 @@ SCENARIOS: dict[str, dict[str, Any]] = {
         "description": "the paper read literally: lift-off by the rear reaction, no swing "
         "lift reward, no landing depth (shows the stall)",
         "controller": {"liftoff_rule": "reaction", "lift_reward": 0.0, "set_down_weight": 0.0,
-                       "landing_depth": 0.0, "hip_band": None, "w_torque_rate": 0.0},
+                       "landing_depth": 0.0, "hip_band": None, "w_torque_rate": 0.0,
+                       "w_torso_angle": 0.0, "w_torso_rate": 0.0},
         "t_max": 6.0,
     },
     "nominal-monolithic": {
