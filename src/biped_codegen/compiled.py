@@ -30,6 +30,7 @@ from biped_codegen.manifest import (
     read_manifest,
 )
 from biped_codegen.params import N_PARAMS, PARAM_LAYOUT, Params
+from biped_codegen.types import POINT_NAMES
 
 _MAX_IN, _MAX_OUT = 8, 4
 _c_int_p = ctypes.POINTER(ctypes.c_longlong)
@@ -241,7 +242,7 @@ class CompiledModel:
     """The compiled five-link model. Every method takes the parameters ``p`` (a
     :class:`~biped_codegen.params.Params` or its vector) and accepts a leading batch axis."""
 
-    POINT_NAMES = ("ankle", "knee1", "hip", "torso_top", "knee2", "swing_tip", "com")
+    POINT_NAMES = POINT_NAMES  # biped_codegen.types.POINT_NAMES
 
     def __init__(self, folder: Path, manifest: dict) -> None:
         self.folder = folder

@@ -7,6 +7,13 @@ from enum import IntEnum
 
 import numpy as np
 
+#: The model's named points, in the column order of the compiled ``points`` function. The
+#: symbolic side (which may import only ``params``) keeps its own copy; a test checks they agree.
+POINT_NAMES: tuple[str, ...] = ("ankle", "knee1", "hip", "torso_top", "knee2", "swing_tip",
+                                "com")
+#: Point name -> its column in a points array (2, 7).
+POINT_INDEX: dict[str, int] = {name: i for i, name in enumerate(POINT_NAMES)}
+
 
 class Phase(IntEnum):
     """Support phase: single (one foot on the ground) or double support."""
