@@ -37,8 +37,10 @@ from typing import Any
 import numpy as np
 
 from biped_codegen.compiled import CompiledModel, LibraryError, load_model
+from biped_codegen.joints import R
 from biped_codegen.manifest import ROOT
 from biped_codegen.params import Params, default_params
+from biped_codegen.progress import bar
 
 DEFAULT_OUT = ROOT / "bench" / "results.json"
 SECTIONS = ("model", "plant", "controller", "codegen")
@@ -53,7 +55,6 @@ TARGETS: dict[str, tuple[str, float]] = {
     "plant_wall_s_per_5s": ("<=", 0.1),
 }
 
-_R = np.eye(5) - np.eye(5, k=-1)  # phi = R theta (relative joint angles); Q = R^T u
 #: Relative coordinates of the Pinocchio tree (torso and swing thigh both hang off the hip):
 #: q = S theta, q = (th1, th2 - th1, th3 - th2, th4 - th2, th5 - th4).
 _S = np.array(
@@ -90,12 +91,6 @@ def _progress(msg: str) -> None:
     print(f"bench: {msg}", file=sys.stderr, flush=True)
 
 
-def _bar(done: int, total: int, label: str, width: int = 30) -> str:
-    """A text progress bar, e.g. ``[#########.....]  9/15 label``."""
-    k = int(round(width * done / max(total, 1)))
-    return f"[{'#' * k}{'.' * (width - k)}] {done:>{len(str(total))}}/{total} {label}"
-
-
 # -- timing helpers ------------------------------------------------------------------------
 
 
@@ -129,7 +124,7 @@ def interleaved(
         tick = max(rounds // 4, 1)
         for r in range(rounds):
             if r % tick == 0 and r:
-                _progress("  " + _bar(r, rounds, "rounds"))
+                _progress("  " + bar(r, rounds, "rounds"))
             k = r % len(names)
             for name in names[k:] + names[:k]:
                 fn, per = contenders[name]
@@ -186,7 +181,7 @@ class LambdifyModel:
         self._D_flat = sp.lambdify(args, list(m.D), modules="numpy", cse=True)
         self._bias_flat = sp.lambdify(args, list(bias), modules="numpy", cse=True)
         self.p = [float(v) for v in params.vector()]
-        self._RT = np.ascontiguousarray(_R.T)
+        self._RT = np.ascontiguousarray(R.T)
 
     def single(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray) -> np.ndarray:
         """theta'' (5,), rad/s^2, of one state (python floats into the lambdified code)."""
@@ -203,7 +198,7 @@ class LambdifyModel:
         b = np.empty((n, 5))
         for i, v in enumerate(self._bias_flat(*a)):
             b[:, i] = v
-        return np.linalg.solve(D.reshape(n, 5, 5), (u @ _R - b)[..., None])[..., 0]
+        return np.linalg.solve(D.reshape(n, 5, 5), (u @ R - b)[..., None])[..., 0]
 
 
 def pinocchio_model(params: Params) -> Any:
@@ -290,7 +285,7 @@ def bench_model(model: CompiledModel, cfg: Settings) -> dict[str, Any]:
         pmodel = pinocchio_model(params)
         pdata = pmodel.createData()
         s_inv_t = np.linalg.inv(_S).T
-        pin_states = [(_S @ a, _S @ b, s_inv_t @ (_R.T @ c)) for a, b, c in states]
+        pin_states = [(_S @ a, _S @ b, s_inv_t @ (R.T @ c)) for a, b, c in states]
         aba = pin.aba
 
         def pin_window(r: int) -> list:
@@ -387,7 +382,7 @@ def bench_plant(model: CompiledModel, cfg: Settings) -> dict[str, Any]:
     config = PlantConfig(contacts=False, falls=False)
     plant = Plant(config=config, model=model)
     theta0 = start_pose()
-    phi0 = _R @ theta0
+    phi0 = R @ theta0
     n_steps = round(cfg.plant_seconds / config.dt)
     walls, per_sub, deviation = [], [], 0.0
     substeps = 0
@@ -398,16 +393,16 @@ def bench_plant(model: CompiledModel, cfg: Settings) -> dict[str, Any]:
         gc.collect()
         t0 = time.perf_counter()
         for _ in range(n_steps):
-            e = _R @ meas.theta - phi0
-            u = clip(-PD_KP * e - PD_KD * (_R @ meas.dtheta), -PD_CLIP, PD_CLIP)
+            e = R @ meas.theta - phi0
+            u = clip(-PD_KP * e - PD_KD * (R @ meas.dtheta), -PD_CLIP, PD_CLIP)
             meas = plant.step(u)
         wall = time.perf_counter() - t0
-        dev = float(np.max(np.abs(_R @ meas.theta - phi0)))
+        dev = float(np.max(np.abs(R @ meas.theta - phi0)))
         deviation = max(deviation, dev)
         substeps = plant.substeps_taken
         walls.append(wall)
         per_sub.append(wall / substeps * 1e6)
-        _progress("plant: " + _bar(rep + 1, cfg.plant_reps,
+        _progress("plant: " + bar(rep + 1, cfg.plant_reps,
                                    f"{cfg.plant_seconds:g} s simulated in {wall:.3f} s wall"))
 
     # The compiled floor: one ssp_steps call integrates one control interval.

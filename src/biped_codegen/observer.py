@@ -66,12 +66,12 @@ from typing import Any
 import numpy as np
 
 from biped_codegen.compiled import CompiledModel, load_model
+from biped_codegen.joints import R
 from biped_codegen.params import Params
 from biped_codegen.relabel import relabel
 from biped_codegen.types import Samples
 
 N = 5
-_R = np.eye(N) - np.eye(N, k=-1)  # phi = R theta, Q = R^T u
 
 
 class Observer:
@@ -84,9 +84,11 @@ class Observer:
     def __init__(
         self, params: Params, c: float = 1000.0, model: CompiledModel | None = None
     ) -> None:
+        if isinstance(c, bool) or not isinstance(c, int | float | np.floating | np.integer):
+            raise ValueError(f"observer.c: expected a number (the gain, 1/s), got {c!r}")
         c = float(c)
         if not (np.isfinite(c) and c > 0.0):
-            raise ValueError(f"Observer: the gain c must be a finite number > 0, got {c}")
+            raise ValueError(f"observer.c: must be > 0 and finite (the gain, 1/s), got {c}")
         self.params = params
         self.c = c
         self.model = model or load_model()
@@ -168,7 +170,7 @@ class Observer:
         th = np.asarray(theta, dtype=float).reshape(1, N)
         dth = np.asarray(dtheta, dtype=float).reshape(1, N)
         _, _, lam_free, lam_q = self._affine(th, dth, np.ones(1, dtype=int))
-        q = _R.T @ np.asarray(u, dtype=float) + np.asarray(t_hat, dtype=float)
+        q = R.T @ np.asarray(u, dtype=float) + np.asarray(t_hat, dtype=float)
         return lam_free[0] + lam_q[0] @ q
 
     def rates(self, theta: np.ndarray) -> np.ndarray:
@@ -214,7 +216,7 @@ class Observer:
             f = self.c * (
                 np.diff(dtheta, axis=0) / np.where(h > 0, h, 1.0)[:, None]
                 - 0.5 * (a_free[:-1] + a_free[1:])
-                - np.einsum("nij,nj->ni", m_bar, u[1:] @ _R)
+                - np.einsum("nij,nj->ni", m_bar, u[1:] @ R)
             )
             alpha, v = np.linalg.eigh(self.c * m_bar)
             alpha = np.maximum(alpha, 0.0)

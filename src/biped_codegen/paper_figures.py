@@ -44,22 +44,20 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.transforms import blended_transform_factory
 
+from biped_codegen.joints import joint_torque
 from biped_codegen.plots import (
     DPI,
     DSP_COLOR,
     EVENT_STYLE,
     FIGSIZE,
     TORQUE_NAMES,
-    _decorate,
+    decorate,
     save_figure,
 )
 
 #: The scenarios the figures need, each run once (nominal is the CoM figures' reference).
 PAPER_SCENARIOS = ("nominal", "slow-disturbance", "push", "noise", "no-ndo")
 
-#: phi = R theta; a generalized force Q = R^T tau, so tau = Q @ inv(R) row-wise.
-_R = np.eye(5) - np.eye(5, k=-1)
-_R_INV = np.linalg.inv(_R)
 
 JOINT_NAMES = ("τ1 stance ankle", "τ2 stance knee", "τ3 stance hip (torso)", "τ4 swing hip",
                "τ5 swing knee")
@@ -100,8 +98,9 @@ class _Run:
 
 
 def joint_torques(generalized: np.ndarray) -> np.ndarray:
-    """Generalized forces on theta (rows of 5, N m) as equivalent joint torques (N m)."""
-    return np.asarray(generalized, dtype=float) @ _R_INV
+    """Generalized forces on theta (rows of 5, N m) as equivalent joint torques (N m), the
+    tau with R^T tau = Q (:func:`biped_codegen.joints.joint_torque`)."""
+    return joint_torque(generalized)
 
 
 # -- building blocks --------------------------------------------------------------------------
@@ -177,7 +176,7 @@ def _com(number: int, caption: str, run: _Run, ref: _Run | None,
     axes = list(axes[:, 0])
     t, a = run.t, run.arrays
     for ax in axes:
-        _decorate(ax, a, run.events)
+        decorate(ax, a, run.events)
     refd = _reference(ref, float(t[-1]))
     if refd is not None:
         axes[0].plot(refd[0], refd[1]["com"][:, 0], label="nominal (no disturbance)",
@@ -208,7 +207,7 @@ def _hip_swing(number: int, caption: str, run: _Run) -> Figure:
     ax1, ax2 = axes[:, 0]
     t, a = run.t, run.arrays
     for ax in (ax1, ax2):
-        _decorate(ax, a, run.events)
+        decorate(ax, a, run.events)
     ax1.plot(t, a["hip"][:, 0], color="tab:blue", label="hip")
     ax1.plot(t, a["swing_tip"][:, 0], color="tab:red", label="swing tip")
     ax1.set_ylabel("horizontal position x (m)")
@@ -231,7 +230,7 @@ def _grid5(number: int, caption: str, run: _Run) -> tuple[Figure, list[Any], Any
     flat = list(axes.ravel())
     panels, info = flat[:5], flat[5]
     for ax in panels:
-        _decorate(ax, run.arrays, run.events)
+        decorate(ax, run.arrays, run.events)
     info.set_axis_off()
     for ax in (panels[4], panels[3]):  # the lowest panel of each column
         ax.set_xlabel("time (s)", fontsize=8)
@@ -315,7 +314,7 @@ def _torso_rate(number: int, caption: str, noisy: _Run, clean: _Run | None) -> F
     overlaid; shading and events of the noisy run, falls of both."""
     fig, axes = _figure(1)
     ax = axes[0, 0]
-    _decorate(ax, noisy.arrays, noisy.events)
+    decorate(ax, noisy.arrays, noisy.events)
     handles = []
     if clean is not None:
         (ln,) = ax.plot(clean.t, np.asarray(clean.arrays["dtheta"])[:, 2], color="tab:blue",

@@ -23,7 +23,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-from biped_codegen.log import write_atomic
+from biped_codegen.outputs import write_atomic
 
 #: Figure size (inches) and resolution (dots per inch): PNGs are 800 x 500 pixels.
 FIGSIZE = (8.0, 5.0)
@@ -65,8 +65,9 @@ def _phase_spans(t: np.ndarray, phase: np.ndarray) -> list[tuple[float, float]]:
     return [(float(t[a]), float(t_end[b])) for a, b in zip(starts, stops, strict=True)]
 
 
-def _decorate(ax: Any, arrays: Mapping[str, np.ndarray], events: Sequence[Mapping]) -> None:
-    """Shade DSP intervals and draw event lines on ``ax``."""
+def decorate(ax: Any, arrays: Mapping[str, np.ndarray], events: Sequence[Mapping]) -> None:
+    """Shade the DSP intervals (``arrays["t"]`` s, ``arrays["phase"]``), draw the event lines
+    (:data:`EVENT_STYLE`) and a light grid on ``ax``."""
     for a, b in _phase_spans(np.asarray(arrays["t"]), np.asarray(arrays["phase"])):
         ax.axvspan(a, b, color=DSP_COLOR, lw=0, zorder=0)
     for e in events:
@@ -102,7 +103,7 @@ def figure_com(arrays: Mapping[str, np.ndarray], events: Sequence[Mapping],
     t = arrays["t"]
     fig, (ax1, ax2) = _new_figure(2)
     for ax in (ax1, ax2):
-        _decorate(ax, arrays, events)
+        decorate(ax, arrays, events)
     ax1.plot(t, arrays["com"][:, 0], color="tab:blue", label="CoM x")
     ax1.set_ylabel("CoM x (m)")
     ax2.plot(t, arrays["dcom"][:, 0], color="tab:blue", label="CoM ẋ")
@@ -124,7 +125,7 @@ def figure_hip_swing(arrays: Mapping[str, np.ndarray], events: Sequence[Mapping]
     t = arrays["t"]
     fig, (ax1, ax2) = _new_figure(2)
     for ax in (ax1, ax2):
-        _decorate(ax, arrays, events)
+        decorate(ax, arrays, events)
     ax1.plot(t, arrays["hip"][:, 0], color="tab:blue", label="hip")
     ax1.plot(t, arrays["swing_tip"][:, 0], color="tab:red", label="swing tip")
     ax1.set_ylabel("x (m)")
@@ -143,7 +144,7 @@ def figure_torques(arrays: Mapping[str, np.ndarray], events: Sequence[Mapping],
     """The five actuator torques (N m) vs time (s), with the +-300 N m limits."""
     t = arrays["t"]
     fig, (ax,) = _new_figure(1)
-    _decorate(ax, arrays, events)
+    decorate(ax, arrays, events)
     u = np.asarray(arrays["u"])
     for i in range(u.shape[1]):
         ax.plot(t, u[:, i], lw=1.0, label=TORQUE_NAMES[i] if i < 5 else f"u{i + 1}")
@@ -162,7 +163,7 @@ def figure_disturbance(arrays: Mapping[str, np.ndarray], events: Sequence[Mappin
     ``estimate`` (same shape) dashed if the arrays have it."""
     t = arrays["t"]
     fig, (ax,) = _new_figure(1)
-    _decorate(ax, arrays, events)
+    decorate(ax, arrays, events)
     d = np.asarray(arrays["disturbance"])
     est = arrays.get("estimate")
     handles = []
@@ -186,7 +187,7 @@ def figure_torso(arrays: Mapping[str, np.ndarray], events: Sequence[Mapping],
     t = arrays["t"]
     fig, (ax1, ax2) = _new_figure(2)
     for ax in (ax1, ax2):
-        _decorate(ax, arrays, events)
+        decorate(ax, arrays, events)
     ax1.plot(t, np.degrees(arrays["theta"][:, 2]), color="tab:brown", label="θ3 torso")
     for k, lim in enumerate((-3.0, 3.0)):
         ax1.axhline(lim, color="0.3", ls="--", lw=0.8, label="limit ±3 deg" if k else None)
