@@ -8,7 +8,6 @@ subsampled to ``fps``, or coarser when that would exceed :data:`MAX_FRAMES`.
 from __future__ import annotations
 
 import math
-import os
 import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -19,7 +18,9 @@ from matplotlib.animation import PillowWriter
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from biped_codegen.outputs import write_atomic
 from biped_codegen.params import Params
+from biped_codegen.types import POINT_INDEX
 
 if TYPE_CHECKING:
     from biped_codegen.compiled import CompiledModel
@@ -32,8 +33,10 @@ MAX_FRAMES = 150
 #: walk wider than that is followed by the camera (centred on the hip).
 VIEW_HEIGHT = 1.45
 
-# Column indices of CompiledModel.POINT_NAMES.
-_ANKLE, _KNEE1, _HIP, _TOP, _KNEE2, _TIP, _COM = range(7)
+# Columns of the points array.
+_ANKLE, _KNEE1, _HIP, _TOP, _KNEE2, _TIP, _COM = (
+    POINT_INDEX[k] for k in ("ankle", "knee1", "hip", "torso_top", "knee2", "swing_tip", "com")
+)
 
 
 def frame_indices(t: np.ndarray, fps: float = 25.0,
@@ -90,7 +93,8 @@ def animate(log_arrays: Mapping[str, np.ndarray], params: Params | Sequence[floa
     idx, play_fps = frame_indices(t, fps, max_frames)
     pts = world_points(log_arrays, params, idx, model)
     phase = np.asarray(log_arrays["phase"])[idx]
-    foot = params.foot_length if isinstance(params, Params) else 0.2
+    foot = params if isinstance(params, Params) else Params()  # heel and toe, m
+    heel, toe = foot.heel, foot.toe
 
     x_all = pts[:, 0, :]
     x_lo, x_hi = float(np.nanmin(x_all)) - 0.3, float(np.nanmax(x_all)) + 0.3
@@ -119,27 +123,23 @@ def animate(log_arrays: Mapping[str, np.ndarray], params: Params | Sequence[floa
     if title:
         ax.text(0.98, 0.95, title, transform=ax.transAxes, fontsize=9, va="top", ha="right")
 
-    out_file.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out_file.parent, prefix=f".{out_file.name}.", suffix=".gif")
-    os.close(fd)
     writer = PillowWriter(fps=play_fps)
-    try:
-        with writer.saving(fig, tmp, dpi=ANIM_DPI):
+    with tempfile.TemporaryDirectory(prefix="biped-gif-") as tmp_dir:
+        tmp = Path(tmp_dir) / "anim.gif"
+        with writer.saving(fig, str(tmp), dpi=ANIM_DPI):
             for k, row in enumerate(idx):
                 x, y = pts[k, 0], pts[k, 1]
                 stance.set_data(x[[_ANKLE, _KNEE1, _HIP]], y[[_ANKLE, _KNEE1, _HIP]])
                 swing.set_data(x[[_HIP, _KNEE2, _TIP]], y[[_HIP, _KNEE2, _TIP]])
                 torso.set_data(x[[_HIP, _TOP]], y[[_HIP, _TOP]])
                 joints.set_data(x[[_KNEE1, _HIP, _KNEE2]], y[[_KNEE1, _HIP, _KNEE2]])
-                base_foot.set_data([x[_ANKLE], x[_ANKLE] + foot], [y[_ANKLE], y[_ANKLE]])
-                swing_foot.set_data([x[_TIP], x[_TIP] + foot], [y[_TIP], y[_TIP]])
+                base_foot.set_data([x[_ANKLE] - heel, x[_ANKLE] + toe], [y[_ANKLE], y[_ANKLE]])
+                swing_foot.set_data([x[_TIP] - heel, x[_TIP] + toe], [y[_TIP], y[_TIP]])
                 com.set_data([x[_COM]], [y[_COM]])
                 cx = x[_HIP] if follow else 0.5 * (x_lo + x_hi)
                 ax.set_xlim(cx - width / 2, cx + width / 2)
                 ax.set_ylim(y_lo, y_top)
                 stamp.set_text(f"t = {t[row]:5.2f} s  {'DSP' if phase[k] == 1 else 'SSP'}")
                 writer.grab_frame()
-        os.replace(tmp, out_file)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+        write_atomic(out_file, tmp.read_bytes())  # readable like every output, not 0600
     return out_file

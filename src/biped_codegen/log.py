@@ -5,11 +5,11 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from biped_codegen.outputs import write_atomic  # noqa: F401  (re-exported for old importers)
 
 #: Logged arrays and the width of one row of each (0: a scalar per row).
 COLUMNS: dict[str, int] = {
@@ -29,27 +29,6 @@ COLUMNS: dict[str, int] = {
     "disturbance": 5,  # true total disturbance, generalized force on theta, N m
     "cop": 0,  # centre of pressure of the base foot relative to its ankle, m
 }
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write a file so that readers see the old or the new content, never half of it."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; use the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 class Log:

@@ -4,17 +4,14 @@ and atomic saving of an output directory."""
 from __future__ import annotations
 
 import json
-import math
-import os
-import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from biped_codegen.log import Log, _umask, write_atomic
+from biped_codegen.log import Log
+from biped_codegen.outputs import json_clean, write_atomic, write_folder_atomic
 
 
 def _steady_window(t, alpha_vals, touchdowns) -> tuple[float, float] | None:
@@ -28,13 +25,23 @@ def _steady_window(t, alpha_vals, touchdowns) -> tuple[float, float] | None:
 
 
 def summarize(sc, plant, ctrl, end_reason: str, rest_since: float | None, wall: float) -> dict:
-    """The run's summary.json content (SI units; angles in degrees at this edge)."""
+    """The run's summary.json content (SI units; angles in degrees at this edge, except the
+    ``last_finite_state`` of a diverged run, in rad and rad/s).
+
+    Needs ``sc.name``, ``sc.description``, ``sc.controller`` (for alpha, ``solver`` and
+    ``architecture``), ``plant.log``, ``plant.validity``, ``plant.fall``, ``ctrl.stats`` and
+    ``ctrl.timing()``."""
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverged run's last row: to None
+        return _summarize(sc, plant, ctrl, end_reason, rest_since, wall)
+
+
+def _summarize(sc, plant, ctrl, end_reason: str, rest_since: float | None, wall: float) -> dict:
     from biped_codegen.control.support import alpha
 
     a = plant.log.arrays()
     t = a["t"]
     com_x = a["com"][:, 0]
-    alpha_vals = np.asarray(alpha(com_x - com_x[0], sc.controller)).ravel()
+    alpha_vals = np.asarray(alpha(com_x - com_x[0], sc.controller.paper)).ravel()
     tds = [e for e in plant.log.events if e["kind"] == "touchdown"]
     td_times = [e["t"] for e in tds]
     window = _steady_window(t, alpha_vals, td_times)
@@ -83,15 +90,20 @@ def summarize(sc, plant, ctrl, end_reason: str, rest_since: float | None, wall: 
         "inner_loop_clipped": ctrl.stats["inner_clipped"],
         "control_step_ms": timing["control_step"],
         "nmpc_ms": {k: val for k, val in timing.items() if k != "control_step"},
-        "solver": sc.controller.solver,
+        "solver": getattr(sc.controller.solver, "method", sc.controller.solver),
         "architecture": sc.controller.architecture,
         "wall_s": wall,
         "events": [e for e in plant.log.events if e["kind"] != "disturbance"],
     }
+    last = plant.fall.last_finite_state if plant.fall else None
+    if last is not None:  # a diverged run: where it was last finite
+        summary["last_finite_state"] = {"t_s": last.t, "phase": last.phase.name,
+                                        "theta_rad": last.theta.tolist(),
+                                        "dtheta_rad_s": last.dtheta.tolist()}
     summary.update(_observer_figures(a, td_times))
     summary.update(_push_figures(plant.log.events, tds, steady_steps))
     summary.update(_torque_content(a))
-    return _clean(summary)
+    return json_clean(summary)
 
 
 def _observer_figures(a: dict, td_times: list[float]) -> dict:
@@ -149,19 +161,6 @@ def _torque_content(a: dict) -> dict:
     }
 
 
-def _clean(x):
-    """JSON-safe: numpy scalars to Python, infinities to None."""
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_clean(v) for v in x]
-    if isinstance(x, np.generic):
-        x = x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
 @dataclass
 class Result:
     """A finished run: ``scenario``, ``summary`` (dict) and the plant's ``log``."""
@@ -172,27 +171,16 @@ class Result:
 
     def save(self, folder: str | Path) -> Path:
         """Write summary.json, log.npz, log.csv (and scenario.json) into ``folder``
-        atomically: the folder is built beside it and renamed into place."""
-        folder = Path(folder)
-        folder.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}."))
-        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700
-        try:
+        atomically: the folder is built beside it and renamed into place; files of an
+        existing folder that are not rewritten (figures) are kept."""
+
+        def fill(tmp: Path) -> None:
             self.log.save(tmp)
             write_atomic(tmp / "scenario.json",
-                         json.dumps(_clean(self.scenario.raw), indent=1).encode())
+                         json.dumps(json_clean(self.scenario.raw), indent=1).encode())
             write_atomic(tmp / "summary.json", json.dumps(self.summary, indent=1).encode())
-            extra = [p for p in folder.iterdir()] if folder.exists() else []
-            for p in extra:  # keep files written by others (figures) unless replaced
-                if not (tmp / p.name).exists():
-                    os.replace(p, tmp / p.name)
-            if folder.exists():
-                shutil.rmtree(folder)
-            os.replace(tmp, folder)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
-        return folder
+
+        return write_folder_atomic(folder, fill)
 
 
 def load_summary(folder: str | Path) -> dict:
