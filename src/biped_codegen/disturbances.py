@@ -8,11 +8,22 @@ torques act on the relative angles phi = R theta and enter as Q = R^T tau, like 
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from biped_codegen.params import Params
+
+
+def _check(obj: object, name: str, lo: float | None = None, lo_open: bool = False) -> None:
+    """A field must be a finite number (and >= or > ``lo``); ValueError names it."""
+    v = getattr(obj, name)
+    key = f"{type(obj).__name__}.{name}"
+    if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
+        raise ValueError(f"{key} must be a finite number, got {v!r}")
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        raise ValueError(f"{key} must be {'>' if lo_open else '>='} {lo:g}, got {v}")
 
 
 class Disturbance:
@@ -53,6 +64,10 @@ class ParameterMismatch(Disturbance):
     inertia_scale: float = 1.5
     com_scale: float = 1.5
 
+    def __post_init__(self) -> None:
+        for name in ("mass_scale", "inertia_scale", "com_scale"):
+            _check(self, name, 0.0, lo_open=True)
+
     def params(self, params: Params) -> Params:
         return params.perturbed(self.mass_scale, self.inertia_scale, self.com_scale)
 
@@ -74,12 +89,9 @@ class JointFriction(Disturbance):
     on_absolute: bool = False
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.k1) and self.k1 >= 0):
-            raise ValueError(f"JointFriction.k1 must be >= 0, got {self.k1}")
-        if not (math.isfinite(self.k2) and self.k2 >= 0):
-            raise ValueError(f"JointFriction.k2 must be >= 0, got {self.k2}")
-        if not (math.isfinite(self.smoothing) and self.smoothing > 0):
-            raise ValueError(f"JointFriction.smoothing must be > 0, got {self.smoothing}")
+        _check(self, "k1", 0.0)
+        _check(self, "k2", 0.0)
+        _check(self, "smoothing", 0.0, lo_open=True)
 
     def friction(self) -> np.ndarray:
         return np.array([self.k1, self.k2, self.smoothing, 1.0 if self.on_absolute else 0.0])
@@ -90,6 +102,9 @@ class ConstantTorque(Disturbance):
     """The same constant torque on every joint (case 1: 30 N m)."""
 
     torque: float = 30.0
+
+    def __post_init__(self) -> None:
+        _check(self, "torque")
 
     def joint_torque(self) -> np.ndarray:
         return np.full(5, float(self.torque))
@@ -102,6 +117,10 @@ class Push(Disturbance):
     t: float = 2.0
     dtheta3_deg: float = 5.0
     ddtheta3: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("t", "dtheta3_deg", "ddtheta3"):  # huge but finite is allowed
+            _check(self, name)
 
     def jump(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray] | None:
         if t0 - 1e-9 <= self.t < t1 - 1e-9:
@@ -121,6 +140,12 @@ class MeasurementNoise(Disturbance):
     theta3_var: float = 0.01
     dtheta3_var: float = 0.1
     joint: int = 3
+
+    def __post_init__(self) -> None:
+        _check(self, "theta3_var", 0.0)
+        _check(self, "dtheta3_var", 0.0)
+        if isinstance(self.joint, bool) or self.joint not in range(1, 6):
+            raise ValueError(f"MeasurementNoise.joint must be 1..5, got {self.joint!r}")
 
     def corrupt(
         self, theta: np.ndarray, dtheta: np.ndarray, rng: np.random.Generator

@@ -14,6 +14,11 @@ sub-step by bisection on the step size (to ``event_tol``):
 In DSP the constraint is kept by Baumgarte stabilisation inside the compiled step
 (J theta'' = -Jdot theta' - 2a J theta' - a^2 (tip - contact), a = ``baumgarte`` 1/s), which
 holds the drift of the rear foot far below 1e-6 m (see the tests).
+
+A state that goes non-finite (e.g. after a push of 1e9 rad/s) ends the run as a :class:`Fall`
+with reason "diverged" at the last finite sub-step, with or without the fall criteria (they are
+not asked of the chunk that overflowed: its finite part is already far from physical). The
+run's log and samples hold finite states only.
 """
 
 from __future__ import annotations
@@ -26,14 +31,16 @@ import numpy as np
 
 from biped_codegen.compiled import CompiledModel, load_model
 from biped_codegen.disturbances import Disturbance, combined_friction
+from biped_codegen.joints import generalized_force
 from biped_codegen.log import Log
 from biped_codegen.params import Params, default_params
 from biped_codegen.relabel import relabel, relabel_held
-from biped_codegen.types import Measurement, Phase, Samples
+from biped_codegen.types import POINT_INDEX, Measurement, Phase, Samples
 
-_R = np.eye(5) - np.eye(5, k=-1)  # phi = R theta
-# Indices in the points array (CompiledModel.POINT_NAMES order).
-_KNEE1, _HIP, _TOP, _KNEE2, _TIP, _COM = 1, 2, 3, 4, 5, 6
+# Columns of the points array.
+_KNEE1, _HIP, _TOP, _KNEE2, _TIP, _COM = (
+    POINT_INDEX[k] for k in ("knee1", "hip", "torso_top", "knee2", "swing_tip", "com")
+)
 
 
 def _concat_samples(parts: list[Samples]) -> Samples:
@@ -45,10 +52,6 @@ def _concat_samples(parts: list[Samples]) -> Samples:
                      for f in ("t", "theta", "dtheta", "u", "phase", "steps")))
 
 
-class SimulationError(RuntimeError):
-    """The integration produced a non-finite state; the message has the time and state."""
-
-
 @dataclass(frozen=True)
 class PlantConfig:
     """Integration, event and validity settings (SI units)."""
@@ -57,7 +60,7 @@ class PlantConfig:
     substeps: int = 60  # RK4 sub-steps per interval (h = dt / substeps = 1/3 ms)
     sample_every: int = 3  # sub-steps per sensor sample (1 kHz at the defaults)
     contacts: bool = True  # touchdown / lift-off events
-    falls: bool = True  # stop at a fall
+    falls: bool = True  # stop at a fall (a non-finite state always ends the run, "diverged")
     baumgarte: float = 20.0  # DSP constraint stabilisation rate a, 1/s
     event_tol: float = 1e-9  # event time tolerance, s
     mu: float = 0.8  # friction ratio above which a sample is flagged
@@ -73,8 +76,6 @@ class PlantConfig:
     # below the height it lifted off from (<= 0) without having cleared touchdown_clearance (a
     # foot pushed back down right after a lift-off) touches down there, instead of sinking
     # through the ground
-    foot_back: float = 0.0  # foot extent behind the ankle, m (CoP check)
-    foot_front: float | None = None  # in front of the ankle, m (None: params.foot_length)
 
     def __post_init__(self) -> None:
         if not (self.dt > 0 and math.isfinite(self.dt)):
@@ -105,10 +106,12 @@ class PlantState:
 
 @dataclass(frozen=True)
 class Fall:
-    """Why and when the robot fell."""
+    """Why and when (s) the robot fell. ``reason`` "diverged": the integrated state went
+    non-finite; the run ends at ``last_finite_state`` (its time is ``t``)."""
 
     t: float
     reason: str
+    last_finite_state: PlantState | None = None
 
 
 @dataclass
@@ -175,10 +178,7 @@ class Plant:
         self._dsp_acc = m.fn("dsp_accel_total")
         self._points = m.fn("points")
         self._nsub = m.n_substeps
-        self._foot_front = (
-            self.config.foot_front if self.config.foot_front is not None
-            else self.nominal.foot_length
-        )
+        self._heel, self._toe = true.heel, true.toe  # the CoP check's foot, m
         self._state: PlantState | None = None
 
     # -- public API --------------------------------------------------------------------------
@@ -321,16 +321,15 @@ class Plant:
                 X = self._dsp_steps(x0, u_act, self.p_true, self.fric, self._contact(s),
                                     [cfg.baumgarte], hs[None, :])[0][:, :n]
             times = grid[j + 1 : j + 1 + n]
-            if not np.all(np.isfinite(X)):
-                k = int(np.argmin(np.all(np.isfinite(X), axis=0)))
-                last = x0 if k == 0 else X[:, k - 1]
-                t_last = s.t if k == 0 else times[k - 1]
-                raise SimulationError(
-                    f"non-finite state at t = {float(times[k])!r} s in {s.phase.name}; last "
-                    f"finite state at t = {float(t_last)!r} s: theta = {last[:5].tolist()}, "
-                    f"dtheta = {last[5:].tolist()}"
-                )
-            k_event, kind = self._scan(s, X, times, x0)
+            finite = np.all(np.isfinite(X), axis=0)
+            k_bad = None if finite.all() else int(np.argmin(finite))
+            if k_bad is None:
+                k_event, kind = self._scan(s, X, times, x0)
+            else:  # events before the overflow count; the fall criteria are not asked
+                k_event, kind = (None, None) if k_bad == 0 else self._scan(
+                    s, X[:, :k_bad], times[:k_bad], x0, check_falls=False)
+                if k_event is None:
+                    k_event, kind = k_bad, "diverged"
             if kind == "fall":  # keep the sub-steps up to the fall and stop there
                 n_keep = k_event + 1
             else:
@@ -344,6 +343,11 @@ class Plant:
             if kind == "fall":
                 self._state = self._state_at(s, X[:, k_event], times[k_event])
                 break
+            if kind == "diverged":
+                last = s if k_event == 0 else self._state_at(s, X[:, k_event - 1],
+                                                             times[k_event - 1])
+                self._diverged(last, float(times[k_event]))
+                break
             if k_event is None:
                 self._state = self._state_at(s, X[:, n - 1], times[n - 1])
                 j += n
@@ -354,6 +358,10 @@ class Plant:
             tau, x_ev = self._locate(s, x_prev, times[k_event] - t_prev, kind)
             self._state = self._state_at(s, x_ev, t_prev + tau)
             self.substeps_taken += 1
+            if not np.all(np.isfinite(x_ev)):
+                self._diverged(self._state_at(s, x_prev, t_prev), t_prev + tau)
+                break
+            at_event, u_at_event = self._state, self._u_held.copy()
             if kind == "touchdown":
                 self._touchdown()
             elif kind in ("rear-touchdown", "rear-contact"):
@@ -362,6 +370,10 @@ class Plant:
                 self._state = replace(self._state, phase=Phase.SSP, rear_x=None)
                 self._lifted(self._state)
                 self._log.event(self._state.t, "lift-off", cause="rear reaction reached zero")
+            if not np.all(np.isfinite(self._state.dtheta)):  # the impact overflowed
+                self._u_held = u_at_event
+                self._diverged(at_event, at_event.t)
+                break
             j = j + k_event  # the grid point after the event is reached next
             if abs(self._state.t - grid[j + 1]) < 1e-15:
                 j += 1
@@ -370,6 +382,14 @@ class Plant:
         if self.fall is None:
             self._state = replace(self._state, t=t0 + cfg.dt)  # exact interval end
         return sample_states, sample_us
+
+    def _diverged(self, last: PlantState, t_bad: float) -> None:
+        """The state went non-finite at ``t_bad`` (s): end the run as a fall ("diverged") at
+        the last finite state ``last``, which becomes the plant's state."""
+        self._state = last
+        self.fall = Fall(last.t, "diverged", last_finite_state=last)
+        self._log.event(last.t, "fall", reason="diverged", non_finite_at=t_bad,
+                        theta=last.theta.tolist(), dtheta=last.dtheta.tolist())
 
     def _on_sample(self, state: PlantState, states: list, us: list) -> None:
         """Record a sensor sample; with an inner loop, read it now and take its torques."""
@@ -403,8 +423,10 @@ class Plant:
         return self._dsp_acc(th, dth, u_act, self.p_true, self.fric, self._contact(s),
                              [self.config.baumgarte])
 
-    def _scan(self, s: PlantState, X: np.ndarray, times: np.ndarray, x0: np.ndarray):
-        """Check validity and falls at every sub-step; find the first event.
+    def _scan(self, s: PlantState, X: np.ndarray, times: np.ndarray, x0: np.ndarray,
+              check_falls: bool = True):
+        """Check validity and (with ``check_falls``) falls at every sub-step; find the first
+        event.
 
         Returns (index of the sub-step whose end passes the event, kind) or (None, None).
         """
@@ -445,13 +467,14 @@ class Plant:
                     k_event, kind = int(np.argmax(off)), "lift-off"
         upto = n if k_event is None else k_event
         k_fall = self._check_validity(
-            s, X[:, :upto], times[:upto], pts[:upto], base_f[:upto], lam[:upto]
+            s, X[:, :upto], times[:upto], pts[:upto], base_f[:upto], lam[:upto], check_falls
         )
         if k_fall is not None:
             return k_fall, "fall"
         return k_event, kind
 
-    def _check_validity(self, s, X, times, pts, base_f, lam) -> int | None:
+    def _check_validity(self, s, X, times, pts, base_f, lam,
+                        check_falls: bool = True) -> int | None:
         """Update the validity record; returns the index of a fall, if one happened."""
         cfg = self.config
         v = self.validity
@@ -477,7 +500,7 @@ class Plant:
         u1 = self._u_held[0] + self.tau_ext[0]
         with np.errstate(divide="ignore", invalid="ignore"):
             cop = -u1 / fy
-        exc = np.maximum(-cfg.foot_back - cop, cop - self._foot_front)
+        exc = np.maximum(-self._heel - cop, cop - self._toe)
         exc = np.where(fy > 0, np.maximum(exc, 0.0), 0.0)
         v.max_cop_excursion = max(v.max_cop_excursion, float(exc.max()))
         links_y = pts[:, 1, [_KNEE1, _HIP, _TOP, _KNEE2]]
@@ -486,7 +509,7 @@ class Plant:
             tip_y = pts[:, 1, _TIP]
             v.min_swing_tip_height = min(v.min_swing_tip_height, float(tip_y.min()))
             v.scuff_samples += int(np.sum(tip_y < -1e-9))
-        if not cfg.falls:
+        if not (cfg.falls and check_falls):
             return None
         h = cfg.h
         negative = fy_all < -cfg.reaction_slack
@@ -610,9 +633,13 @@ class Plant:
         m = self.model
         j = m.tip_jacobian(theta, self.p_true)
         return (m.D(theta, self.p_nom) @ ddtheta + m.bias(theta, dtheta, self.p_nom)
-                - _R.T @ u - j.T @ lam)
+                - generalized_force(u) - j.T @ lam)
 
     def _record(self, u: np.ndarray) -> None:
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverged run's last state
+            self._record_row(u)
+
+    def _record_row(self, u: np.ndarray) -> None:
         s = self._state
         m = self.model
         x = np.concatenate((s.theta, s.dtheta))[:, None]
