@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from biped_codegen.control.config import ControllerConfig
+from biped_codegen.control.config import ControllerConfig, Departures, Estimate
 from biped_codegen.control.filter import MeasurementFilter
 from biped_codegen.relabel import relabel
 from biped_codegen.types import Samples
@@ -77,33 +77,43 @@ def test_bad_settings_are_rejected():
         MeasurementFilter(0.0, 0.01, joints=(2,))
     with pytest.raises(ValueError, match="joints"):
         MeasurementFilter(0.05, 0.01, joints=(7,))
-    with pytest.raises(ValueError, match="measurement_filter"):
-        ControllerConfig(measurement_filter=(0.05, -1.0))
-    with pytest.raises(ValueError, match="hip_band"):
-        ControllerConfig(hip_band=(0.72, 0.69))
-    for name in ("w_torque_rate", "estimate_filter_s", "set_down_weight"):
-        with pytest.raises(ValueError, match=name):
-            ControllerConfig(**{name: -1.0})
+    with pytest.raises(ValueError, match="controller.estimate.measurement_filter"):
+        Estimate(measurement_filter=(0.05, -1.0))
+    with pytest.raises(ValueError, match="controller.departures.hip_band"):
+        Departures(hip_band=(0.72, 0.69))
+    for group, name in ((Departures, "w_torque_rate"), (Estimate, "filter_s"),
+                        (Departures, "set_down_weight")):
+        with pytest.raises(ValueError, match=f"{group.KEY}.{name}"):
+            group(**{name: -1.0})
     # lists (as from TOML) become tuples
-    assert ControllerConfig(measurement_filter=[0.05, 0.01]).measurement_filter == (0.05, 0.01)
+    assert Estimate(measurement_filter=[0.05, 0.01]).measurement_filter == (0.05, 0.01)
 
 
 def test_literal_undoes_the_robustness_settings():
     lit = ControllerConfig.literal()
-    assert lit.hip_band is None and lit.w_torque_rate == 0.0 and lit.estimate_filter_s == 0.0
-    assert lit.set_down_weight == 0.0 and lit.lift_reward == 0.0
-    assert lit.w_torso_angle == 0.0 and lit.w_torso_rate == 0.0
-    assert lit.swing_speed_cap == math.inf
+    dep = lit.departures
+    assert dep.hip_band is None and dep.w_torque_rate == 0.0 and lit.estimate.filter_s == 0.0
+    assert dep.set_down_weight == 0.0 and dep.lift_reward == 0.0
+    assert dep.w_torso_angle == 0.0 and dep.w_torso_rate == 0.0
+    assert dep.swing_speed_cap == math.inf and dep.liftoff_rule == "reaction"
+    assert dep.past_step_weight == 0.0 and dep.min_normal_force == -math.inf
+    assert dep.landing_depth == 0.0
+    # the groups the paper does not touch stay as the defaults
+    default = ControllerConfig()
+    assert (lit.paper, lit.weights, lit.soft, lit.solver) == (
+        default.paper, default.weights, default.soft, default.solver)
 
 
 def test_torque_rate_term_weighs_the_change_from_the_torques_applied_last():
     import casadi as ca
 
-    from biped_codegen.control.nlp import torque_rate_terms
+    from biped_codegen.control.nlp import Context, torque_rate
 
     tq = ca.MX.sym("u", 5, 3)
     prev = ca.MX.sym("p", 5)
-    terms = torque_rate_terms(tq, prev, (3, 4), 4e-4)
+    cfg = ControllerConfig.from_dict({"departures": {"w_torque_rate": 4e-4}})
+    ctx = Context(cfg, False, [], [], [], tq, {"u_prev": prev}, [], toe=0.2, heel=0.0)
+    terms = torque_rate(ctx, (3, 4))
     f = ca.Function("r", [tq, prev], [ca.vertcat(*terms.r)])
     u = np.arange(15.0).reshape(5, 3, order="F")
     p = np.array([1.0, 2.0, 3.0, 10.0, -5.0])
@@ -167,15 +177,20 @@ def test_torso_regulation_adds_angle_and_rate_residuals_to_the_torso_nmpc_only_w
         th, dth, y = ca.MX.sym("th", 5), ca.MX.sym("dth", 5), ca.MX.sym("y", 10)
         data = {"rear_rel": ca.MX(0.0), "p": ca.MX(ca.DM(default_params().vector())),
                 "tau_hat": ca.MX.zeros(5)}
-        ctx = nlp.Context(cfg, False, [th], [dth], [y], ca.MX.zeros(5, 1), data, [])
+        ctx = nlp.Context(cfg, False, [th], [dth], [y], ca.MX.zeros(5, 1), data, [],
+                          toe=0.2, heel=0.0)
         f = ca.Function("r", [th, dth, y], [ca.vertcat(*torso.terms(ctx).r)])
         theta = np.array([0.3, -0.3, theta3, 2.8, 3.5])
         dtheta = np.array([0.0, 0.0, dtheta3, 0.0, 0.0])
         return np.asarray(f(theta, dtheta, np.zeros(10))).ravel()
 
-    paper = residuals(ControllerConfig(w_torso_angle=0.0, w_torso_rate=0.0), 0.03, -0.2)
-    on = residuals(ControllerConfig(w_torso_angle=400.0, w_torso_rate=25.0), 0.03, -0.2)
+    def cfg(wa: float, wr: float) -> ControllerConfig:
+        return ControllerConfig.from_dict({"departures": {"w_torso_angle": wa,
+                                                          "w_torso_rate": wr}})
+
+    paper = residuals(cfg(0.0, 0.0), 0.03, -0.2)
+    on = residuals(cfg(400.0, 25.0), 0.03, -0.2)
     assert on.size == paper.size + 2
     np.testing.assert_allclose(on[-2:], [20.0 * 0.03, 5.0 * -0.2])  # sqrt(400), sqrt(25)
-    with pytest.raises(ValueError, match="w_torso_angle"):
-        ControllerConfig(w_torso_angle=-1.0)
+    with pytest.raises(ValueError, match="controller.departures.w_torso_angle"):
+        Departures(w_torso_angle=-1.0)

@@ -99,11 +99,22 @@ def test_rejects_nonfinite(key, value):
         Params(**_with(key, 1, value))
 
 
-@pytest.mark.parametrize("key", ["gravity", "foot_length"])
-@pytest.mark.parametrize("value", [math.nan, math.inf, 0.0, -9.81, "9.81", True])
+@pytest.mark.parametrize("key", ["gravity", "toe", "heel"])
+@pytest.mark.parametrize("value", [math.nan, math.inf, -9.81, "9.81", True])
 def test_rejects_bad_scalar(key, value):
-    with pytest.raises(ParamsError, match=key):
+    with pytest.raises(ParamsError, match=rf"params\.{key}"):
         Params(**{key: value})
+
+
+def test_the_foot_extents_from_the_ankle():
+    """heel 0 (the ankle at the sole's back) is allowed, toe 0 is not; foot_length is gone."""
+    assert Params(heel=0.0).heel == 0.0
+    assert (default_params().heel, default_params().toe) == (0.0, 0.2)
+    for key in ("gravity", "toe"):
+        with pytest.raises(ParamsError, match=rf"params\.{key}: must be > 0"):
+            Params(**{key: 0.0})
+    with pytest.raises(ParamsError, match=r"params\.foot_length: replaced by params\.toe"):
+        Params.from_dict({"foot_length": 0.2}, partial=True)
 
 
 def test_rejects_com_beyond_twice_length():
@@ -135,7 +146,7 @@ def test_params_error_is_value_error():
 def test_toml_round_trip(tmp_path):
     for p in (default_params(), default_params().perturbed(1.5, 1.5, 1.5),
               Params(length=(0.1 + 0.2, 0.41, 0.5, 1 / 3, 0.41), gravity=9.80665,
-                     foot_length=0.25)):
+                     heel=0.05, toe=0.25)):
         path = tmp_path / "params.toml"
         p.save(path)
         q = Params.load(path)

@@ -12,6 +12,14 @@ from biped_codegen.control import nlp, swing
 from biped_codegen.control.config import ControllerConfig
 from biped_codegen.params import default_params
 
+_GROUP = {"eq18_past_step": "experimental", "step_length_memory": "experimental",
+          "swing_speed_cap": "departures"}
+
+
+def cfg_of(**values) -> ControllerConfig:
+    """The defaults with some swing settings changed (by field name)."""
+    return ControllerConfig.from_dict({_GROUP[k]: {k: v} for k, v in values.items()})
+
 
 def evaluate(cfg: ControllerConfig, y: dict[int, float], step_length: float,
              s_offset: float = 0.3) -> tuple[float, np.ndarray]:
@@ -19,7 +27,8 @@ def evaluate(cfg: ControllerConfig, y: dict[int, float], step_length: float,
     th, dth, yy = ca.MX.sym("th", 5), ca.MX.sym("dth", 5), ca.MX.sym("y", 10)
     data = {"step_length": ca.MX(step_length), "s_offset": ca.MX(s_offset),
             "p": ca.MX(ca.DM(default_params().vector())), "tau_hat": ca.MX.zeros(5)}
-    ctx = nlp.Context(cfg, False, [th], [dth], [yy], ca.MX.zeros(5, 1), data, [])
+    ctx = nlp.Context(cfg, False, [th], [dth], [yy], ca.MX.zeros(5, 1), data, [],
+                      toe=0.2, heel=0.0)
     t = swing.terms(ctx)
     f = ca.Function("f", [th, yy], [t.c, ca.vertcat(*t.v)])
     yv = np.zeros(10)
@@ -44,19 +53,19 @@ def eq18(v: np.ndarray) -> float:
 def test_eq18_as_printed_lets_a_foot_past_L_rise():
     """Eq. 18 is v <= 0: within L a hovering foot violates it (it must descend); past L a
     rising one satisfies it."""
-    cfg = ControllerConfig(eq18_past_step="paper")
+    cfg = cfg_of(eq18_past_step="paper")
     L = 0.2
     assert eq18(evaluate(cfg, outputs(0.5 * L, 0.02), L)[1]) > 1e-3
     assert eq18(evaluate(cfg, outputs(1.3 * L, 0.02, dye=+0.01), L)[1]) < -1e-3
 
 
 def test_eq18_hold_forbids_rising_past_L_and_keeps_the_paper_within_it():
-    cfg = ControllerConfig(eq18_past_step="hold")
+    cfg = cfg_of(eq18_past_step="hold")
     L = 0.2
     assert eq18(evaluate(cfg, outputs(1.3 * L, 0.02), L)[1]) == pytest.approx(0.0, abs=1e-12)
     assert eq18(evaluate(cfg, outputs(1.3 * L, 0.02, dye=+0.01), L)[1]) > 1e-3
-    paper = ControllerConfig(eq18_past_step="paper")
-    for mode in (cfg, ControllerConfig(eq18_past_step="descend")):
+    paper = cfg_of(eq18_past_step="paper")
+    for mode in (cfg, cfg_of(eq18_past_step="descend")):
         for xe in (-0.5 * L, 0.3 * L, 0.9 * L):
             a = eq18(evaluate(mode, outputs(xe, 0.02, -0.05), L)[1])
             b = eq18(evaluate(paper, outputs(xe, 0.02, -0.05), L)[1])
@@ -64,7 +73,7 @@ def test_eq18_hold_forbids_rising_past_L_and_keeps_the_paper_within_it():
 
 
 def test_eq18_descend_asks_a_foot_past_L_to_come_down():
-    cfg = ControllerConfig(eq18_past_step="descend")
+    cfg = cfg_of(eq18_past_step="descend")
     L = 0.2
     # hovering at 1.5 L violates the bound as hovering at 0.5 L does, by the same amount
     past = eq18(evaluate(cfg, outputs(1.5 * L, 0.02), L)[1])
@@ -73,24 +82,11 @@ def test_eq18_descend_asks_a_foot_past_L_to_come_down():
     assert past == pytest.approx(within, rel=1e-9)
 
 
-def test_capture_overshoot_weight_acts_past_the_capture_point_only():
-    on = ControllerConfig(capture_overshoot_weight=1000.0, capture_overshoot_margin=0.05)
-    off = ControllerConfig(capture_overshoot_weight=0.0)
-    com_x, dcom_x, com_y = 0.05, 0.3, 0.9
-    x_cap = com_x + dcom_x / math.sqrt(default_params().vector()[20] / com_y)
-    ye = 0.03
-    L = 0.5  # past-step weight far away
-    for xe, expect in ((x_cap + 0.05 + 0.03, 1000.0 * ye), (x_cap + 0.05 - 0.03, 0.0)):
-        y = outputs(xe, ye, com_x=com_x, dcom_x=dcom_x, com_y=com_y)
-        extra = evaluate(on, y, L)[0] - evaluate(off, y, L)[0]
-        assert extra == pytest.approx(expect, rel=1e-2, abs=0.01 * 1000 * ye)
-
-
 def test_swing_speed_cap_bounds_the_com_speed_of_eqs_17_and_18():
     """Above the cap, eqs. 17-18 (the last three soft constraints) are those at the cap;
     below it, the paper's."""
-    cap = ControllerConfig(swing_speed_cap=0.4)
-    paper = ControllerConfig(swing_speed_cap=math.inf)
+    cap = cfg_of(swing_speed_cap=0.4)
+    paper = cfg_of(swing_speed_cap=math.inf)
     L = 0.2
     fast = evaluate(cap, outputs(0.3 * L, 0.03, dcom_x=0.9), L)[1][-3:]
     at_cap = evaluate(paper, outputs(0.3 * L, 0.03, dcom_x=0.4), L)[1][-3:]
@@ -104,13 +100,13 @@ def test_swing_speed_cap_bounds_the_com_speed_of_eqs_17_and_18():
 
 def test_bad_swing_options_are_rejected():
     with pytest.raises(ValueError, match="eq18_past_step"):
-        ControllerConfig(eq18_past_step="clip")
+        cfg_of(eq18_past_step="clip")
     for bad in (0, 2.0, True):
         with pytest.raises(ValueError, match="step_length_memory"):
-            ControllerConfig(step_length_memory=bad)
+            cfg_of(step_length_memory=bad)
     for bad in (0.0, -0.3, math.nan, "inf", True):
         with pytest.raises(ValueError, match="swing_speed_cap"):
-            ControllerConfig(swing_speed_cap=bad)
+            cfg_of(swing_speed_cap=bad)
 
 
 def test_step_length_memory_averages_the_last_steps():
@@ -119,7 +115,7 @@ def test_step_length_memory_averages_the_last_steps():
     from biped_codegen.poses import start_pose
 
     params = default_params()
-    ctrl = Controller(params, ControllerConfig(step_length_memory=2))
+    ctrl = Controller(params, cfg_of(step_length_memory=2))
     plant = Plant(params)
     meas = plant.reset(start_pose(), np.zeros(5), "DSP")
     bases, steps = [meas.base_x], meas.steps

@@ -10,6 +10,7 @@ import pytest
 
 from biped_codegen.control.config import ControllerConfig
 from biped_codegen.control.support import w2_swing
+from biped_codegen.params import default_params
 from biped_codegen.scenarios import run_scenario
 
 
@@ -56,11 +57,12 @@ def test_literal_reading_stalls():
 
 
 def test_w2_is_monotone_and_saturated():
-    cfg = ControllerConfig()
+    cfg = ControllerConfig().paper
+    toe = default_params().toe
     xs = np.linspace(-0.2, 0.6, 801)
-    w = np.array([float(w2_swing(x, cfg)) for x in xs])
+    w = np.array([float(w2_swing(x, cfg, toe)) for x in xs])
     assert np.all(np.diff(w) >= 0.0)
     assert np.all(np.isfinite(w))
-    top = cfg.eta * math.exp((cfg.foot_length + cfg.epsilon) / cfg.epsilon - 1.0)
+    top = cfg.eta * math.exp((toe + cfg.epsilon) / cfg.epsilon - 1.0)
     assert w[-1] == pytest.approx(top)
     assert w[0] < 1.0 * cfg.eta

@@ -28,6 +28,19 @@ PARAM_LAYOUT: tuple[str, ...] = (
     "g",
 )
 N_PARAMS = len(PARAM_LAYOUT)
+#: Index of gravity in ``p``.
+P_GRAVITY = PARAM_LAYOUT.index("g")
+
+#: The paper's control interval Delta t (s): the plant's default, passed to the controller.
+CONTROL_DT = 0.02
+
+
+def param_index(name: str) -> int:
+    """Index of a :data:`PARAM_LAYOUT` entry (e.g. ``"m3"``) in ``p``."""
+    try:
+        return PARAM_LAYOUT.index(name)
+    except ValueError:
+        raise ParamsError(f"p: no entry {name!r} (entries: {', '.join(PARAM_LAYOUT)})") from None
 
 _LINK_KEYS = ("length", "mass", "inertia", "com_distance")
 
@@ -71,8 +84,9 @@ class Params:
     ``inertia`` is about each link's own centre of mass (kg m^2); ``com_distance`` (m) is measured
     from the link's lower end: the ankle end of a shank, the knee end of a thigh, the hip end of
     the torso. It may exceed the link length (a displaced CoM), up to twice the length.
-    ``foot_length`` (m) is the support-foot extent used by validity checks and the stability band;
-    it is not part of the vector ``p``.
+    The foot: ``heel`` and ``toe`` (m) are its extents behind and in front of the ankle, which
+    lies on the sole. They bound the centre of pressure and the support band (FL = toe); they
+    are not part of the vector ``p``.
     """
 
     length: tuple[float, ...] = (0.41, 0.41, 0.5, 0.41, 0.41)
@@ -80,7 +94,8 @@ class Params:
     inertia: tuple[float, ...] = (0.69, 1.31, 18.99, 1.31, 0.69)
     com_distance: tuple[float, ...] = (0.258, 0.258, 0.391, 0.258, 0.258)
     gravity: float = 9.81
-    foot_length: float = 0.2
+    heel: float = 0.0
+    toe: float = 0.2
 
     def __post_init__(self) -> None:
         for key in _LINK_KEYS:
@@ -94,12 +109,13 @@ class Params:
                 raise ParamsError(
                     f"params.com_distance[{i}]: must lie in [0, 2*length] = [0, {2 * l}] m, got {d}"
                 )
-        for key in ("gravity", "foot_length"):
+        for key in ("gravity", "heel", "toe"):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise ParamsError(f"params.{key}: expected a finite number, got {v!r}")
-            if v <= 0.0:
-                raise ParamsError(f"params.{key}: must be > 0, got {v}")
+            if v < 0.0 or (v == 0.0 and key != "heel"):
+                raise ParamsError(f"params.{key}: must be {'>= 0' if key == 'heel' else '> 0'}"
+                                  f", got {v}")
             object.__setattr__(self, key, float(v))
 
     # -- packing ---------------------------------------------------------------------------
@@ -111,8 +127,9 @@ class Params:
         )
 
     @classmethod
-    def from_vector(cls, p: Sequence[float] | np.ndarray, foot_length: float = 0.2) -> Params:
-        """Inverse of :meth:`vector`."""
+    def from_vector(cls, p: Sequence[float] | np.ndarray, heel: float = 0.0,
+                    toe: float = 0.2) -> Params:
+        """Inverse of :meth:`vector`, with the foot's extents (m)."""
         p = np.asarray(p, dtype=float)
         if p.shape != (N_PARAMS,):
             raise ParamsError(f"p: expected shape ({N_PARAMS},), got {p.shape}")
@@ -121,8 +138,9 @@ class Params:
             mass=tuple(p[5:10]),
             inertia=tuple(p[10:15]),
             com_distance=tuple(p[15:20]),
-            gravity=float(p[20]),
-            foot_length=foot_length,
+            gravity=float(p[P_GRAVITY]),
+            heel=heel,
+            toe=toe,
         )
 
     @property
@@ -150,7 +168,8 @@ class Params:
             "inertia": list(self.inertia),
             "com_distance": list(self.com_distance),
             "gravity": self.gravity,
-            "foot_length": self.foot_length,
+            "heel": self.heel,
+            "toe": self.toe,
         }
 
     @classmethod
@@ -159,8 +178,11 @@ class Params:
         (then they keep the Table 1 values)."""
         if not isinstance(data, Mapping):
             raise ParamsError(f"params: expected a table, got {type(data).__name__}")
-        allowed = set(_LINK_KEYS) | {"gravity", "foot_length"}
+        allowed = set(_LINK_KEYS) | {"gravity", "heel", "toe"}
         unknown = sorted(set(data) - allowed)
+        if "foot_length" in unknown:
+            raise ParamsError("params.foot_length: replaced by params.toe (the foot's extent in "
+                              "front of the ankle, m) and params.heel (behind it)")
         if unknown:
             raise ParamsError(
                 f"params.{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed))})"

@@ -21,6 +21,7 @@ import numpy as np
 from biped_codegen import disturbances as dist
 from biped_codegen.compiled import load_model
 from biped_codegen.control import Controller, ControllerConfig
+from biped_codegen.control.config import ConfigError
 from biped_codegen.params import Params, read_toml
 from biped_codegen.plant import Plant, PlantConfig
 from biped_codegen.poses import start_pose
@@ -38,11 +39,9 @@ SCENARIOS: dict[str, dict[str, Any]] = {
         "description": "start from standing, walk at 0.3 m/s, stop after 1.2 m (no disturbance)",
     },
     "nominal-literal": {
-        "description": "the paper read literally: lift-off by the rear reaction, no swing "
-        "lift reward, no landing depth (shows the stall)",
-        "controller": {"liftoff_rule": "reaction", "lift_reward": 0.0, "set_down_weight": 0.0,
-                       "landing_depth": 0.0, "hip_band": None, "w_torque_rate": 0.0,
-                       "w_torso_angle": 0.0, "w_torso_rate": 0.0},
+        "description": "the paper read literally (ControllerConfig.literal(): every "
+        "departure off); shows the stall",
+        "controller": {"preset": "literal"},
         "t_max": 6.0,
     },
     "nominal-monolithic": {
@@ -68,7 +67,7 @@ SCENARIOS: dict[str, dict[str, Any]] = {
         "disturbances": [*_CASE1, {"type": "MeasurementNoise", "theta3_var": 0.01,
                                    "dtheta3_var": 0.1}],
         "observer": {"c": 1000.0},
-        "controller": {"measurement_filter": [0.05, 0.01]},
+        "controller": {"estimate": {"measurement_filter": [0.05, 0.01]}},
         "seed": 1,
     },
     **{
@@ -79,7 +78,7 @@ SCENARIOS: dict[str, dict[str, Any]] = {
             "disturbances": [*_CASE1, {"type": "MeasurementNoise", "theta3_var": 0.01 * k * k,
                                        "dtheta3_var": 0.1 * k * k}],
             "observer": {"c": 1000.0},
-            "controller": {"measurement_filter": [0.05, 0.01]},
+            "controller": {"estimate": {"measurement_filter": [0.05, 0.01]}},
             "seed": 1,
         }
         for k in (0.25, 0.5)
@@ -90,7 +89,7 @@ SCENARIOS: dict[str, dict[str, Any]] = {
     },
     "nominal-ipopt": {
         "description": "nominal walk with IPOPT (nlpsol, penalised slacks) in every NMPC",
-        "controller": {"solver": "ipopt"},
+        "controller": {"solver": {"method": "ipopt"}},
     },
 }
 
@@ -157,14 +156,59 @@ class Scenario:
                 )
             ds.append(_dataclass_from(_DISTURBANCE_TYPES[kind], _DISTURBANCE_TYPES[kind](), d,
                                       f"disturbances[{i}]"))
-        ctrl = _dataclass_from(ControllerConfig, ControllerConfig(), data.get("controller", {}),
-                               "controller")
+        try:
+            ctrl = ControllerConfig.from_dict(dict(data.get("controller", {})))
+        except ConfigError as exc:
+            raise ScenarioError(str(exc)) from None
+        except (TypeError, ValueError) as exc:
+            raise ScenarioError(f"controller: {exc}") from None
         plant = _dataclass_from(PlantConfig, PlantConfig(), data.get("plant", {}), "plant")
-        t_max = float(data.get("t_max", 20.0))
+        t_max = _number(data.get("t_max", 20.0), "t_max", "the simulated time limit (s)")
         if not (t_max > 0 and math.isfinite(t_max)):
-            raise ScenarioError(f"t_max: must be > 0, got {t_max}")
+            raise ScenarioError(f"t_max: must be a finite number of seconds > 0, got {t_max}")
+        seed = data.get("seed", 0)
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ScenarioError(f"seed: expected an integer >= 0 (the noise seed), got {seed!r}")
+        observer = _observer_table(data.get("observer"))
         return cls(name, str(data.get("description", "")), params, tuple(ds), ctrl, plant,
-                   int(data.get("seed", 0)), t_max, data.get("observer"), copy.deepcopy(dict(data)))
+                   seed, t_max, observer, copy.deepcopy(dict(data)))
+
+
+def _number(value: Any, key: str, what: str) -> float:
+    """A float from a TOML/JSON number; anything else raises ScenarioError naming ``key``."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ScenarioError(f"{key}: expected a number ({what}), got {value!r}")
+    return float(value)
+
+
+def _observer_table(table: Any) -> dict | None:
+    """The ``[observer]`` table checked: ``on`` (bool) and ``c`` (the gain, 1/s, > 0)."""
+    if table is None:
+        return None
+    if not isinstance(table, Mapping):
+        raise ScenarioError(f"observer: expected a table, got {table!r}")
+    for key in table:
+        if key not in ("on", "c"):
+            raise ScenarioError(f"observer.{key}: unknown key (allowed: c, on)")
+    if "on" in table and not isinstance(table["on"], bool):
+        raise ScenarioError(f"observer.on: expected true or false, got {table['on']!r}")
+    if "c" in table:
+        c = _number(table["c"], "observer.c", "the observer gain, 1/s")
+        if not (math.isfinite(c) and c > 0):
+            raise ScenarioError(f"observer.c: must be a finite number > 0 (the gain, 1/s), "
+                                f"got {c}")
+    return dict(table)
+
+
+def merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """``over`` on top of ``base``, table by table (nested tables merge, the rest replaces)."""
+    out = copy.deepcopy(dict(base))
+    for key, value in over.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
 
 
 def get_scenario(name_or_config: str | Mapping[str, Any] | Scenario | Path) -> Scenario:
@@ -184,13 +228,7 @@ def get_scenario(name_or_config: str | Mapping[str, Any] | Scenario | Path) -> S
         if base is not None:
             if base not in SCENARIOS:
                 raise ScenarioError(f"base: unknown scenario {base!r}")
-            merged = copy.deepcopy(SCENARIOS[base])
-            for key, value in data.items():
-                if isinstance(value, dict) and isinstance(merged.get(key), dict):
-                    merged[key].update(value)
-                else:
-                    merged[key] = value
-            data = merged
+            data = merge(SCENARIOS[base], data)
         return Scenario.from_dict(str(data.pop("name", path.stem)), data)
     raise ScenarioError(
         f"unknown scenario {text!r}; known: {', '.join(SCENARIOS)} (or a .toml file)"
@@ -217,8 +255,8 @@ def run_scenario(
 
         observer = Observer(sc.params, **{k: v for k, v in sc.observer.items() if k != "on"}) \
             if sc.observer.get("on", True) else None
-    ctrl = Controller(sc.params, replace(sc.controller, dt=sc.plant.dt), model=model,
-                      observer=observer)
+    ctrl = Controller(sc.params, sc.controller, model=model, observer=observer,
+                      dt=sc.plant.dt)
     theta0 = start_pose(sc.params)
     meas = plant.reset(theta0, np.zeros(5), Phase.DSP)
     ctrl.reset(start=(theta0, np.zeros(5)))  # placed at rest in the start pose

@@ -1,187 +1,409 @@
-"""Controller settings: the paper's values, and every departure from it as a named option.
+"""Controller settings, in frozen groups: the paper's constants, the weights, the soft-constraint
+numerics, the departures that make the robot walk, the estimate feedback, the solver, and
+experiments kept for measurement.
 
-Where the paper is silent or, read literally, does not walk (see README, "nominal-literal"),
-the choice is here, documented, and switchable. ``ControllerConfig.literal()`` gives the
-paper-literal reading.
+Every field declares its type (``Literal`` for choices) and its range; a bad value raises
+:class:`ConfigError` naming the full dotted key (``controller.departures.lift_reward``).
+``ControllerConfig.literal()`` is the paper read literally. SI units, radians.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass, field, replace
+import types
+import typing
+from dataclasses import MISSING, dataclass, field, fields, replace
+from typing import Any, ClassVar, Literal
 
 from biped_codegen.params import Limits, default_limits
 
-SOLVERS = ("gauss-newton", "ipopt", "sqpmethod")
+
+class ConfigError(ValueError):
+    """A controller setting is invalid; the message names its dotted key."""
+
+
+def opt(default: Any = MISSING, *, lo: float | None = None, hi: float | None = None,
+        lo_open: bool = False, doc: str = "", factory: Any = MISSING,
+        infinite: bool = False) -> Any:
+    """A settings field with its range ``[lo, hi]`` (``lo_open``: lo excluded) and a
+    one-line description; ``infinite`` admits ±inf (an "off" value)."""
+    meta = {"lo": lo, "hi": hi, "lo_open": lo_open, "doc": doc, "infinite": infinite}
+    if factory is not MISSING:
+        return field(default_factory=factory, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def _number(key: str, value: Any, kind: type, meta: dict) -> float | int:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"{key}: expected {'an integer' if kind is int else 'a number'}, "
+                          f"got {value!r}")
+    if kind is int:
+        if not isinstance(value, int):
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+    else:
+        value = float(value)
+        if math.isnan(value) or (math.isinf(value) and not meta.get("infinite")):
+            raise ConfigError(f"{key}: must be finite, got {value!r}")
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if lo is not None and (value < lo or (meta.get("lo_open") and value == lo)):
+        raise ConfigError(f"{key}: must be {'>' if meta.get('lo_open') else '>='} {lo}, "
+                          f"got {value!r}")
+    if hi is not None and value > hi:
+        raise ConfigError(f"{key}: must be <= {hi}, got {value!r}")
+    return value
+
+
+def _check(key: str, value: Any, hint: Any, meta: dict) -> Any:
+    """Validate and normalise one value against its type hint (lists become tuples)."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is typing.Union or origin is types.UnionType:
+        if value is None and type(None) in args:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _check(key, value, inner, meta)
+    if origin is Literal:
+        if value not in args:
+            raise ConfigError(f"{key}: expected one of {', '.join(map(repr, args))}, "
+                              f"got {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true or false, got {value!r}")
+        return value
+    if hint in (int, float):
+        return _number(key, value, hint, meta)
+    if origin is tuple:
+        if isinstance(value, str) or not isinstance(value, list | tuple):
+            raise ConfigError(f"{key}: expected a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_check(f"{key}[{i}]", v, args[0], meta) for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{key}: expected {len(args)} values, got {len(value)}")
+        return tuple(_check(f"{key}[{i}]", v, a, meta)
+                     for i, (v, a) in enumerate(zip(value, args, strict=True)))
+    if origin is dict or hint is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key}: expected a table, got {value!r}")
+        return dict(value)
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint) and isinstance(value, dict):
+        try:  # a nested table, e.g. [controller.paper.limits]
+            value = hint(**{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
+        except TypeError as exc:
+            raise ConfigError(f"{key}: {exc}") from None
+    if isinstance(hint, type) and not isinstance(value, hint):
+        raise ConfigError(f"{key}: expected {hint.__name__}, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class Group:
+    """Base of the settings groups: validates every field against its type and range."""
+
+    KEY: ClassVar[str] = "controller"
+
+    def __post_init__(self) -> None:
+        hints = typing.get_type_hints(type(self))
+        for f in fields(self):
+            key = f"{self.KEY}.{f.name}"
+            object.__setattr__(self, f.name, _check(key, getattr(self, f.name), hints[f.name],
+                                                    dict(f.metadata)))
+        self.validate()
+
+    def validate(self) -> None:
+        """Checks between fields (none by default)."""
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Group:
+        """A group from a table; unknown keys are refused by name."""
+        if not isinstance(data, dict):
+            raise ConfigError(f"{cls.KEY}: expected a table, got {data!r}")
+        allowed = {f.name for f in fields(cls)}
+        for k in data:
+            if k not in allowed:
+                raise ConfigError(f"{cls.KEY}.{k}: unknown key (allowed: "
+                                  f"{', '.join(sorted(allowed))})")
+        return cls(**data)
+
+
+def _ordered_pair(key: str, pair: tuple[float, float] | None) -> None:
+    if pair is not None and not 0 < pair[0] < pair[1]:
+        raise ConfigError(f"{key}: expected (low, high) with 0 < low < high, got {pair!r}")
+
+
+@dataclass(frozen=True)
+class Paper(Group):
+    """The paper's constants (section 5, eqs. 6-24)."""
+
+    KEY: ClassVar[str] = "controller.paper"
+    horizon: int = opt(3, lo=1, hi=50, doc="N_C = N_P of every NMPC")
+    sigma: float = opt(0.02, lo=0, lo_open=True, doc="eq. 12, m")
+    speed: float = opt(0.3, lo=0, lo_open=True, doc="desired CoM speed v_d, m/s")
+    distance: float = opt(1.2, lo=0, lo_open=True,
+                          doc="x_CoM^d, from the initial CoM, m")
+    beta_min: float = opt(4.0, lo=0, doc="eq. 17")
+    beta_max: float = opt(6.0, lo=0, doc="eq. 17")
+    delta: float = opt(1.5, lo=0, doc="eq. 18")
+    eta: float = opt(1.0, lo=0, doc="eq. 19 (unstated in the paper)")
+    epsilon: float = opt(0.01, lo=0, lo_open=True, doc="eq. 19 (unstated in the paper), m")
+    first_step_length: float = opt(0.1, lo=0, lo_open=True,
+                                   doc="L of eq. 18 before any step (the initial feet distance), m")
+    limits: Limits = opt(factory=default_limits, doc="Table 2")
+
+    def validate(self) -> None:
+        if self.beta_min > self.beta_max:
+            raise ConfigError(f"{self.KEY}.beta_min: must be <= beta_max ({self.beta_max}), "
+                              f"got {self.beta_min}")
+
+
+@dataclass(frozen=True)
+class Weights(Group):
+    """The cost weights of eqs. 6, 13, 20, 21 (the paper gives none)."""
+
+    KEY: ClassVar[str] = "controller.weights"
+    w_stance_energy: float = opt(1e-4, lo=0, doc="w1^St, per (N m)^2")
+    w_stance_speed: float = opt(500.0, lo=0, doc="w2^St, per (m/s)^2")
+    w_swing_energy: float = opt(1e-4, lo=0, doc="w1^Sw, per (N m)^2")
+    w_torso_energy: float = opt(1e-4, lo=0, doc="eq. 21, per (N m)^2")
+
+
+@dataclass(frozen=True)
+class Soft(Group):
+    """Soft constraints: penalty rho * (violation / scale)^2, and the smoothing of switches."""
+
+    KEY: ClassVar[str] = "controller.soft"
+    rho: float = opt(1e3, lo=0, lo_open=True, doc="penalty weight")
+    scale_angle: float = opt(math.radians(1.0), lo=0, lo_open=True, doc="joint ranges, rad")
+    scale_torso: float = opt(math.radians(0.1), lo=0, lo_open=True, doc="torso band, rad")
+    scale_height: float = opt(1e-3, lo=0, lo_open=True, doc="hip and swing-tip heights, m")
+    scale_com: float = opt(1e-2, lo=0, lo_open=True, doc="support band, m")
+    scale_speed: float = opt(0.2, lo=0, lo_open=True, doc="speed constraints, m/s")
+    scale_force: float = opt(10.0, lo=0, lo_open=True, doc="contact forces, N")
+    gate_width: float = opt(0.005, lo=0, lo_open=True,
+                            doc="sigmoid / tanh width of the x_e - x_b switches, m")
+
+
+@dataclass(frozen=True)
+class Departures(Group):
+    """Departures from the literal paper that make the robot walk (README, "Departures").
+    :meth:`paper` gives the literal values."""
+
+    KEY: ClassVar[str] = "controller.departures"
+    liftoff_rule: Literal["com-past-ankle", "reaction"] = opt(
+        "com-past-ankle", doc="DSP ends when the CoM passes the front ankle (paper: 'reaction')")
+    lift_reward: float = opt(400.0, lo=0, doc="-this (2 alpha - 1) y_e behind the stance foot")
+    set_down_weight: float = opt(100.0, lo=0,
+                                 doc="+this min(1 - 2 alpha, 1) y_e behind, stopping")
+    past_step_weight: float = opt(300.0, lo=0, doc="+this y_e past past_step_fraction L")
+    past_step_fraction: float = opt(0.85, lo=0, lo_open=True, hi=2.0, doc="of L")
+    capture_point_landing: bool = opt(True, doc="past-step weight not before the capture point")
+    swing_speed_cap: float = opt(0.4, lo=0, lo_open=True, infinite=True,
+                                 doc="CoM speed cap in eqs. 17-18, m/s (inf: the paper)")
+    landing_depth: float = opt(0.01, lo=0, hi=0.1, doc="plan the tip down to -this ahead, m")
+    land_when_stopping: bool = opt(True, doc="the landing depth behind too once stopping")
+    min_normal_force: float = opt(50.0, hi=1e4, infinite=True,
+                                  doc="soft minimum base-foot reaction, N (-inf: off)")
+    hip_band: tuple[float, float] | None = opt(
+        (0.69, 0.72), lo=0, lo_open=True, doc="hip-height band of eq. 9, m (None: Table 2)")
+    w_torso_angle: float = opt(1200.0, lo=0, doc="+this theta3^2 in the torso NMPC, per rad^2")
+    w_torso_rate: float = opt(150.0, lo=0, doc="+this dtheta3^2, per (rad/s)^2")
+    w_torque_rate: float = opt(3e-4, lo=0, doc="on (u_k - u_{k-1})^2 of own torques, per (N m)^2")
+
+    def validate(self) -> None:
+        _ordered_pair(f"{self.KEY}.hip_band", self.hip_band)
+
+    @classmethod
+    def paper(cls) -> Departures:
+        """The paper read literally: every departure off."""
+        return cls(liftoff_rule="reaction", lift_reward=0.0, set_down_weight=0.0,
+                   past_step_weight=0.0, swing_speed_cap=math.inf, landing_depth=0.0,
+                   min_normal_force=-math.inf, hip_band=None, w_torso_angle=0.0,
+                   w_torso_rate=0.0, w_torque_rate=0.0)
+
+
+@dataclass(frozen=True)
+class Estimate(Group):
+    """How the disturbance estimate and the measurements reach the NMPCs (Fig. 3)."""
+
+    KEY: ClassVar[str] = "controller.estimate"
+    observer_loop: Literal["sample", "control"] = opt(
+        "sample", doc="the NDO in a 1 kHz inner loop that cancels the estimate's change "
+        "('sample'), or once per control step ('control')")
+    filter_s: float = opt(0.15, lo=0, doc="time constant of the estimate the NMPCs plan with, "
+                          "s (0: unfiltered, the paper)")
+    filter_joints: tuple[int, ...] = opt((0, 1, 2, 3, 4), lo=0, hi=4, doc="0-based")
+    measurement_filter: tuple[float, float] | None = opt(
+        None, lo=0, lo_open=True, doc="(tau_angle, tau_rate) of the sensor filter, s")
+    measurement_filter_joints: tuple[int, ...] = opt((2,), lo=0, hi=4, doc="0-based")
+
+
+@dataclass(frozen=True)
+class Solver(Group):
+    """The NLP solver of every NMPC (control/solvers.py)."""
+
+    KEY: ClassVar[str] = "controller.solver"
+    method: Literal["gauss-newton", "ipopt", "sqpmethod"] = opt(
+        "gauss-newton", doc="box-constrained Gauss-Newton, or CasADi nlpsol with slacks")
+    max_iter: int = opt(12, lo=1, hi=1000)
+    tol: float = opt(1e-3, lo=0, lo_open=True, doc="step size at which Gauss-Newton stops, N m")
+    compile_nlp: bool = opt(True, doc="Gauss-Newton evaluates compiled C (cached)")
+    options: dict = opt(factory=dict, doc="extra nlpsol options")
+
+
+@dataclass(frozen=True)
+class Experimental(Group):
+    """Options kept because their measurements say something (README); off by default."""
+
+    KEY: ClassVar[str] = "controller.experimental"
+    eq18_past_step: Literal["paper", "hold", "descend"] = opt(
+        "paper", doc="what eq. 18 asks past x_e = L")
+    step_length_memory: int = opt(1, lo=1, hi=20, doc="L of eq. 18 = mean of this many steps")
+
+
+GROUPS: dict[str, type[Group]] = {
+    "paper": Paper, "weights": Weights, "soft": Soft, "departures": Departures,
+    "estimate": Estimate, "solver": Solver, "experimental": Experimental,
+}
+
+#: Where each key of the flat configuration of earlier versions went (None: removed).
+FLAT_KEYS: dict[str, str | None] = {
+    **{k: f"paper.{k}" for k in ("horizon", "sigma", "speed", "distance", "beta_min",
+                                 "beta_max", "delta", "eta", "epsilon", "first_step_length",
+                                 "limits")},
+    **{k: f"weights.{k}" for k in ("w_stance_energy", "w_stance_speed", "w_swing_energy",
+                                   "w_torso_energy")},
+    **{k: f"soft.{k}" for k in ("rho", "scale_angle", "scale_torso", "scale_height",
+                                "scale_com", "scale_speed", "scale_force", "gate_width")},
+    **{k: f"departures.{k}" for k in ("liftoff_rule", "lift_reward", "set_down_weight",
+                                      "past_step_weight", "past_step_fraction",
+                                      "capture_point_landing", "swing_speed_cap",
+                                      "landing_depth", "land_when_stopping",
+                                      "min_normal_force", "hip_band", "w_torso_angle",
+                                      "w_torso_rate", "w_torque_rate")},
+    "observer_loop": "estimate.observer_loop", "estimate_filter_s": "estimate.filter_s",
+    "estimate_filter_joints": "estimate.filter_joints",
+    "measurement_filter": "estimate.measurement_filter",
+    "measurement_filter_joints": "estimate.measurement_filter_joints",
+    "solver": "solver.method", "max_iter": "solver.max_iter", "tol": "solver.tol",
+    "compile_nlp": "solver.compile_nlp", "solver_options": "solver.options",
+    "eq18_past_step": "experimental.eq18_past_step",
+    "step_length_memory": "experimental.step_length_memory",
+    "dt": None, "foot_length": None, "liftoff_margin": None, "ssp_back": None,
+    "dsp_back": None, "front_margin": None, "energy_of": None,
+    "capture_overshoot_weight": None, "capture_overshoot_margin": None,
+}
+
+_REMOVED_WHY = {
+    "dt": "the runner passes the plant's dt to the Controller",
+    "foot_length": "the foot is Params.heel / Params.toe (the [params] table)",
+}
 
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """NMPC settings (SI units, radians)."""
+    """NMPC settings: ``architecture`` and one frozen group each (see the group classes)."""
 
-    # -- the paper (section 5) -----------------------------------------------------------
-    horizon: int = 3  # N_C = N_P for all three NMPCs
-    dt: float = 0.02  # s
-    foot_length: float = 0.2  # FL, m
-    sigma: float = 0.02  # eq. 12, m
-    speed: float = 0.3  # desired CoM speed, m/s
-    distance: float = 1.2  # x_CoM^d, measured from the initial CoM, m
-    beta_min: float = 4.0  # eq. 17
-    beta_max: float = 6.0
-    delta: float = 1.5  # eq. 18
-    eta: float = 1.0  # eq. 19 (paper: unstated)
-    epsilon: float = 0.01  # eq. 19 (paper: unstated), m
-    step_length_memory: int = 1  # L of eq. 18 is the mean of this many last steps (1: the
-    # paper's previous step; 2 damps a short-long alternation that L = last step feeds)
-    first_step_length: float = 0.1  # L of eq. 18 before any step: the initial feet distance, m
-    limits: Limits = field(default_factory=default_limits)
-    hip_band: tuple[float, float] | None = (0.69, 0.72)  # the hip-height band eq. 9 keeps, m
-    # (None: Table 2's h_hip, 0.68-0.72); its upper part bends the knees less: case 1's heavy
-    # robot needs ~290 N m at the stance knee at 0.68 m
-    # -- weights (the paper gives none) ----------------------------------------------------
-    w_stance_energy: float = 1e-4  # w1^St, per (N m)^2
-    w_stance_speed: float = 500.0  # w2^St, per (m/s)^2
-    w_swing_energy: float = 1e-4  # w1^Sw
-    w_torso_energy: float = 1e-4  # weight of eq. 21
-    w_torso_angle: float = 1200.0  # departure: + this * theta3^2 in the torso NMPC, per
-    # rad^2 (0: the paper, whose torso NMPC only keeps the band of eq. 22: the torso drifts
-    # to the band's edges and is braked there by the penalty, in bursts of up to 300 N m
-    # that the noisy torso sensor of case 3 sets off)
-    w_torso_rate: float = 150.0  # + this * dtheta3^2, per (rad/s)^2 (0: the paper)
-    w_torque_rate: float = 3e-4  # on (u_k - u_{k-1})^2 of each NMPC's own torques, from the
-    # torques applied last, per (N m)^2 (0: the paper)
-    # -- support band of eqs. 11 / 24 (Fig. 2 is missing) -----------------------------------
-    # SSP: [x_b + ssp_back, x_b + FL - margin]; DSP: [x_rear + dsp_back, x_front + FL - margin]
-    # (feet extend from the ankle forward by FL).
-    ssp_back: float = 0.0
-    dsp_back: float = 0.0
-    front_margin: float = 0.0
-    # -- soft constraints: penalty rho * (violation / scale)^2 -----------------------------
-    rho: float = 1e3
-    scale_angle: float = math.radians(1.0)  # joint ranges, rad
-    scale_torso: float = math.radians(0.1)  # torso band, rad
-    scale_height: float = 1e-3  # hip and swing-tip heights, m
-    scale_com: float = 1e-2  # support band, m
-    scale_speed: float = 0.2  # speed constraints, m/s (at 0.01 the swing foot, moving fast,
-    # could not descend without leaving eq. 17's band: steps of 0.5 m with a heavier robot)
-    # -- smoothing of the paper's switches (so SQP converges) -----------------------------
-    gate_width: float = 0.005  # sigmoid / tanh width for x_e - x_b switches, m
-    # -- departures from the literal paper (named, see README) ------------------------------
-    liftoff_rule: str = "com-past-ankle"  # or "reaction" (paper: rear reaction reaches zero)
-    liftoff_margin: float = 0.0  # CoM this far past the stance ankle, m
-    lift_reward: float = 400.0  # -lift_reward * (2 alpha - 1) * y_e while the swing foot is
-    # behind and alpha > 1/2 (walking on; 0: paper)
-    set_down_weight: float = 100.0  # + this * min(1 - 2 alpha, 1) * y_e while the swing foot is
-    # behind and alpha < 1/2 (stopping: put the rear foot down; 0: paper)
-    past_step_weight: float = 300.0  # + this * y_e once the swing foot is past L (eq. 18's
-    # previous step length): lands near L unless the CoM trigger of eq. 19 fires first (0: paper)
-    past_step_fraction: float = 0.85  # ... the weight starts at this fraction of L (the foot
-    # overshoots while it descends; at 1.0 the steps grew without bound)
-    capture_point_landing: bool = True  # the past-step weight starts no earlier than the
-    # capture point x_com + xdot_com / omega, omega = sqrt(g / y_com) (a balance-based minimum)
-    eq18_past_step: str = "paper"  # eq. 18 bounds the swing foot's vertical speed ahead of
-    # the stance foot, dy_e <= -delta xdot sin(pi x_e / L) sin(pi y_e / h_m): a minimum descent
-    # within L; past L the bound turns positive and lets the foot rise. "paper" keeps that;
-    # "hold" clips x_e at L (past L the foot may not rise); "descend" mirrors the bound past L
-    # (a minimum descent there too)
-    swing_speed_cap: float = 0.4  # departure: eqs. 17-18 scale the swing foot's speeds with
-    # the CoM speed; above this (m/s, 4/3 of the desired speed) they use this instead, so a
-    # push that doubles the CoM speed does not drag the swing foot forward faster than it can
-    # lift (inf: the paper)
-    capture_overshoot_weight: float = 0.0  # + this * y_e once the swing foot is past the
-    # capture point + capture_overshoot_margin (an upper bound on the step, for pushes; 0: off)
-    capture_overshoot_margin: float = 0.05  # m
-    landing_depth: float = 0.01  # ahead of the stance foot, plan the tip down to -this (m):
-    # the prediction knows no ground, so with y_e >= 0 it plans to hover (0: paper)
-    land_when_stopping: bool = True  # the landing depth also behind the stance foot once
-    # alpha < 1/2 (stopping), so the rear foot is put down instead of hovering (False: ahead
-    # only)
-    min_normal_force: float = 50.0  # soft lower bound on the base foot's vertical reaction in
-    # the stance NMPC (N); the paper has none and, without it, the ankle pulls the foot down
-    scale_force: float = 10.0  # N
-    observer_loop: str = "sample"  # the NDO runs on each interval's samples at the control
-    # instant ("control"), or in a 1 kHz inner loop that also cancels the change of the estimate
-    # since the plan in the applied torque (Fig. 3's cancellation, "sample")
-    estimate_filter_s: float = 0.15  # time constant of a first-order filter on the estimate
-    # the NMPCs plan with, s (0: the estimate as it is, the paper); with observer_loop =
-    # "sample" the inner loop still cancels the unfiltered estimate's change since the plan
-    estimate_filter_joints: tuple = (0, 1, 2, 3, 4)  # the joints (0-based) it filters
-    measurement_filter: tuple[float, float] | None = None  # (tau_angle, tau_rate), s: the
-    # controller and the observer see filtered angles / rates (control/filter.py); None: off
-    measurement_filter_joints: tuple = (2,)  # the joints (0-based) filtered: the torso, whose
-    # sensor case 3 makes noisy
-    energy_of: str = "nominal"  # torque energy of the nominal-equivalent torques u + tau_hat
-    # ("nominal") or of the applied ones ("applied"); equal without an observer
-    # -- solver ------------------------------------------------------------------------------
-    solver: str = "gauss-newton"  # or "ipopt", "sqpmethod" (CasADi nlpsol with slacks)
-    max_iter: int = 12
-    tol: float = 1e-3  # step size (N m) at which Gauss-Newton stops
-    architecture: str = "series"  # or "monolithic"
-    compile_nlp: bool = True  # Gauss-Newton evaluates its functions as compiled C (cached)
-    solver_options: dict = field(default_factory=dict)
+    architecture: Literal["series", "monolithic"] = "series"
+    paper: Paper = field(default_factory=Paper)
+    weights: Weights = field(default_factory=Weights)
+    soft: Soft = field(default_factory=Soft)
+    departures: Departures = field(default_factory=Departures)
+    estimate: Estimate = field(default_factory=Estimate)
+    solver: Solver = field(default_factory=Solver)
+    experimental: Experimental = field(default_factory=Experimental)
 
     def __post_init__(self) -> None:
-        if self.solver not in SOLVERS:
-            raise ValueError(f"solver: expected one of {SOLVERS}, got {self.solver!r}")
-        if self.liftoff_rule not in ("com-past-ankle", "reaction"):
-            raise ValueError(
-                f"liftoff_rule: expected 'com-past-ankle' or 'reaction', got {self.liftoff_rule!r}"
-            )
-        if self.architecture not in ("series", "monolithic"):
-            raise ValueError(
-                f"architecture: expected 'series' or 'monolithic', got {self.architecture!r}"
-            )
-        if self.observer_loop not in ("control", "sample"):
-            raise ValueError(
-                f"observer_loop: expected 'control' or 'sample', got {self.observer_loop!r}"
-            )
-        if self.energy_of not in ("nominal", "applied"):
-            raise ValueError(f"energy_of: expected 'nominal' or 'applied', got {self.energy_of!r}")
-        for name in ("w_torque_rate", "estimate_filter_s", "set_down_weight", "w_torso_angle",
-                     "w_torso_rate"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
-        if self.hip_band is not None:
-            lo, hi = (float(x) for x in self.hip_band)
-            if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
-                raise ValueError(f"hip_band: expected (low, high) with 0 < low < high (m), got "
-                                 f"{self.hip_band!r}")
-            object.__setattr__(self, "hip_band", (lo, hi))
-        if not set(self.estimate_filter_joints) <= set(range(5)):
-            raise ValueError(f"estimate_filter_joints: 0-based joint indices 0..4, got "
-                             f"{self.estimate_filter_joints!r}")
-        object.__setattr__(self, "estimate_filter_joints",
-                           tuple(int(j) for j in self.estimate_filter_joints))
-        if self.measurement_filter is not None:
-            ta, tr = (float(x) for x in self.measurement_filter)
-            if not (math.isfinite(ta) and math.isfinite(tr) and ta > 0 and tr > 0):
-                raise ValueError(f"measurement_filter: expected (tau_angle, tau_rate) > 0 (s), "
-                                 f"got {self.measurement_filter!r}")
-            object.__setattr__(self, "measurement_filter", (ta, tr))
-        object.__setattr__(self, "measurement_filter_joints",
-                           tuple(int(j) for j in self.measurement_filter_joints))
-        m = self.step_length_memory
-        if isinstance(m, bool) or not isinstance(m, int) or m < 1:
-            raise ValueError(f"step_length_memory: must be an integer >= 1, got {m!r}")
-        if self.eq18_past_step not in ("paper", "hold", "descend"):
-            raise ValueError(f"eq18_past_step: expected 'paper', 'hold' or 'descend', got "
-                             f"{self.eq18_past_step!r}")
-        cap = self.swing_speed_cap  # inf allowed (off); NaN, <= 0 and non-numbers are not
-        if isinstance(cap, bool) or not isinstance(cap, int | float) or not cap > 0:
-            raise ValueError(f"swing_speed_cap: must be a number > 0 (m/s; inf: off), got "
-                             f"{cap!r}")
-        if self.horizon < 1:
-            raise ValueError(f"horizon: must be >= 1, got {self.horizon}")
+        _check("controller.architecture", self.architecture,
+               typing.get_type_hints(ControllerConfig)["architecture"], {})
+        for name, cls in GROUPS.items():
+            if not isinstance(getattr(self, name), cls):
+                raise ConfigError(f"controller.{name}: expected a {cls.__name__}, got "
+                                  f"{getattr(self, name)!r}")
 
     @classmethod
-    def literal(cls, **overrides) -> ControllerConfig:
-        """The paper read literally: lift-off by the rear reaction, no swing-height reward or
-        stopping rule, Table 2's hip band, no torque-rate term, torso regulation or swing
-        speed cap, the estimate unfiltered."""
-        return replace(
-            cls(), liftoff_rule="reaction", lift_reward=0.0, set_down_weight=0.0,
-            landing_depth=0.0, past_step_weight=0.0, min_normal_force=-math.inf,
-            hip_band=None, w_torque_rate=0.0, estimate_filter_s=0.0, w_torso_angle=0.0,
-            w_torso_rate=0.0, swing_speed_cap=math.inf, **overrides
-        )
+    def literal(cls) -> ControllerConfig:
+        """The paper read literally: every departure off (:meth:`Departures.paper`) and the
+        estimate unfiltered; the rest as the defaults."""
+        return cls(departures=Departures.paper(), estimate=Estimate(filter_s=0.0))
+
+    def with_(self, **changes: Any) -> ControllerConfig:
+        """A copy with dotted-key changes, e.g. ``with_(**{"departures.lift_reward": 0})``."""
+        return ControllerConfig.from_dict(changes, base=self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], base: ControllerConfig | None = None
+                  ) -> ControllerConfig:
+        """Settings from nested tables (``{"departures": {"lift_reward": 0}}``) or dotted keys,
+        on top of ``base`` (the defaults; ``preset = "literal"`` starts from :meth:`literal`).
+        An old flat key is refused with its new place."""
+        if not isinstance(data, dict):
+            raise ConfigError(f"controller: expected a table, got {data!r}")
+        nested: dict[str, Any] = {}
+        for key, value in data.items():
+            head, _, rest = key.partition(".")
+            if rest:
+                nested.setdefault(head, {})
+                if not isinstance(nested[head], dict):
+                    raise ConfigError(f"controller.{head}: given both as a value and a table")
+                nested[head][rest] = value
+            elif isinstance(value, dict) and head in GROUPS:
+                nested.setdefault(head, {}).update(value)
+            else:
+                nested[head] = value
+        preset = nested.pop("preset", None)
+        if preset not in (None, "literal", "default"):
+            raise ConfigError(f"controller.preset: expected 'literal' or 'default', got "
+                              f"{preset!r}")
+        cfg = base or (cls.literal() if preset == "literal" else cls())
+        changes: dict[str, Any] = {}
+        for key, value in nested.items():
+            if key in GROUPS:
+                group = getattr(cfg, key)
+                if not isinstance(value, dict):
+                    raise ConfigError(f"controller.{key}: expected a table, got {value!r}")
+                allowed = {f.name for f in fields(group)}
+                for k in value:
+                    if k not in allowed:
+                        raise ConfigError(f"controller.{key}.{k}: unknown key (allowed: "
+                                          f"{', '.join(sorted(allowed))})")
+                changes[key] = replace(group, **value)
+            elif key == "architecture":
+                changes[key] = value
+            elif key in FLAT_KEYS:
+                new = FLAT_KEYS[key]
+                if new is None:
+                    why = _REMOVED_WHY.get(key, "an experiment toggle no default used and no "
+                                           "measurement supported (docs/experiments.md)")
+                    raise ConfigError(f"controller.{key}: removed ({why})")
+                raise ConfigError(f"controller.{key}: this key moved to controller.{new} "
+                                  f"(write it in a [controller.{new.split('.')[0]}] table)")
+            else:
+                raise ConfigError(f"controller.{key}: unknown key (allowed: architecture, "
+                                  f"preset, {', '.join(GROUPS)})")
+        return replace(cfg, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Nested plain data (tuples as lists), as in a scenario's ``[controller]`` tables."""
+        def plain(x: Any) -> Any:
+            if isinstance(x, tuple):
+                return [plain(v) for v in x]
+            if isinstance(x, Limits):
+                return {f.name: plain(getattr(x, f.name)) for f in fields(x)}
+            return x
+        out: dict[str, Any] = {"architecture": self.architecture}
+        for name in GROUPS:
+            g = getattr(self, name)
+            out[name] = {f.name: plain(getattr(g, f.name)) for f in fields(g)}
+        return out
+
+
+def describe() -> list[tuple[str, str, Any, str]]:
+    """(dotted key, type, default, description) of every setting, for documentation."""
+    rows = []
+    for name, cls in GROUPS.items():
+        hints = typing.get_type_hints(cls)
+        for f in fields(cls):
+            default = f.default if f.default is not MISSING else f.default_factory()
+            rows.append((f"controller.{name}.{f.name}", str(hints[f.name]), default,
+                         f.metadata.get("doc", "")))
+    return rows

@@ -19,17 +19,20 @@ from biped_codegen.control import stance, swing, torso
 from biped_codegen.control.config import ControllerConfig
 from biped_codegen.control.filter import MeasurementFilter
 from biped_codegen.control.nlp import Layout, Problem, Terms
+from biped_codegen.control.solvers import make_solver
 from biped_codegen.control.support import alpha
-from biped_codegen.params import Params, default_params
+from biped_codegen.joints import R
+from biped_codegen.params import CONTROL_DT, Params, default_params
 from biped_codegen.relabel import relabel, relabel_held
-from biped_codegen.types import Measurement, Phase
+from biped_codegen.types import Measurement, Phase, Samples
 
-_R = np.eye(5) - np.eye(5, k=-1)
+#: Steps are at least this long for L of eq. 18 (m): a foot set down in place is no step.
+MIN_STEP_LENGTH = 0.05
 
 
 def _relabel_joint_torque(tau: np.ndarray) -> np.ndarray:
     """A joint-space torque tau (generalized force R^T tau) in the labels after a touchdown."""
-    return np.linalg.solve(_R.T, relabel(None, force=_R.T @ tau).force)
+    return np.linalg.solve(R.T, relabel(None, force=R.T @ tau).force)
 
 
 def _monolithic_terms(ctx) -> Terms:
@@ -43,7 +46,10 @@ MONOLITHIC = (("monolithic", (0, 1, 2, 3, 4), _monolithic_terms),)
 
 class Controller:
     """Trajectory-free NMPC. ``step(measurement) -> u`` (N m); after each step
-    ``lift_off`` says whether the controller asks the plant to end DSP."""
+    ``lift_off`` says whether the controller asks the plant to end DSP.
+
+    ``params`` is the nominal model (its heel and toe are the foot the controller plans
+    with); ``dt`` the control interval (s), which the runner takes from the plant."""
 
     def __init__(
         self,
@@ -51,50 +57,66 @@ class Controller:
         config: ControllerConfig | None = None,
         model: CompiledModel | None = None,
         observer=None,
+        dt: float = CONTROL_DT,
     ) -> None:
+        if isinstance(dt, bool) or not isinstance(dt, int | float) or not (
+                math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt: the control interval must be a number > 0 (s), got {dt!r}")
         self.params = params or default_params()
         self.cfg = config or ControllerConfig()
         self.model = model or load_model()
         self.observer = observer
+        self.dt = float(dt)
         self._p = self.params.vector()
-        self.layout = Layout(self.cfg.horizon)
+        self.layout = Layout(self.cfg.paper.horizon)
         spec = SERIES if self.cfg.architecture == "series" else MONOLITHIC
+        foot = (self.params.heel, self.params.toe)
         self.problems = {
             (name, dsp): Problem(f"{name}_{'dsp' if dsp else 'ssp'}", joints, dsp, fn,
-                                 self.cfg, self.model)
+                                 self.cfg, self.model, self.dt, foot)
             for name, joints, fn in spec
             for dsp in (False, True)
         }
         self.order = [name for name, _, _ in spec]
-        if self.cfg.compile_nlp and self.cfg.solver == "gauss-newton":
+        compiled = None
+        if self.cfg.solver.compile_nlp and self.cfg.solver.method == "gauss-newton":
             from biped_codegen.control import jit
 
             compiled = jit.compile_all(
                 self.model, {p.name: p.jit_functions() for p in self.problems.values()}
             )
-            for prob in self.problems.values():
-                prob.attach_compiled(compiled)
-        mf = self.cfg.measurement_filter
+        self.solvers = {key: make_solver(prob, self.cfg.solver, self.cfg.soft.rho, compiled)
+                        for key, prob in self.problems.items()}
+        est = self.cfg.estimate
+        mf = est.measurement_filter
         self.mfilter = None if mf is None else MeasurementFilter(
-            mf[0], mf[1], self.cfg.measurement_filter_joints)
+            mf[0], mf[1], est.measurement_filter_joints)
         self.reset()
 
     def reset(self, start: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """Forget warm starts, the step history and the statistics. ``start = (theta,
         dtheta)`` (rad, rad/s): the state the robot is placed in, known to the measurement
         filter (if any) at the first measurement instead of that sample's noise."""
-        self.plan = np.zeros((5, self.cfg.horizon))
-        self._steps: int | None = None
-        self._com0: float | None = None
-        self.step_length = self.cfg.first_step_length
-        self._step_history: deque[float] = deque(maxlen=self.cfg.step_length_memory)
+        n = self.cfg.paper.horizon
+        self.plan = np.zeros((5, n))  # torque plan, column k = interval k (N m)
+        self._steps: int | None = None  # the touchdown count the labels follow
+        self._com0: float | None = None  # world CoM x at the first measurement, m
+        self._base_x: float | None = None  # world x of the base foot at the last step, m
+        self.step_length = self.cfg.paper.first_step_length  # L of eq. 18, m
+        self._step_history: deque[float] = deque(
+            maxlen=self.cfg.experimental.step_length_memory)
         self.lift_off = False
         self._observer_started = False
         self.stats = {"solves": 0, "failures": 0, "max_iter": 0, "inner_clipped": 0,
                       "times": {name: [] for name in self.order}, "step_times": []}
-        self.tau_hat = np.zeros(5)
-        self.u_prev = np.zeros(5)
+        self.tau_hat = np.zeros(5)  # the estimate the NMPCs plan with, joint torques (N m)
+        self.u_prev = np.zeros(5)  # the torques applied last, for the rate term (N m)
         self._filtered: tuple[np.ndarray, np.ndarray] | None = None  # last filtered sample
+        # what the inner loop cancels against: the plan's first torques, the estimate they
+        # were planned with, and the labels they are in
+        self._u_plan = np.zeros(5)
+        self._tau_ref = np.zeros(5)
+        self._inner_steps: int | None = None
         if self.observer is not None:
             self.observer.reset()
         if self.mfilter is not None:
@@ -107,11 +129,27 @@ class Controller:
 
     def alpha(self, meas: Measurement) -> float:
         """Eq. 12 at the measured state."""
-        return float(alpha(self.travelled(meas), self.cfg))
+        return float(alpha(self.travelled(meas), self.cfg.paper))
 
+    # -- the control step, as named steps ------------------------------------------------------
     def step(self, meas: Measurement) -> np.ndarray:
         """Torques for the next interval (N m, (5,)) from a measurement."""
         t_start = time.perf_counter()
+        theta, dtheta, samples = self.read(meas)
+        phase = Phase.parse(meas.phase)
+        self.on_touchdown(meas, theta, phase)
+        self.update_estimate(meas, samples)
+        dsp = phase is Phase.DSP
+        u = self.solve_series(meas, theta, dtheta, dsp)
+        self.lift_off = self.decide_lift_off(meas, theta, dsp)
+        self.plan[:, :-1] = self.plan[:, 1:].copy()  # warm start of the next interval
+        self._u_plan, self._tau_ref, self._inner_steps = u.copy(), self.tau_hat.copy(), meas.steps
+        self.stats["step_times"].append(time.perf_counter() - t_start)
+        return u
+
+    def read(self, meas: Measurement) -> tuple[np.ndarray, np.ndarray, Samples]:
+        """Read and filter: (theta, dtheta, samples) as the controller sees them (rad, rad/s),
+        through the measurement filter when one is set."""
         theta = np.asarray(meas.theta, dtype=float)
         dtheta = np.asarray(meas.dtheta, dtype=float)
         if theta.shape != (5,) or dtheta.shape != (5,):
@@ -119,7 +157,6 @@ class Controller:
                              f"{theta.shape}, {dtheta.shape}")
         if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(dtheta))):
             raise ValueError("measurement contains NaN or infinity")
-        phase = Phase.parse(meas.phase)
         samples = meas.samples
         if self.mfilter is not None:  # the controller and the observer see filtered samples
             if self.inner is not None and self._filtered is not None:
@@ -129,6 +166,11 @@ class Controller:
                 if len(samples):
                     theta, dtheta = samples.theta[-1].copy(), samples.dtheta[-1].copy()
                     self._filtered = (theta, dtheta)
+        return theta, dtheta, samples
+
+    def on_touchdown(self, meas: Measurement, theta: np.ndarray, phase: Phase) -> None:
+        """At the first measurement, remember the start; at a touchdown (``steps`` grew), relabel
+        the plan, ``u_prev`` and the estimate, and update L of eq. 18."""
         if self._steps is None:
             self._steps = meas.steps
             self._com0 = float(self.model.points(theta, self._p)["com"][0] + meas.base_x)
@@ -139,43 +181,52 @@ class Controller:
             self.u_prev = relabel_held(self.u_prev)
             self.tau_hat = _relabel_joint_torque(self.tau_hat)
             self._steps = meas.steps
-            self._step_history.append(max(abs(meas.base_x - self._base_x), 0.05))
+            self._step_history.append(max(abs(meas.base_x - self._base_x), MIN_STEP_LENGTH))
             self.step_length = float(np.mean(self._step_history))  # L of eq. 18
         self._base_x = meas.base_x
-        if self.observer is not None:
-            first = not self._observer_started  # the filter starts at the first estimate
-            if self.cfg.observer_loop == "control" or first:
-                t_hat = self.observer.update(samples)
-                self._observer_started = True
-            else:  # the inner loop has read this interval's samples already
-                seen = self.observer.state["t"]
-                if len(meas.samples) and (seen is None or seen < float(meas.samples.t[-1])):
-                    raise RuntimeError(
-                        "observer_loop = 'sample': the observer has not seen this interval's "
-                        "samples; pass the controller's inner loop to the plant, "
-                        "plant.step(u, lift_off=ctrl.lift_off, inner=ctrl.inner), or use "
-                        "ControllerConfig(observer_loop='control')")
-                t_hat = self.observer.estimate
-            tau_new = np.linalg.solve(_R.T, t_hat)  # R^T tau = T_hat
-            if self.cfg.estimate_filter_s > 0 and not first:
-                a = np.ones(5)
-                a[list(self.cfg.estimate_filter_joints)] = -math.expm1(
-                    -self.cfg.dt / self.cfg.estimate_filter_s)
-                self.tau_hat = self.tau_hat + a * (tau_new - self.tau_hat)
-            else:
-                self.tau_hat = tau_new
-        dsp = phase is Phase.DSP
+
+    def update_estimate(self, meas: Measurement, samples: Samples) -> None:
+        """The disturbance estimate the NMPCs plan with (``tau_hat``, joint torques, N m): the
+        observer's, low-passed with ``estimate.filter_s``. Nothing without an observer."""
+        if self.observer is None:
+            return
+        est = self.cfg.estimate
+        first = not self._observer_started  # the filter starts at the first estimate
+        if est.observer_loop == "control" or first:
+            t_hat = self.observer.update(samples)
+            self._observer_started = True
+        else:  # the inner loop has read this interval's samples already
+            seen = self.observer.state["t"]
+            if len(meas.samples) and (seen is None or seen < float(meas.samples.t[-1])):
+                raise RuntimeError(
+                    "observer_loop = 'sample': the observer has not seen this interval's "
+                    "samples; pass the controller's inner loop to the plant, "
+                    "plant.step(u, lift_off=ctrl.lift_off, inner=ctrl.inner), or use "
+                    "controller.estimate.observer_loop = 'control'")
+            t_hat = self.observer.estimate
+        tau_new = np.linalg.solve(R.T, t_hat)  # R^T tau = T_hat
+        if est.filter_s > 0 and not first:
+            a = np.ones(5)
+            a[list(est.filter_joints)] = -math.expm1(-self.dt / est.filter_s)
+            self.tau_hat = self.tau_hat + a * (tau_new - self.tau_hat)
+        else:
+            self.tau_hat = tau_new
+
+    def solve_series(self, meas: Measurement, theta: np.ndarray, dtheta: np.ndarray,
+                     dsp: bool) -> np.ndarray:
+        """Solve the NMPCs in order, each with the latest torques of the others; a failed
+        solve keeps its clipped warm start. Returns the first interval's torques (N m)."""
         rear_rel = (meas.rear_x - meas.base_x) if (dsp and meas.rear_x is not None) else 0.0
         data = dict(x0=np.concatenate((theta, dtheta)), p=self._p, tau_hat=self.tau_hat,
                     rear_rel=rear_rel, s_offset=meas.base_x - self._com0,
                     step_length=self.step_length, u_prev=self.u_prev)
-        n = self.cfg.horizon
+        n = self.cfg.paper.horizon
         for name in self.order:
             prob = self.problems[(name, dsp)]
             own = list(prob.own)
             P = self.layout.pack(plan=self.plan, **data)
             U0 = self.plan[own, :].ravel(order="F")
-            U, info = prob.solve(U0, P)
+            U, info = self.solvers[(name, dsp)].solve(U0, P)
             self.stats["solves"] += 1
             self.stats["times"][name].append(info.seconds)
             if info.failed:
@@ -186,22 +237,23 @@ class Controller:
             self.plan[own, :] = U.reshape(n, len(own)).T
         u = self.plan[:, 0].copy()
         self.u_prev = u.copy()
-        self.lift_off = False
-        if dsp and self.cfg.liftoff_rule == "com-past-ankle":
-            com_rel = self.model.points(theta, self._p)["com"][0]
-            # no new step once stopping (alpha < 1/2, within ~2 cm of the goal): stay in DSP
-            self.lift_off = bool(com_rel >= self.cfg.liftoff_margin) and (
-                self.alpha(meas) >= 0.5 or self.cfg.set_down_weight <= 0)
-        self.plan[:, :-1] = self.plan[:, 1:].copy()  # warm start of the next interval
-        self._u_plan, self._tau_ref, self._inner_steps = u.copy(), self.tau_hat.copy(), meas.steps
-        self.stats["step_times"].append(time.perf_counter() - t_start)
         return u
+
+    def decide_lift_off(self, meas: Measurement, theta: np.ndarray, dsp: bool) -> bool:
+        """Ask the plant to end DSP? With ``liftoff_rule = "com-past-ankle"``: once the CoM is
+        past the front ankle, unless stopping (alpha < 1/2, within ~2 cm of the goal, with
+        the stopping rule on). With "reaction" the plant ends DSP by itself."""
+        dep = self.cfg.departures
+        if not dsp or dep.liftoff_rule != "com-past-ankle":
+            return False
+        com_rel = self.model.points(theta, self._p)["com"][0]
+        return bool(com_rel >= 0.0) and (self.alpha(meas) >= 0.5 or dep.set_down_weight <= 0)
 
     @property
     def inner(self):
         """The 1 kHz inner loop for ``Plant.step(..., inner=)``, or None (observer_loop =
         "control", or no observer)."""
-        if self.observer is None or self.cfg.observer_loop != "sample":
+        if self.observer is None or self.cfg.estimate.observer_loop != "sample":
             return None
         return self._inner_step
 
@@ -215,8 +267,8 @@ class Controller:
             self._u_plan = relabel_held(self._u_plan)
             self._tau_ref = _relabel_joint_torque(self._tau_ref)
             self._inner_steps = int(sample.steps[-1])
-        u = self._u_plan - (np.linalg.solve(_R.T, t_hat) - self._tau_ref)
-        lo, hi = self.cfg.limits.torque
+        u = self._u_plan - (np.linalg.solve(R.T, t_hat) - self._tau_ref)
+        lo, hi = self.cfg.paper.limits.torque
         clipped = np.clip(u, lo, hi)
         self.stats["inner_clipped"] += int(np.any(clipped != u))
         return clipped

@@ -1,4 +1,10 @@
-"""Stance-leg NMPC (eqs. 6-11): torques of joints 1-2 (ankle, stance knee)."""
+"""Stance-leg NMPC (eqs. 6-11): torques of joints 1-2 (ankle, stance knee).
+
+Its cost is a sum of named terms, one per equation: :func:`energy` and :func:`speed_tracking`
+(eq. 6), :func:`joint_ranges` (7), :func:`moving_forward` (8), :func:`hip_height` (9),
+:func:`support_band` (11), and the departure :func:`min_normal_force`. Eq. 10 (torque limits)
+is the solver's bounds.
+"""
 
 from __future__ import annotations
 
@@ -11,23 +17,62 @@ from biped_codegen.control.support import alpha, band
 JOINTS = (0, 1)
 
 
-def terms(ctx: Context) -> Terms:
-    """Torque energy, CoM speed toward alpha * v_d, and the soft constraints (7)-(11)."""
+def energy(ctx: Context) -> Terms:
+    """Eq. 6, first sum: w1^St times the squared torques of joints 1-2 over the horizon."""
+    return Terms([math.sqrt(ctx.cfg.weights.w_stance_energy) * ctx.energy_u(JOINTS)])
+
+
+def speed_tracking(ctx: Context, k: int) -> Terms:
+    """Eq. 6, second sum: w2^St (xdot_CoM - alpha v_d)^2 at prediction step k (alpha: eq. 12)."""
+    cfg, y = ctx.cfg, ctx.y[k]
+    travelled = y[nlp.Y_COM_X] + ctx.data["s_offset"]
+    return Terms([math.sqrt(cfg.weights.w_stance_speed)
+                  * (y[nlp.Y_DCOM_X] - alpha(travelled, cfg.paper) * cfg.paper.speed)])
+
+
+def joint_ranges(ctx: Context, k: int) -> Terms:
+    """Eq. 7: q1, q2 within Table 2's ranges (soft, rad)."""
+    lim, scale = ctx.cfg.paper.limits, ctx.cfg.soft.scale_angle
+    q = joint_angles_mx(ctx.theta[k])
+    return Terms(v=soft_range(q[0], lim.q1, scale) + soft_range(q[1], lim.q2, scale))
+
+
+def moving_forward(ctx: Context, k: int) -> Terms:
+    """Eq. 8: xdot_CoM >= 0 (soft)."""
+    return Terms(v=[-ctx.y[k][nlp.Y_DCOM_X] / ctx.cfg.soft.scale_speed])
+
+
+def hip_height(ctx: Context, k: int) -> Terms:
+    """Eq. 9: the hip height within the band (departure ``hip_band``; None: Table 2's)."""
     cfg = ctx.cfg
-    lim = cfg.limits
-    r = [math.sqrt(cfg.w_stance_energy) * ctx.energy_u(JOINTS)]
-    v = []
-    lo, hi = band(ctx.data["rear_rel"], ctx.dsp, cfg)
-    for th, y, (f_base, _) in zip(ctx.theta, ctx.y, ctx.forces, strict=True):
-        travelled = y[nlp.Y_COM_X] + ctx.data["s_offset"]
-        r.append(math.sqrt(cfg.w_stance_speed)
-                 * (y[nlp.Y_DCOM_X] - alpha(travelled, cfg) * cfg.speed))
-        q = joint_angles_mx(th)
-        v += soft_range(q[0], lim.q1, cfg.scale_angle)  # (7)
-        v += soft_range(q[1], lim.q2, cfg.scale_angle)
-        v.append(-y[nlp.Y_DCOM_X] / cfg.scale_speed)  # (8) moving forward
-        v += soft_range(y[nlp.Y_HIP_Y], cfg.hip_band or lim.hip_height, cfg.scale_height)  # (9)
-        v += soft_range(y[nlp.Y_COM_X], (lo, hi), cfg.scale_com)  # (11)
-        if math.isfinite(cfg.min_normal_force):  # departure: a unilateral base foot
-            v.append((cfg.min_normal_force - f_base[1]) / cfg.scale_force)
-    return Terms(r, 0.0, v)
+    bounds = cfg.departures.hip_band or cfg.paper.limits.hip_height
+    return Terms(v=soft_range(ctx.y[k][nlp.Y_HIP_Y], bounds, cfg.soft.scale_height))
+
+
+def support_band(ctx: Context, k: int) -> Terms:
+    """Eqs. 11 / 24: the CoM over the support band of the phase (Fig. 2, soft, m)."""
+    lo, hi = band(ctx.data["rear_rel"], ctx.dsp, ctx.toe)
+    return Terms(v=soft_range(ctx.y[k][nlp.Y_COM_X], (lo, hi), ctx.cfg.soft.scale_com))
+
+
+def min_normal_force(ctx: Context, k: int) -> Terms:
+    """Departure: the base foot's vertical reaction at least ``min_normal_force`` (N), soft;
+    nothing when it is -inf (the paper)."""
+    cfg = ctx.cfg
+    if not math.isfinite(cfg.departures.min_normal_force):
+        return Terms()
+    f_base = ctx.forces[k][0]
+    return Terms(v=[(cfg.departures.min_normal_force - f_base[1]) / cfg.soft.scale_force])
+
+
+PER_STEP = (speed_tracking, joint_ranges, moving_forward, hip_height, support_band,
+            min_normal_force)
+
+
+def terms(ctx: Context) -> Terms:
+    """The stance NMPC's cost: energy, then each prediction step's terms."""
+    total = energy(ctx)
+    for k in range(len(ctx.theta)):
+        for term in PER_STEP:
+            total = total + term(ctx, k)
+    return total

@@ -7,28 +7,27 @@ from __future__ import annotations
 
 import casadi as ca
 
-from biped_codegen.control.config import ControllerConfig
+from biped_codegen.control.config import Paper
 
 
-def alpha(x_travelled, cfg: ControllerConfig):
+def alpha(x_travelled, paper: Paper):
     """Eq. 12: 1 - 2 / (1 + exp((x_d - x) / sigma)) = tanh((x_d - x) / (2 sigma))."""
-    return ca.tanh((cfg.distance - x_travelled) / (2.0 * cfg.sigma))
+    return ca.tanh((paper.distance - x_travelled) / (2.0 * paper.sigma))
 
 
-def w2_swing(x_com_rel, cfg: ControllerConfig):
-    """Eq. 19's weight for x_e > x_b (base-relative CoM x, m), with the denominator saturated
-    at epsilon so the weight only grows as the CoM nears the front margin."""
-    fl, eps = cfg.foot_length, cfg.epsilon
-    den = ca.fmax(fl + eps - x_com_rel, eps)
-    return cfg.eta * ca.exp((fl + eps) / den - 1.0)
+def w2_swing(x_com_rel, paper: Paper, toe: float):
+    """Eq. 19's weight for x_e > x_b (base-relative CoM x, m), FL = ``toe`` (m), with the
+    denominator saturated at epsilon so the weight only grows as the CoM nears the toe."""
+    eps = paper.epsilon
+    den = ca.fmax(toe + eps - x_com_rel, eps)
+    return paper.eta * ca.exp((toe + eps) / den - 1.0)
 
 
-def band(rear_rel, dsp: bool, cfg: ControllerConfig) -> tuple:
-    """(lower, upper) support band for the CoM, base-relative (m). SSP: the stance foot,
-    [x_b, x_b + FL]; DSP: from the rear ankle to the front foot's toe."""
-    upper = cfg.foot_length - cfg.front_margin
-    lower = rear_rel + cfg.dsp_back if dsp else cfg.ssp_back
-    return lower, upper
+def band(rear_rel, dsp: bool, toe: float) -> tuple:
+    """(lower, upper) support band for the CoM, base-relative (m), Fig. 2 with the foot from
+    the ankle to its toe (FL = ``toe``). SSP: [x_b, x_b + FL]; DSP: from the rear ankle to the
+    front foot's toe."""
+    return (rear_rel if dsp else 0.0), toe
 
 
 def sigmoid(x):

@@ -1,82 +1,150 @@
 """Swing-leg NMPC (eqs. 13-20): torques of joints 4-5 (swing hip, swing knee).
 
-Smoothing (documented in README): the switch of eq. 19 on x_e > x_b is a sigmoid of width
-``gate_width``, sgn(x_e - x_b) of eq. 18 a tanh of the same width; eq. 19's denominator is
-saturated at epsilon so the weight only grows. Departure (option ``lift_reward``): a reward
--lift_reward * y_e while the foot is behind the stance foot, where the paper's cost is zero
-and gives no reason to lift the foot. Options off by default (README, "Departures"):
-``eq18_past_step`` (what eq. 18 asks past x_e = L), ``capture_overshoot_weight`` (an upper
-bound on the step from the capture point).
+Its cost is a sum of named terms. The paper's: :func:`energy` (eqs. 13, 20), :func:`foot_height`
+(13 with the weight of 19), :func:`joint_ranges` (14), :func:`height_range` (16),
+:func:`forward_speed` (17), :func:`vertical_speed` (18); eq. 15 (torque limits) is the
+solver's bounds. The departures: :func:`lift_or_set_down`, :func:`past_step`, and the landing
+depth and stopping rule inside :func:`height_range` and :func:`vertical_speed`.
+
+Smoothing (README): the switch of eq. 19 on x_e > x_b is a sigmoid of width ``gate_width``,
+sgn(x_e - x_b) of eq. 18 a tanh of the same width; eq. 19's denominator is saturated at
+epsilon so the weight only grows.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import casadi as ca
 
 from biped_codegen.control import nlp
 from biped_codegen.control.nlp import Context, Terms, joint_angles_mx, soft_range
 from biped_codegen.control.support import alpha, sigmoid, w2_swing
+from biped_codegen.params import P_GRAVITY
 
 JOINTS = (3, 4)
 
 
-def terms(ctx: Context) -> Terms:
-    """SSP: eq. 13 with (14)-(18); DSP: eq. 20 with (14) (the rear foot is held)."""
+@dataclass(frozen=True)
+class Foot:
+    """The swing tip at one prediction step (base-relative, m and m/s) and the switches the
+    terms share, each built once."""
+
+    xe: ca.MX
+    ye: ca.MX
+    dxe: ca.MX
+    dye: ca.MX
+    dx: ca.MX  # the CoM speed eqs. 17-18 scale with (capped: departure swing_speed_cap)
+    ahead: ca.MX  # sigmoid of x_e > x_b
+    stopping: ca.MX  # 0 while alpha >= 1/2, 1 at alpha = 0
+    alpha: ca.MX
+
+
+def foot(ctx: Context, k: int) -> Foot:
+    """The swing tip's position, speed and switches at prediction step k."""
+    cfg, y = ctx.cfg, ctx.y[k]
+    dx = y[nlp.Y_DCOM_X]
+    if math.isfinite(cfg.departures.swing_speed_cap):
+        dx = ca.fmin(dx, cfg.departures.swing_speed_cap)
+    xe = y[nlp.Y_TIP_X]
+    ahead = sigmoid(xe / cfg.soft.gate_width)
+    a = alpha(y[nlp.Y_COM_X] + ctx.data["s_offset"], cfg.paper)
+    stopping = ca.fmin(ca.fmax(1.0 - 2.0 * a, 0.0), 1.0)
+    return Foot(xe, y[nlp.Y_TIP_Y], y[nlp.Y_DTIP_X], y[nlp.Y_DTIP_Y], dx, ahead, stopping, a)
+
+
+def energy(ctx: Context) -> Terms:
+    """Eqs. 13 / 20, first sum: w1^Sw times the squared torques of joints 4-5."""
+    return Terms([math.sqrt(ctx.cfg.weights.w_swing_energy) * ctx.energy_u(JOINTS)])
+
+
+def joint_ranges(ctx: Context, k: int) -> Terms:
+    """Eq. 14: q4, q5 within Table 2's ranges (soft, rad); in both phases."""
+    lim, scale = ctx.cfg.paper.limits, ctx.cfg.soft.scale_angle
+    q = joint_angles_mx(ctx.theta[k])
+    return Terms(v=soft_range(q[3], lim.q4, scale) + soft_range(q[4], lim.q5, scale))
+
+
+def foot_height(ctx: Context, k: int, f: Foot) -> Terms:
+    """Eq. 13, second sum, with eq. 19's weight: w2^Sw y_e once the foot is ahead."""
+    return Terms(c=f.ahead * w2_swing(ctx.y[k][nlp.Y_COM_X], ctx.cfg.paper, ctx.toe) * f.ye)
+
+
+def lift_or_set_down(ctx: Context, k: int, f: Foot) -> Terms:
+    """Departure behind the stance foot: -lift_reward (2 alpha - 1) y_e while walking on,
+    +set_down_weight min(1 - 2 alpha, 1) y_e once stopping."""
+    dep = ctx.cfg.departures
+    return Terms(c=(1.0 - f.ahead) * f.ye * (-dep.lift_reward * ca.fmax(2.0 * f.alpha - 1.0, 0.0)
+                                             + dep.set_down_weight * f.stopping))
+
+
+def past_step(ctx: Context, k: int, f: Foot) -> Terms:
+    """Departure: +past_step_weight y_e once the foot is past past_step_fraction L (eq. 18's
+    step length), and with capture_point_landing no earlier than the capture point
+    x_CoM + xdot_CoM / omega, omega = sqrt(g / y_CoM)."""
+    cfg, y = ctx.cfg, ctx.y[k]
+    dep = cfg.departures
+    x_land = dep.past_step_fraction * ctx.data["step_length"]
+    omega = ca.sqrt(ctx.data["p"][P_GRAVITY] / ca.fmax(y[nlp.Y_COM_Y], 0.1))
+    x_cap = y[nlp.Y_COM_X] + y[nlp.Y_DCOM_X] / omega
+    if dep.capture_point_landing:
+        x_land = ca.fmax(x_land, x_cap)
+    return Terms(c=dep.past_step_weight * sigmoid((f.xe - x_land) / cfg.soft.gate_width) * f.ye)
+
+
+def height_range(ctx: Context, k: int, f: Foot) -> Terms:
+    """Eq. 16: 0 <= y_e <= h_m (soft). Departure ``landing_depth``: the floor is -depth where
+    the foot is to land (ahead, and behind once stopping with land_when_stopping), since the
+    prediction knows no ground and with y_e >= 0 it plans to hover."""
     cfg = ctx.cfg
-    lim = cfg.limits
-    h_m = lim.swing_height[1]
-    gw = cfg.gate_width
+    lim, dep = cfg.paper.limits, cfg.departures
+    behind_depth = f.stopping if dep.land_when_stopping else 0.0
+    floor = lim.swing_height[0] - dep.landing_depth * ca.fmax(f.ahead, behind_depth)
+    return Terms(v=soft_range(f.ye, (floor, lim.swing_height[1]), cfg.soft.scale_height))
+
+
+def forward_speed(ctx: Context, k: int, f: Foot) -> Terms:
+    """Eq. 17: beta_min xdot s <= xdot_e <= beta_max xdot s, s = sin(pi/2 y_e / h_m)."""
+    cfg = ctx.cfg
+    s = ca.sin(math.pi / 2 * f.ye / cfg.paper.limits.swing_height[1])
+    return Terms(v=[(cfg.paper.beta_min * f.dx * s - f.dxe) / cfg.soft.scale_speed,
+                    (f.dxe - cfg.paper.beta_max * f.dx * s) / cfg.soft.scale_speed])
+
+
+def vertical_speed(ctx: Context, k: int, f: Foot) -> Terms:
+    """Eq. 18: delta xdot sin(pi x_e / L) sin(pi y_e / h_m) + sgn(x_e) ydot_e <= 0. Behind the
+    stance foot it makes the foot rise, so it is dropped there once stopping (departure
+    set_down_weight > 0). ``experimental.eq18_past_step`` changes what it asks past L."""
+    cfg = ctx.cfg
     L = ctx.data["step_length"]
-    r = [math.sqrt(cfg.w_swing_energy) * ctx.energy_u(JOINTS)]
-    c = 0
-    v = []
-    for th, y in zip(ctx.theta, ctx.y, strict=True):
-        q = joint_angles_mx(th)
-        v += soft_range(q[3], lim.q4, cfg.scale_angle)  # (14)
-        v += soft_range(q[4], lim.q5, cfg.scale_angle)
+    h_m = cfg.paper.limits.swing_height[1]
+    sin18 = ca.sin(math.pi * f.xe / L)
+    if cfg.experimental.eq18_past_step == "hold":  # past L: sin(pi) = 0, the foot may not rise
+        sin18 = ca.sin(math.pi * ca.fmin(f.xe, L) / L)
+    elif cfg.experimental.eq18_past_step == "descend":  # past L: the descent bound mirrored
+        sin18 = ca.if_else(f.xe > L, -sin18, sin18)
+    keep18 = (1.0 - f.stopping * (1.0 - f.ahead) if cfg.departures.set_down_weight > 0
+              else 1.0)
+    return Terms(v=[keep18 * (cfg.paper.delta * f.dx * sin18 * ca.sin(math.pi * f.ye / h_m)
+                              + ca.tanh(f.xe / cfg.soft.gate_width) * f.dye)
+                    / cfg.soft.scale_speed])
+
+
+#: The SSP terms of each prediction step, in the order they are summed.
+SSP_TERMS = (foot_height, lift_or_set_down, past_step, height_range, forward_speed,
+             vertical_speed)
+
+
+def terms(ctx: Context) -> Terms:
+    """SSP: eq. 13 with (14)-(19) and the departures; DSP: eq. 20 with (14) (the rear foot is
+    held)."""
+    total = energy(ctx)
+    for k in range(len(ctx.theta)):
+        total = total + joint_ranges(ctx, k)
         if ctx.dsp:
             continue
-        xe, ye = y[nlp.Y_TIP_X], y[nlp.Y_TIP_Y]
-        dxe, dye = y[nlp.Y_DTIP_X], y[nlp.Y_DTIP_Y]
-        dx = y[nlp.Y_DCOM_X]
-        if math.isfinite(cfg.swing_speed_cap):  # the CoM speed eqs. 17-18 scale with
-            dx = ca.fmin(dx, cfg.swing_speed_cap)
-        ahead = sigmoid(xe / gw)
-        c += ahead * w2_swing(y[nlp.Y_COM_X], cfg) * ye  # (13), (19)
-        # behind: lift while walking, put the foot down when stopping (alpha -> 0)
-        a = alpha(y[nlp.Y_COM_X] + ctx.data["s_offset"], cfg)
-        stopping = ca.fmin(ca.fmax(1.0 - 2.0 * a, 0.0), 1.0)  # 0 while alpha >= 1/2, 1 at 0
-        c += (1.0 - ahead) * ye * (-cfg.lift_reward * ca.fmax(2.0 * a - 1.0, 0.0)
-                                   + cfg.set_down_weight * stopping)
-        x_land = cfg.past_step_fraction * L
-        omega = ca.sqrt(ctx.data["p"][20] / ca.fmax(y[nlp.Y_COM_Y], 0.1))
-        x_cap = y[nlp.Y_COM_X] + y[nlp.Y_DCOM_X] / omega
-        if cfg.capture_point_landing:
-            x_land = ca.fmax(x_land, x_cap)
-        c += cfg.past_step_weight * sigmoid((xe - x_land) / gw) * ye
-        if cfg.capture_overshoot_weight > 0:
-            c += (cfg.capture_overshoot_weight
-                  * sigmoid((xe - x_cap - cfg.capture_overshoot_margin) / gw) * ye)
-        # plan below the ground where the foot is to land: ahead of the stance foot, and
-        # behind it once stopping (alpha < 1/2), or it hovers over the ground it cannot see
-        behind_depth = stopping if cfg.land_when_stopping else 0.0
-        floor = lim.swing_height[0] - cfg.landing_depth * ca.fmax(ahead, behind_depth)
-        v += soft_range(ye, (floor, lim.swing_height[1]), cfg.scale_height)  # (16)
-        s = ca.sin(math.pi / 2 * ye / h_m)
-        v.append((cfg.beta_min * dx * s - dxe) / cfg.scale_speed)  # (17)
-        v.append((dxe - cfg.beta_max * dx * s) / cfg.scale_speed)
-        # (18); behind the stance foot it makes the foot rise, so it is dropped there once
-        # stopping (with set_down_weight, the rear foot is put down)
-        sin18 = ca.sin(math.pi * xe / L)
-        if cfg.eq18_past_step == "hold":  # past L: sin(pi) = 0, the foot may not rise
-            sin18 = ca.sin(math.pi * ca.fmin(xe, L) / L)
-        elif cfg.eq18_past_step == "descend":  # past L: the descent bound mirrored
-            sin18 = ca.if_else(xe > L, -sin18, sin18)
-        keep18 = 1.0 - stopping * (1.0 - ahead) if cfg.set_down_weight > 0 else 1.0
-        v.append(keep18 * (
-            cfg.delta * dx * sin18 * ca.sin(math.pi * ye / h_m)
-            + ca.tanh(xe / gw) * dye) / cfg.scale_speed
-        )
-    return Terms(r, c, v)
+        f = foot(ctx, k)
+        for term in SSP_TERMS:
+            total = total + term(ctx, k, f)
+    return total

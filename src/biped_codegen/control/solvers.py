@@ -1,0 +1,201 @@
+"""NLP solvers of the NMPCs, apart from the problems they solve.
+
+Every solver has one verb, ``solve(U0, P) -> (U, SolveInfo)``: ``U0`` the warm start (the
+previous plan, N m), ``P`` the packed problem data (``nlp.Layout``).
+
+* :class:`GaussNewton` (the default): box-constrained Gauss-Newton on the least-squares
+  residuals (soft constraints as rho * max(v, 0)^2) plus the scalar terms' gradient, a dense
+  active-set QP on the torque bounds, and an Armijo line search on the true objective. Its
+  functions are the compiled C of :mod:`biped_codegen.control.jit` when given.
+* :class:`NlpSol`: CasADi ``nlpsol`` (IPOPT or sqpmethod) with the soft constraints as
+  penalised slacks.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from biped_codegen.control.config import Solver
+from biped_codegen.control.nlp import Problem
+
+#: Levenberg regularisation of the Gauss-Newton Hessian, relative to its mean diagonal.
+HESSIAN_REGULARISATION = 1e-9
+#: Armijo's sufficient-decrease constant.
+ARMIJO_C = 1e-4
+#: Each rejected line-search step halves the step ...
+LINE_SEARCH_SHRINK = 0.5
+#: ... down to this fraction of the Gauss-Newton step; below it the point is stationary.
+MIN_STEP = 1e-3
+#: Active-set sweeps of the box QP: 3 n + this.
+QP_EXTRA_SWEEPS = 3
+#: The box QP has converged when two sweeps agree to this (N m).
+QP_TOL = 1e-12
+#: IPOPT's tolerance and iteration limit in the slack formulation.
+IPOPT_TOL = 1e-6
+IPOPT_MAX_ITER = 100
+
+
+@dataclass
+class SolveInfo:
+    """One solve's outcome: ``status`` "converged", "max_iter" or "failed: ...", iterations,
+    the objective at the result, and wall time (s)."""
+
+    status: str
+    iterations: int
+    objective: float
+    seconds: float
+
+    @property
+    def failed(self) -> bool:
+        return self.status.startswith("failed")
+
+
+def box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """min 1/2 d^T H d + g^T d subject to lo <= d <= hi (H positive definite), by an
+    active-set iteration on the bounds (exact for these few variables)."""
+    n = len(g)
+    d = np.clip(-g / np.diag(H), lo, hi)
+    active = np.zeros(n, dtype=bool)
+    for _ in range(3 * n + QP_EXTRA_SWEEPS):
+        grad = H @ d + g
+        at_lo = (d <= lo) & (grad > 0)
+        at_hi = (d >= hi) & (grad < 0)
+        new_active = at_lo | at_hi
+        free = ~new_active
+        d_new = d.copy()
+        if free.any():
+            rhs = -(g[free] + H[np.ix_(free, new_active)] @ d[new_active])
+            d_new[free] = np.linalg.solve(H[np.ix_(free, free)], rhs)
+        d_new = np.clip(d_new, lo, hi)
+        if np.array_equal(new_active, active) and np.allclose(d_new, d, atol=QP_TOL, rtol=0):
+            return d_new
+        active, d = new_active, d_new
+    return d
+
+
+class GaussNewton:
+    """Box-constrained Gauss-Newton with an Armijo line search on the true objective."""
+
+    def __init__(self, problem: Problem, settings: Solver, compiled: dict | None = None
+                 ) -> None:
+        """``compiled``: {function name: CFunction} from :func:`jit.compile_all`, or None to
+        evaluate the CasADi functions."""
+        self.problem = problem
+        self.settings = settings
+        compiled = compiled or {}
+        self._c_objective = compiled.get(problem.objective.name())
+        self._c_resjac = compiled.get(problem.resjac.name())
+
+    def objective(self, U: np.ndarray, P: np.ndarray) -> float:
+        """The objective at U."""
+        if self._c_objective is not None:
+            return float(self._c_objective(U, P, check=False)[0][0])
+        return float(self.problem.objective(U, P))
+
+    def residuals(self, U: np.ndarray, P: np.ndarray):
+        """(r, dr/dU, c, dc/dU) at U."""
+        if self._c_resjac is not None:
+            r, J, c, gc = self._c_resjac(U, P, check=False)
+            return r, J, float(c[0]), gc
+        r, J, c, gc = self.problem.resjac(U, P)
+        return (np.asarray(r).ravel(), np.asarray(J), float(c), np.asarray(gc).ravel())
+
+    def solve(self, U0: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, SolveInfo]:
+        t0 = time.perf_counter()
+        U, status, it, fval = self._iterate(U0, P)
+        return U, SolveInfo(status, it, fval, time.perf_counter() - t0)
+
+    def _iterate(self, U0, P):
+        lb, ub = self.problem.lb, self.problem.ub
+        tol = self.settings.tol
+        U = np.clip(U0, lb, ub)
+        F = self.objective(U, P)
+        if not math.isfinite(F):
+            return U, "failed: non-finite objective at the warm start", 0, F
+        status = "max_iter"
+        it = 0
+        for it in range(1, self.settings.max_iter + 1):
+            r, J, c, gc = self.residuals(U, P)
+            g = 2.0 * J.T @ r + gc
+            H = 2.0 * J.T @ J
+            H[np.diag_indices_from(H)] += HESSIAN_REGULARISATION * (1.0 + np.trace(H) / len(H))
+            d = box_qp(H, g, lb - U, ub - U)
+            slope = float(g @ d)
+            if not np.all(np.isfinite(d)):
+                return U, "failed: non-finite step", it, F
+            if slope >= 0 or np.max(np.abs(d)) < tol:
+                status = "converged"
+                break
+            step = 1.0
+            while step > MIN_STEP:
+                U_try = U + step * d
+                F_try = self.objective(U_try, P)
+                if math.isfinite(F_try) and F_try <= F + ARMIJO_C * step * slope:
+                    break
+                step *= LINE_SEARCH_SHRINK
+            else:
+                status = "converged"  # no descent along the GN direction: stationary
+                break
+            U, F = U_try, F_try
+            if np.max(np.abs(step * d)) < tol:
+                status = "converged"
+                break
+        return U, status, it, F
+
+
+class NlpSol:
+    """CasADi nlpsol (``settings.method`` "ipopt" or "sqpmethod") with the soft constraints
+    as penalised slacks S >= v, cost r^T r + c + rho S^T S."""
+
+    def __init__(self, problem: Problem, settings: Solver, rho: float) -> None:
+        self.problem = problem
+        self.settings = settings
+        U, Pm, r_main, c, v = problem.symbols
+        S = ca.MX.sym("S", v.shape[0])
+        opts: dict = {"print_time": False}
+        if settings.method == "ipopt":
+            opts["ipopt"] = {"print_level": 0, "sb": "yes", "max_iter": IPOPT_MAX_ITER,
+                             "tol": IPOPT_TOL, "hessian_approximation": "limited-memory"}
+        else:
+            opts.update({"qpsol": "qrqp", "print_header": False, "print_iteration": False,
+                         "print_status": False, "hessian_approximation": "limited-memory",
+                         "qpsol_options": {"print_iter": False, "print_header": False,
+                                           "error_on_fail": False},
+                         "max_iter": settings.max_iter, "error_on_fail": False})
+        opts.update(settings.options)
+        self._nlp = ca.nlpsol(f"{problem.name}_nlp", settings.method,
+                              {"x": ca.vertcat(U, S), "p": Pm,
+                               "f": ca.sumsqr(r_main) + c + rho * ca.sumsqr(S), "g": v - S},
+                              opts)
+        self._nv = v.shape[0]
+        self._vfun = ca.Function("v", [U, Pm], [v])
+
+    def solve(self, U0: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, SolveInfo]:
+        t0 = time.perf_counter()
+        lb, ub, n_u = self.problem.lb, self.problem.ub, self.problem.n_u
+        U0 = np.clip(U0, lb, ub)
+        s0 = np.maximum(np.asarray(self._vfun(U0, P)).ravel(), 0.0)
+        lbx = np.concatenate((lb, np.zeros(self._nv)))
+        ubx = np.concatenate((ub, np.full(self._nv, np.inf)))
+        sol = self._nlp(x0=np.concatenate((U0, s0)), p=P, lbx=lbx, ubx=ubx,
+                        lbg=-np.inf, ubg=0.0)
+        stats = self._nlp.stats()
+        U = np.asarray(sol["x"]).ravel()[:n_u]
+        fval = float(sol["f"])
+        ok = stats.get("success", False) and np.all(np.isfinite(U))
+        status = "converged" if ok else f"failed: {stats.get('return_status', 'unknown')}"
+        return U, SolveInfo(status, int(stats.get("iter_count", 0)), fval,
+                            time.perf_counter() - t0)
+
+
+def make_solver(problem: Problem, settings: Solver, rho: float,
+                compiled: dict | None = None) -> GaussNewton | NlpSol:
+    """The solver ``settings.method`` names, for ``problem``."""
+    if settings.method == "gauss-newton":
+        return GaussNewton(problem, settings, compiled)
+    return NlpSol(problem, settings, rho)
