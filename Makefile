@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup codegen test bench lint clean sim figures push-sweep family
+.PHONY: setup codegen test bench lint clean sim figures push-sweep family montecarlo
 
 setup: $(STAMP)
 
@@ -36,9 +36,21 @@ push-sweep: codegen
 	$(VENV)/bin/biped push-sweep --out results/push-sweep
 
 # The acceptance lines over a family of 16 runs (nominal, 12 case-1 versions, 3 pushes), in
-# results/family/. Other settings: .venv/bin/biped family --set eq18_past_step=hold --out DIR
+# results/family/. Other settings (dotted scenario keys):
+#   .venv/bin/biped family --set controller.departures.w_torso_angle=1000 --out DIR
 family: codegen
 	$(VENV)/bin/biped family --out results/family
+
+# Survival and at-rest rates (95 % Wilson intervals) over 100 random draws around case 1, for
+# case 1, the push and the noise, in results/montecarlo/<base>/. On a cluster: SCHEDULER=tcp://...
+MC_N    ?= 100
+MC_SEED ?= 1
+MC     = $(VENV)/bin/biped montecarlo --n $(MC_N) --seed $(MC_SEED) \
+         $(if $(SCHEDULER),--scheduler $(SCHEDULER))
+montecarlo: codegen
+	$(MC) --base slow-disturbance --out results/montecarlo/slow-disturbance
+	$(MC) --base push --out results/montecarlo/push
+	$(MC) --base noise --out results/montecarlo/noise
 
 lint: setup
 	$(VENV)/bin/ruff check .

@@ -1,10 +1,13 @@
 """The ``biped`` command: simulate a scenario, list scenarios, benchmark, compare saved runs,
 make the paper's figures, map push recovery over a gait cycle (``push-sweep``), count the
-acceptance lines kept over a family of perturbed runs (``family``).
+acceptance lines kept over a family of perturbed runs (``family``), and state survival rates
+with their uncertainty over random draws around case 1 (``montecarlo``). The three last run
+in parallel on a local Dask cluster, or on a cluster named by ``--scheduler``.
 
 Exit codes: 0 success (also when the simulated robot fell: the summary says so), 1 the
 compiled library is missing or stale (the message says ``make codegen``), 2 bad input (an
-unknown scenario, an invalid TOML file, a run folder that is not a saved run).
+unknown scenario, an invalid TOML file, a run folder that is not a saved run, an --out that
+cannot be written, an unreachable scheduler or a worker that fails the pre-flight check).
 """
 
 from __future__ import annotations
@@ -26,15 +29,22 @@ examples:
   biped compare results/nominal results/nominal-monolithic --out compare.png
   biped figures --out results/paper
   biped push-sweep --magnitudes 0.5,1,2 --phases 4 --out results/push-sweep
-  biped family --set eq18_past_step=hold --out results/family-hold
+  biped family --set controller.departures.w_torso_angle=1000 --out results/family-1000
+  biped montecarlo --base push --n 100 --seed 1 --out results/montecarlo/push
+  biped montecarlo --base noise --n 20 --scheduler tcp://10.0.0.5:8786 --out mc-noise
   biped bench --quick
 
 A TOML config holds the tables of a scenario (description, t_max, seed, [params],
 [controller], [plant], [[disturbances]] with a `type`); `base = "NAME"` starts from a named
 scenario and overrides only the keys given.
 
+Parallel commands (push-sweep, family, montecarlo) start a local Dask cluster, one worker
+process per core; --scheduler tcp://HOST:PORT (or $BIPED_SCHEDULER) uses an existing cluster.
+A worker needs this package installed, `make codegen` done, a C compiler and a writable
+generated/; each is checked on every worker before any run.
+
 exit codes: 0 success (also if the robot fell: see the summary), 1 compiled library missing
-or stale (run `make codegen`), 2 bad input.
+or stale (run `make codegen`), 2 bad input (also an unreachable scheduler or a bad worker).
 """
 
 
@@ -141,7 +151,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="number of push times, evenly spaced over one gait cycle, >= 1 "
                     "(default: 8)")
     ps.add_argument("--workers", metavar="N", type=int, default=None,
-                    help="parallel processes, >= 1 (default: the number of cores)")
+                    help="worker processes of the local cluster, >= 1 (default: the number "
+                    "of cores)")
+    _scheduler_arg(ps)
     ps.add_argument("--out", metavar="DIR", type=Path, default=Path("results/push-sweep"),
                     help="output folder (default: results/push-sweep); its sweep.* and "
                     "push_map.png are replaced")
@@ -159,18 +171,66 @@ def _parser() -> argparse.ArgumentParser:
         "lines each run keeps and how many runs keep each, and write family.json.",
     )
     fam.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
-                     dest="overrides",
-                     help="a ControllerConfig field for every run, repeatable; VALUE is read "
-                     "as JSON when it parses (numbers, true, [0.69, 0.72]), else as text")
+                     dest="overrides", help=_SET_HELP)
     fam.add_argument("--only", metavar="LABEL", action="append", default=None,
                      help="run only this member (its label in the table), repeatable")
     fam.add_argument("--workers", metavar="N", type=int, default=None,
-                     help="parallel processes, >= 1 (default: the number of cores)")
+                     help="worker processes of the local cluster, >= 1 (default: the number "
+                     "of cores)")
+    _scheduler_arg(fam)
     fam.add_argument("--out", metavar="DIR", type=Path, default=Path("results/family"),
                      help="output folder (default: results/family); family.json is replaced")
     fam.add_argument("--quiet", action="store_true",
                      help="no progress lines on stderr (the table is still printed)")
+
+    mc = sub.add_parser(
+        "montecarlo", formatter_class=_SubFormatter,
+        help="survival and at-rest rates (95 %% Wilson intervals) over random draws around "
+        "case 1",
+        description="Run N closed-loop runs of the base scenario, each with values drawn "
+        "uniform in ranges: mass, inertia and CoM scales 1.3-1.7 (each drawn on its own), "
+        "Coulomb friction 30-60 N m, viscous friction 3-9 N m s/rad, constant torque 15-40 N m, "
+        "for a base with a push its time 1.5-3.0 s and rate jump 0.5-1.5 rad/s (the 5 deg "
+        "angle jump kept), for a base with measurement noise a fresh noise seed. A factor "
+        "whose disturbance the base lacks is not drawn. Survival: no fall and |distance - "
+        "1.2 m| <= 0.1 m (a run that raised counts as not survived). Writes montecarlo.json "
+        "(rates with 95 % Wilson intervals, every run with its draw, scenario and worker), "
+        "montecarlo.csv, survival.png and scenarios/run-NNNN.toml (each re-runnable with "
+        "`biped simulate --config`). The same --seed gives the same draws and results "
+        "whatever the number of workers.",
+    )
+    mc.add_argument("--base", metavar="NAME", required=True,
+                    help="the scenario drawn around (e.g. slow-disturbance, push, noise)")
+    mc.add_argument("--n", metavar="N", type=int, required=True, help="number of draws, >= 1")
+    mc.add_argument("--seed", metavar="S", type=int, default=0,
+                    help="seed of the draws, >= 0 (default: 0)")
+    mc.add_argument("--config", metavar="RANGES.toml", type=Path, default=None,
+                    help="ranges replacing the defaults: FACTOR = [low, high] at top level or "
+                    "in [ranges]; factors: mass_scale, inertia_scale, com_scale, coulomb_nm, "
+                    "viscous_nms, torque_nm, push_time_s, push_rate_rad_s")
+    mc.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                    dest="overrides", help=_SET_HELP)
+    mc.add_argument("--workers", metavar="N", type=int, default=None,
+                    help="worker processes of the local cluster, >= 1 (default: the number "
+                    "of cores)")
+    _scheduler_arg(mc)
+    mc.add_argument("--out", metavar="DIR", type=Path, required=True,
+                    help="output folder, replaced atomically")
+    mc.add_argument("--quiet", action="store_true",
+                    help="no progress bar on stderr (the rates are still printed)")
     return parser
+
+
+_SET_HELP = ("a scenario override for every run, repeatable: KEY is a dotted path into the "
+             "scenario (t_max=5, observer.c=800, controller.departures.swing_speed_cap=inf, "
+             "disturbances.0.mass_scale=1.4); VALUE is read as a TOML value when it parses "
+             "(numbers, true, inf, [0.69, 0.72], \"text\"), else as text")
+
+
+def _scheduler_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scheduler", metavar="ADDR", default=None,
+                   help="run on the Dask cluster at ADDR (tcp://HOST:PORT; default: "
+                   "$BIPED_SCHEDULER, else a local cluster)")
 
 
 # -- output helpers --------------------------------------------------------------------------
@@ -233,6 +293,27 @@ def _err(msg: str) -> None:
     print(f"biped: {msg}", file=sys.stderr, flush=True)
 
 
+def _refuse_out(path: Path | None, is_file: bool = False) -> bool:
+    """Print the error and return True when ``--out`` cannot be written (an existing file
+    where a folder is meant, or a place without write permission); checked before any run."""
+    from biped_codegen.outputs import check_output_dir
+
+    if path is None:
+        return False
+    try:
+        if is_file:
+            if path.is_dir():
+                raise ValueError(f"--out: {path} is a folder; name a file such as "
+                                 f"{path / 'compare.png'}")
+            check_output_dir(path.parent if str(path.parent) else Path("."), "--out")
+        else:
+            check_output_dir(path, "--out")
+    except ValueError as exc:
+        _err(str(exc))
+        return True
+    return False
+
+
 # -- commands --------------------------------------------------------------------------------
 
 
@@ -256,6 +337,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         _err(f"invalid scenario: {exc}")
         return EXIT_INPUT
     out = args.out if args.out is not None else Path("results") / sc.name
+    if _refuse_out(out):
+        return EXIT_INPUT
 
     def progress(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
@@ -305,6 +388,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_compare(args: argparse.Namespace) -> int:
     from biped_codegen.plots import load_run, plot_compare
 
+    if _refuse_out(args.out, is_file=True):
+        return EXIT_INPUT
     for d in args.dirs:
         try:
             load_run(d)
@@ -321,6 +406,8 @@ def _cmd_figures(args: argparse.Namespace) -> int:
     from biped_codegen.paper_figures import PAPER_SCENARIOS, make_paper_figures
     from biped_codegen.results import load_summary
 
+    if _refuse_out(args.out):
+        return EXIT_INPUT
     progress = _stderr_progress(args.quiet)
     progress(f"paper figures -> {args.out}")
     try:
@@ -368,15 +455,21 @@ def _stderr_progress(quiet: bool) -> Callable[[str], None]:
 def _run_and_save(name: str, run: Callable[[], Any], out: Path,
                   input_errors: tuple[type[Exception], ...]) -> tuple[Any, Any] | int:
     """``run()`` then ``result.save(out)``: (result, what save returned), or the exit code
-    after printing the error (a missing/stale library, one of ``input_errors``, an unwritable
-    folder)."""
+    after printing the error (a missing/stale library, one of ``input_errors``, a cluster
+    that cannot run, an unwritable folder). ``out`` is checked before the run."""
     from biped_codegen.compiled import LibraryError
+    from biped_codegen.parallel import ClusterError
 
+    if _refuse_out(out):
+        return EXIT_INPUT
     try:
         result = run()
     except LibraryError as exc:
         _err(str(exc))
         return EXIT_LIBRARY
+    except ClusterError as exc:
+        _err(f"{name}: {exc}")
+        return EXIT_INPUT
     except input_errors as exc:
         _err(f"{name}: {exc}")
         return EXIT_INPUT
@@ -398,50 +491,62 @@ def _cmd_push_sweep(args: argparse.Namespace) -> int:
         return EXIT_INPUT
     progress = _stderr_progress(args.quiet)
     done = _run_and_save("push-sweep", lambda: push_sweep(
-        args.base, mags, args.phases, args.workers, progress=progress), args.out,
-        (SweepError, ScenarioError))
+        args.base, mags, args.phases, args.workers, progress=progress,
+        scheduler=args.scheduler), args.out, (SweepError, ScenarioError, ValueError))
     if isinstance(done, int):
         return done
     result, paths = done
     print(result.table())
+    failed = sum(r["error"] is not None for r in result.records)
     print(f"  {len(result.records)} runs on {result.workers} workers in {result.wall_s:.1f} s "
-          f"(reference included)")
+          f"(reference included), {failed} raised")
     print(f"  wrote {args.out}/: {', '.join(p.name for p in paths)}")
     return EXIT_OK
 
 
-def _parse_overrides(items: Sequence[str]) -> dict[str, Any]:
-    import json
-
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
-        try:
-            out[key.strip()] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key.strip()] = value
-    return out
-
-
 def _cmd_family(args: argparse.Namespace) -> int:
+    from biped_codegen.overrides import parse_overrides
     from biped_codegen.robustness import FamilyError, run_family
 
     try:
-        overrides = _parse_overrides(args.overrides)
+        overrides = parse_overrides(args.overrides)
     except ValueError as exc:
         _err(f"family: {exc}")
         return EXIT_INPUT
     progress = _stderr_progress(args.quiet)
     done = _run_and_save("family", lambda: run_family(
-        overrides, args.workers, progress=progress, only=args.only), args.out, (FamilyError,))
+        overrides, args.workers, progress=progress, only=args.only,
+        scheduler=args.scheduler), args.out, (FamilyError, ValueError))
     if isinstance(done, int):
         return done
     result, path = done
     print(result.table())
     print(f"  {len(result.rows)} runs on {result.workers} workers in {result.wall_s:.1f} s")
     print(f"  wrote {path}")
+    return EXIT_OK
+
+
+def _cmd_montecarlo(args: argparse.Namespace) -> int:
+    from biped_codegen.montecarlo import MonteCarloError, read_ranges, run_montecarlo
+    from biped_codegen.overrides import parse_overrides
+
+    try:
+        overrides = parse_overrides(args.overrides)
+        ranges = read_ranges(args.config) if args.config is not None else None
+    except ValueError as exc:
+        _err(f"montecarlo: {exc}")
+        return EXIT_INPUT
+    progress = _stderr_progress(args.quiet)
+    done = _run_and_save("montecarlo", lambda: run_montecarlo(
+        args.base, args.n, args.seed, ranges, overrides, scheduler=args.scheduler,
+        workers=args.workers, progress=progress), args.out, (MonteCarloError, ValueError))
+    if isinstance(done, int):
+        return done
+    result, paths = done
+    print(result.table())
+    where = result.scheduler or "local cluster"
+    print(f"  {result.n} runs on {result.workers} workers ({where}) in {result.wall_s:.1f} s")
+    print(f"  wrote {args.out}/: {', '.join(p.name for p in paths)}, scenarios/")
     return EXIT_OK
 
 
@@ -472,6 +577,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _cmd_push_sweep(args)
     if args.command == "family":
         return _cmd_family(args)
+    if args.command == "montecarlo":
+        return _cmd_montecarlo(args)
     parser.error(f"unknown command {args.command!r}")  # pragma: no cover
     return EXIT_INPUT  # pragma: no cover
 

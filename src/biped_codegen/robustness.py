@@ -4,8 +4,11 @@ One run per scenario says little about a closed loop whose outcome flips with sm
 (README, "How sensitive the closed loop is"). A family is the nominal walk, case 1 and 11
 perturbed versions of it (mass/inertia/CoM scale 1.4-1.6, Coulomb friction 40-60 N m, constant
 torque 25 or 35 N m, 48 plant sub-steps), and the push on case 1 and on its versions with
-scale 1.45 and 1.55: 16 closed-loop runs, in parallel over the cores, all with one controller
-configuration. The acceptance lines are those of the walking and robustness issues.
+scale 1.45 and 1.55: 16 closed-loop runs on the parallel runner (:mod:`biped_codegen.parallel`:
+a local Dask cluster over the cores, or a cluster by address), all with the same scenario
+overrides (dotted keys, e.g. ``controller.departures.w_torso_angle``). The acceptance lines are
+those of the walking and robustness issues. A run that raises is kept as a row with its error
+(every line missed).
 """
 
 from __future__ import annotations
@@ -13,14 +16,14 @@ from __future__ import annotations
 import copy
 import json
 import math
-import multiprocessing
-import os
 import time
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from biped_codegen.outputs import write_atomic
+from biped_codegen.overrides import apply_overrides, for_json
 
 GROUPS = ("nominal", "case1", "push")
 
@@ -120,16 +123,23 @@ def members() -> list[tuple[str, str, dict[str, Any]]]:
 
 
 def _run(job: tuple[str, dict[str, Any]]) -> dict[str, Any]:
-    from biped_codegen.scenarios import run_scenario
+    """Job function: the summary of one member's run."""
+    from biped_codegen.parallel import run_summary
 
     name, scenario = job
-    return run_scenario({**scenario, "name": name}).summary
+    return run_summary({**scenario, "name": name})
 
 
 _KEPT = ("fell", "fall_reason", "fall_time_s", "distance_m", "ended_at_rest", "steps",
          "step_lengths_m", "torso_deg", "hip_height_m", "min_vertical_reaction_n",
          "observer_rms_error_nm", "observer_rms_truth_nm", "push_step_length_m",
          "mean_steady_step_length_m", "steady_speed_mps")
+
+#: What the lines see of a run that raised: every line missed.
+_FAILED = {"fell": True, "distance_m": math.nan, "ended_at_rest": False, "steps": 0,
+           "steady_step_lengths_m": [], "hip_height_m": [math.nan, math.nan],
+           "torso_deg": [math.nan, math.nan], "max_abs_torque_nm": math.nan,
+           "solver_failures": 0, "solves": 0}
 
 
 def _finite_or_none(value: Any) -> Any:
@@ -142,23 +152,22 @@ def _finite_or_none(value: Any) -> Any:
 
 
 def _override_for_json(value: Any) -> Any:
-    """A controller override for JSON: a non-finite float as the text --set reads back
-    ("Infinity", "-Infinity", "NaN"); the rest unchanged."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return json.dumps(value)
-    if isinstance(value, list | tuple):
-        return [_override_for_json(v) for v in value]
-    return value
+    """An override for JSON: a non-finite float as the text --set reads back ("Infinity",
+    "-Infinity", "NaN"); the rest unchanged."""
+    return for_json(value)
 
 
 @dataclass
 class FamilyResult:
-    """The rows of a family run: group, label, lines (name -> kept), and summary values."""
+    """The rows of a family run: group, label, lines (name -> kept), summary values, and
+    ``error``/``worker`` (the run's error or None, the worker's address). ``overrides`` are
+    the dotted scenario keys set on every run."""
 
-    controller: dict[str, Any]
+    overrides: dict[str, Any]
     rows: list[dict[str, Any]]
     workers: int
     wall_s: float
+    scheduler: str | None = None
 
     def counts(self) -> dict[str, dict[str, tuple[int, int]]]:
         """Per group, per line: (runs that keep it, runs)."""
@@ -174,54 +183,60 @@ class FamilyResult:
 
     def table(self) -> str:
         """One line per run, then the counts."""
-        lines = [f"  controller overrides: {self.controller or '(defaults)'}"]
+        lines = [f"  overrides: {self.overrides or '(none)'}"]
         width = max(len(r["label"]) for r in self.rows)
         for r in self.rows:
             s = r["summary"]
             missed = [n for n, ok in r["lines"].items() if not ok]
-            what = (f"fell at {s['fall_time_s']:.2f} s" if s["fell"]
-                    else f"{s['distance_m']:.3f} m")
-            lines.append(f"  {r['label']:<{width}}  {what:<16} "
-                         f"{'all lines' if not missed else 'misses ' + ', '.join(missed)}")
+            if r.get("error") is not None:
+                what = "raised"
+            else:
+                what = (f"fell at {s['fall_time_s']:.2f} s" if s["fell"]
+                        else f"{s['distance_m']:.3f} m")
+            tail = f"error: {r['error']}" if r.get("error") is not None else (
+                "all lines" if not missed else "misses " + ", ".join(missed))
+            lines.append(f"  {r['label']:<{width}}  {what:<16} {tail}")
         for group, c in self.counts().items():
             parts = ", ".join(f"{n} {k}/{m}" for n, (k, m) in c.items())
             lines.append(f"  {group}: {parts}")
         return "\n".join(lines)
 
     def to_json(self) -> dict[str, Any]:
+        """Plain data of family.json."""
         counts = {g: {n: list(v) for n, v in c.items()} for g, c in self.counts().items()}
-        return {"controller": {k: _override_for_json(v) for k, v in self.controller.items()},
-                "workers": self.workers,
+        return {"overrides": {k: _override_for_json(v) for k, v in self.overrides.items()},
+                "workers": self.workers, "scheduler": self.scheduler or "local",
                 "wall_s": self.wall_s, "counts": counts, "rows": self.rows}
 
     def save(self, folder: str | Path) -> Path:
-        """Write ``family.json`` into ``folder`` (created); returns its path."""
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
-        path = folder / "family.json"
-        path.write_text(json.dumps(self.to_json(), indent=2, allow_nan=False) + "\n")
+        """Write ``family.json`` into ``folder`` (created, atomically); returns its path."""
+        path = Path(folder) / "family.json"
+        write_atomic(path, (json.dumps(self.to_json(), indent=2, allow_nan=False)
+                            + "\n").encode())
         return path
 
 
 def run_family(
-    controller: Mapping[str, Any] | None = None,
+    overrides: Mapping[str, Any] | None = None,
     workers: int | None = None,
     progress: Callable[[str], None] | None = None,
     only: Sequence[str] | None = None,
     t_max: float | None = None,
+    scheduler: str | None = None,
 ) -> FamilyResult:
-    """Run the family with the controller ``overrides`` (ControllerConfig fields) on top of
-    each scenario's own, on ``workers`` processes (default: all cores). ``only`` keeps the
-    members whose label is listed; ``t_max`` (s) caps each run (default: the scenarios')."""
-    from biped_codegen.control.config import ControllerConfig
+    """Run the family with ``overrides`` ({dotted scenario key: value}, e.g.
+    ``{"controller.departures.w_torso_angle": 1000.0}``, as ``--set``) on top of each
+    member's scenario, on the parallel runner: a local cluster of ``workers`` processes
+    (default: all cores) or the cluster at ``scheduler``. ``only`` keeps the members whose
+    label is listed; ``t_max`` (s) caps each run (default: the scenarios'). Every member's
+    scenario is resolved before any run: a bad override raises :class:`FamilyError` naming
+    the key."""
+    from biped_codegen.parallel import run_jobs
+    from biped_codegen.scenarios import ScenarioError, get_scenario
 
-    overrides = dict(controller or {})
-    try:
-        ControllerConfig(**overrides)
-    except (TypeError, ValueError) as exc:  # an unknown field, or a bad value
-        raise FamilyError(f"controller: {exc}") from None
-    n_workers = workers if workers is not None else (os.cpu_count() or 1)
-    if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
+    overrides = dict(overrides or {})
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
         raise FamilyError(f"workers: must be an integer >= 1, got {workers!r}")
     if t_max is not None and not (math.isfinite(t_max) and t_max > 0):
         raise FamilyError(f"t_max: must be finite and > 0 (s), got {t_max!r}")
@@ -236,28 +251,27 @@ def run_family(
             raise FamilyError("only: no member chosen")
     jobs = []
     for _, label, sc in chosen:
-        sc["controller"] = {**sc.get("controller", {}), **overrides}
         if t_max is not None:
             sc["t_max"] = t_max
+        try:
+            sc = apply_overrides(sc, overrides)
+            get_scenario({**sc, "name": label})
+        except ScenarioError as exc:
+            raise FamilyError(f"--set: {exc} (member {label!r})") from None
+        except ValueError as exc:
+            raise FamilyError(f"--set {exc}") from None
         jobs.append((label, sc))
     say = progress or (lambda _line: None)
     t0 = time.perf_counter()
-    n_workers = min(n_workers, len(jobs))
-    say(f"family: {len(jobs)} runs on {n_workers} workers ...")
-    summaries: list[dict[str, Any] | None] = [None] * len(jobs)
-    ctx = multiprocessing.get_context("spawn")  # no fork of a process holding the library
-    with ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx) as pool:
-        futures = {pool.submit(_run, job): i for i, job in enumerate(jobs)}
-        done = 0
-        for fut in as_completed(futures):
-            i = futures[fut]
-            summaries[i] = fut.result()
-            done += 1
-            say(f"family: {done}/{len(jobs)} {jobs[i][0]} "
-                f"({time.perf_counter() - t0:.1f} s elapsed)")
+    say(f"family: {len(jobs)} runs ...")
+    batch = run_jobs(_run, jobs, scheduler=scheduler, workers=workers, progress=say,
+                     label="runs")
     rows = []
-    for (group, label, _), s in zip(chosen, summaries, strict=True):
-        assert s is not None
-        rows.append({"group": group, "label": label, "lines": _LINES[group](s),
-                     "summary": {k: _finite_or_none(s.get(k)) for k in _KEPT}})
-    return FamilyResult(overrides, rows, n_workers, time.perf_counter() - t0)
+    for (group, label, _), out in zip(chosen, batch.outcomes, strict=True):
+        s = out.value if out.ok else None
+        rows.append({"group": group, "label": label,
+                     "lines": _LINES[group](s if s is not None else _FAILED),
+                     "summary": {k: _finite_or_none((s or {}).get(k)) for k in _KEPT},
+                     "error": out.error, "worker": out.worker})
+    return FamilyResult(overrides, rows, batch.workers, time.perf_counter() - t0,
+                        batch.scheduler)

@@ -4,7 +4,9 @@ Every cell of the map is a full closed-loop run of a base scenario (plant + cont
 :func:`~biped_codegen.scenarios.run_scenario`) with one extra :class:`~biped_codegen.
 disturbances.Push` that only jumps the torso rate: theta3-dot += magnitude (rad/s, positive =
 clockwise = the torso pitches forward), theta3 itself unchanged (``dtheta3_deg = 0``). The
-runs go in parallel, one process per core (:class:`concurrent.futures.ProcessPoolExecutor`).
+runs go in parallel on the project's runner (:mod:`biped_codegen.parallel`: a local Dask
+cluster, one process per core, or a cluster by address); a run that raises is recorded with
+its error and the others go on.
 
 The gait cycle is taken from a reference run of the base scenario without the push; see
 :func:`gait_cycle` for the rule. Units are SI (s, m, rad, rad/s) throughout.
@@ -17,21 +19,17 @@ import csv
 import io
 import json
 import math
-import multiprocessing
 import numbers
 import os
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from biped_codegen.bench import _bar
-from biped_codegen.log import write_atomic
-from biped_codegen.results import _clean
+from biped_codegen.outputs import json_clean, write_atomic
 
 #: Default push magnitudes, jumps of theta3-dot in rad/s.
 DEFAULT_MAGNITUDES: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
@@ -43,7 +41,7 @@ CSV_COLUMNS = (
     "phase", "t_push_s", "t_push_applied_s", "push_in", "magnitude_rad_s", "fell",
     "fall_time_s", "fall_reason", "distance_m", "push_step_length_m", "ref_step_length_m",
     "step_change_pct", "step_change_vs_ref_pct", "ended_at_rest", "end_reason", "steps",
-    "wall_s",
+    "wall_s", "error", "worker",
 )
 
 _CYCLE_RULE = (
@@ -118,13 +116,6 @@ def gait_cycle(reference: Mapping[str, Any], dt: float, base: str = "base") -> G
 # -- one run ---------------------------------------------------------------------------------
 
 
-def _run_summary(scenario: dict[str, Any]) -> dict[str, Any]:
-    """Worker: the summary of one closed-loop run (top-level, so it pickles)."""
-    from biped_codegen.scenarios import run_scenario
-
-    return run_scenario(scenario).summary
-
-
 def _first_step_after(events: Iterable[Mapping[str, Any]], t: float) -> float | None:
     """Step length (m) of the first touchdown after time ``t`` (s), or None."""
     for e in events:
@@ -181,8 +172,19 @@ def _record(summary: Mapping[str, Any], reference: Mapping[str, Any], phase: flo
         "end_reason": summary["end_reason"],
         "steps": summary["steps"],
         "wall_s": summary["wall_s"],
+        "error": None,
+        "worker": None,
         "touchdowns_s": [e["t"] for e in events if e["kind"] == "touchdown"],
     }
+
+
+def _failed_record(phase: float, t_push: float, magnitude: float, error: str,
+                   worker: str | None) -> dict[str, Any]:
+    """The row of a run that raised (or whose push was never applied): the error, no result."""
+    row: dict[str, Any] = dict.fromkeys(CSV_COLUMNS)
+    row.update(phase=phase, t_push_s=t_push, magnitude_rad_s=magnitude, error=error,
+               worker=worker, touchdowns_s=[])
+    return row
 
 
 # -- result ----------------------------------------------------------------------------------
@@ -193,9 +195,10 @@ class SweepResult:
     """A finished sweep: the reference run, its gait cycle and one record per pushed run.
 
     ``records`` are dicts with the keys of :data:`CSV_COLUMNS` (plus ``touchdowns_s``), sorted
-    by phase, then magnitude. ``step_change_pct`` is the step closed by the first touchdown
-    after the push relative to the reference's mean steady step (%); ``step_change_vs_ref_pct``
-    relative to the same step of the reference run.
+    by phase, then magnitude; a run that raised has its ``error`` and None results.
+    ``worker`` is the address of the worker that ran it. ``step_change_pct`` is the step
+    closed by the first touchdown after the push relative to the reference's mean steady step
+    (%); ``step_change_vs_ref_pct`` relative to the same step of the reference run.
     """
 
     base: str
@@ -214,10 +217,12 @@ class SweepResult:
         return float(np.mean(self.reference["steady_step_lengths_m"]))
 
     def largest_survived_by_phase(self) -> dict[float, float | None]:
-        """Phase -> the largest magnitude (rad/s) whose run did not fall (None: all fell)."""
+        """Phase -> the largest magnitude (rad/s) whose run did not fall (None: all fell or
+        raised)."""
         out: dict[float, float | None] = {}
         for ph in self.phases:
-            ok = [r["magnitude_rad_s"] for r in self.records if r["phase"] == ph and not r["fell"]]
+            ok = [r["magnitude_rad_s"] for r in self.records
+                  if r["phase"] == ph and r["fell"] is False]
             out[ph] = max(ok) if ok else None
         return out
 
@@ -285,7 +290,7 @@ class SweepResult:
             w.writerow(["" if r[k] is None else r[k] for k in CSV_COLUMNS])
         write_atomic(folder / "sweep.csv", text.getvalue().encode())
         write_atomic(folder / "sweep.json",
-                     (json.dumps(_clean(self.to_json()), indent=1) + "\n").encode())
+                     (json.dumps(json_clean(self.to_json()), indent=1) + "\n").encode())
         from biped_codegen.plots import save_figure
 
         png = save_figure(push_map_figure(self), folder / "push_map.png")
@@ -311,12 +316,15 @@ def largest_survived_text(result: SweepResult) -> str:
              f"T = {c.period_s:.3f} s):"]
     for ph, best in result.largest_survived_by_phase().items():
         rows = [r for r in result.records if r["phase"] == ph]
-        where = rows[0]["push_in"] if rows else "-"
+        where = next((r["push_in"] for r in rows if r["push_in"]), "-")
         what = "none (all fell)" if best is None else f"{best:g} rad/s"
         fell_below = [r["magnitude_rad_s"] for r in rows
                       if r["fell"] and best is not None and r["magnitude_rad_s"] < best]
         if fell_below:
             what += f" (but {', '.join(f'{m:g}' for m in fell_below)} rad/s fell)"
+        errors = [r["magnitude_rad_s"] for r in rows if r["error"] is not None]
+        if errors:
+            what += f" ({', '.join(f'{m:g}' for m in errors)} rad/s raised)"
         if best is not None and best == max(result.magnitudes):
             what += " (the largest tried)"
         lines.append(f"  phase {ph:.3f} (t = {c.time_at(ph):.3f} s, {where}): {what}")
@@ -329,12 +337,16 @@ def sweep_table(result: SweepResult) -> str:
             "push step (m)", "vs mean steady (%)", "vs same step unpushed (%)", "end")
     rows = []
     for r in result.records:
-        res = f"fell at {r['fall_time_s']:.2f} s" if r["fell"] else "survived"
-        rows.append((f"{r['phase']:.3f}", f"{r['t_push_applied_s']:.2f}", str(r["push_in"]),
-                     f"{r['magnitude_rad_s']:g}", res, f"{r['distance_m']:.3f}",
+        if r["error"] is not None:
+            res = f"error: {r['error']}"[:60]
+        else:
+            res = f"fell at {r['fall_time_s']:.2f} s" if r["fell"] else "survived"
+        rows.append((f"{r['phase']:.3f}", _f(r["t_push_applied_s"], ".2f"),
+                     str(r["push_in"] or "-"), f"{r['magnitude_rad_s']:g}", res,
+                     _f(r["distance_m"], ".3f"),
                      _f(r["push_step_length_m"], ".3f"), _f(r["step_change_pct"], "+.1f"),
                      _f(r["step_change_vs_ref_pct"], "+.1f"),
-                     str(r["end_reason"])))
+                     str(r["end_reason"] or "-")))
     widths = [max(len(x) for x in col) for col in zip(head, *rows, strict=True)]
     fmt = "| " + " | ".join(f"{{:<{w}}}" for w in widths) + " |"
     lines = [fmt.format(*head), "|" + "|".join("-" * (w + 2) for w in widths) + "|"]
@@ -349,8 +361,8 @@ def sweep_table(result: SweepResult) -> str:
 
 def push_map_figure(result: SweepResult):
     """The map (matplotlib Figure, Agg): x phase in the cycle, y push magnitude (rad/s),
-    green survived / red fell, each cell annotated with the step-length change in % of the
-    reference's mean steady step (or "fell")."""
+    green survived / red fell / grey raised, each cell annotated with the step-length change
+    in % of the reference's mean steady step (or "fell", "error")."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.colors import ListedColormap
     from matplotlib.figure import Figure
@@ -366,15 +378,15 @@ def push_map_figure(result: SweepResult):
     ax = fig.add_subplot()
     for r in result.records:
         i, j = mags.index(r["magnitude_rad_s"]), int(np.argmin(np.abs(phases - r["phase"])))
-        fell[i, j] = 1.0 if r["fell"] else 0.0
-        label = "fell" if r["fell"] else (
+        fell[i, j] = 2.0 if r["error"] is not None else (1.0 if r["fell"] else 0.0)
+        label = "error" if r["error"] is not None else "fell" if r["fell"] else (
             "-" if r["step_change_pct"] is None else f"{r['step_change_pct']:+.0f} %")
         ax.text(phases[j], i, label, ha="center", va="center", fontsize=8,
                 bbox={"fc": "white", "alpha": 0.5, "lw": 0, "pad": 1.5}, zorder=3)
-    cmap = ListedColormap(["#a6dba0", "#f4a582"])  # survived, fell
+    cmap = ListedColormap(["#a6dba0", "#f4a582", "#bdbdbd"])  # survived, fell, raised
     x_edges = np.append(phases - d / 2, phases[-1] + d / 2)
     y_edges = np.arange(len(mags) + 1) - 0.5
-    ax.pcolormesh(x_edges, y_edges, np.ma.masked_invalid(fell), cmap=cmap, vmin=0, vmax=1,
+    ax.pcolormesh(x_edges, y_edges, np.ma.masked_invalid(fell), cmap=cmap, vmin=0, vmax=2,
                   edgecolors="white", linewidth=1.5)
     c = result.cycle
     marks: list[tuple[float, str]] = []  # reference events inside the map, merged if close
@@ -403,8 +415,10 @@ def push_map_figure(result: SweepResult):
     ax.set_ylabel("push: jump of θ3-dot (rad/s)")
     ax.set_title(f"push-recovery map, {result.base}\n% : next step after the push vs the mean "
                  f"steady step ({result.mean_steady_step_m:.3f} m)", fontsize=9, pad=12)
-    ax.legend(handles=[Patch(color=cmap(0), label="survived"), Patch(color=cmap(1),
-                                                                      label="fell")],
+    handles = [Patch(color=cmap(0), label="survived"), Patch(color=cmap(1), label="fell")]
+    if any(r["error"] is not None for r in result.records):
+        handles.append(Patch(color=cmap(2), label="raised"))
+    ax.legend(handles=handles,
               loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8,
               title="TD touchdown, LO lift-off\n(reference run)", title_fontsize=7)
     return fig
@@ -451,17 +465,21 @@ def push_sweep(
     phases: int = DEFAULT_PHASES,
     workers: int | None = None,
     progress: Callable[[str], None] | None = None,
+    scheduler: str | None = None,
 ) -> SweepResult:
     """Run the push-recovery map of ``base`` (a name in SCENARIOS or a scenario dict).
 
     First the base without a push (the reference, in this process) gives the gait cycle
     (:func:`gait_cycle`); then every ``magnitudes`` (theta3-dot jumps, rad/s, > 0) x
     ``phases`` (push times t = t_start + phase T_cycle, phase in linspace(0, 1, phases,
-    endpoint=False)) runs in closed loop on ``workers`` processes (default: all cores).
-    ``progress`` receives text lines (a bar as runs complete). Raises :class:`SweepError`
-    (a ValueError) on bad arguments or a base without a steady cycle, and
-    :class:`SweepRunError` naming the run when one raises.
+    endpoint=False)) runs in closed loop on the parallel runner: a local cluster of
+    ``workers`` processes (default: all cores), or the cluster at ``scheduler``
+    (:mod:`biped_codegen.parallel`). ``progress`` receives text lines (a bar as runs
+    complete). Raises :class:`SweepError` (a ValueError) on bad arguments or a base without a
+    steady cycle, :class:`~biped_codegen.parallel.ClusterError` when the cluster cannot run;
+    a run that raises becomes a record with its ``error``.
     """
+    from biped_codegen.parallel import run_jobs, run_summary
     from biped_codegen.scenarios import get_scenario, run_scenario
 
     name, data = _base_scenario(base)
@@ -485,36 +503,26 @@ def push_sweep(
 
     phase_values = tuple(float(p) for p in np.linspace(0.0, 1.0, n_phases, endpoint=False))
     jobs = [(ph, cycle.time_at(ph), m) for ph in phase_values for m in mags]
-    n_workers = min(n_workers, len(jobs))
+    scenarios = []
+    for _ph, t_push, m in jobs:
+        run = copy.deepcopy(data)
+        run["name"] = f"{name}+push({m:g} rad/s at {t_push:.3f} s)"
+        run["disturbances"] = [*run.get("disturbances", []), {
+            "type": "Push", "t": t_push, "dtheta3_deg": 0.0, "ddtheta3": m}]
+        scenarios.append(run)
+    batch = run_jobs(run_summary, scenarios, scheduler=scheduler, workers=n_workers,
+                     progress=say, label="runs")
     records: list[dict[str, Any]] = []
-    t0 = time.perf_counter()
-    say(_bar(0, len(jobs), f"runs on {n_workers} workers"))
-    ctx = multiprocessing.get_context("spawn")  # no fork of a process holding the library
-    with ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx) as pool:
-        futures: dict[Future, tuple[float, float, float]] = {}
-        for ph, t_push, m in jobs:
-            run = copy.deepcopy(data)
-            run["name"] = f"{name}+push({m:g} rad/s at {t_push:.3f} s)"
-            run["disturbances"] = [*run.get("disturbances", []), {
-                "type": "Push", "t": t_push, "dtheta3_deg": 0.0, "ddtheta3": m}]
-            futures[pool.submit(_run_summary, run)] = (ph, t_push, m)
-        try:
-            for fut in as_completed(futures):
-                ph, t_push, m = futures[fut]
-                what = (f"push-sweep run base={name!r} phase={ph:.3f} t_push={t_push:.3f} s "
-                        f"magnitude={m:g} rad/s")
-                try:
-                    summary = fut.result()
-                    records.append(_record(summary, reference, ph, t_push, m, dt, mean_steady))
-                except Exception as exc:
-                    raise SweepRunError(f"{what} failed: {type(exc).__name__}: {exc}") from exc
-                done = len(records)
-                elapsed = time.perf_counter() - t0
-                eta = elapsed / done * (len(jobs) - done)
-                say(_bar(done, len(jobs), f"runs  {elapsed:5.1f} s elapsed, ETA {eta:5.1f} s"))
-        except BaseException:
-            pool.shutdown(wait=True, cancel_futures=True)
-            raise
+    for (ph, t_push, m), out in zip(jobs, batch.outcomes, strict=True):
+        if out.ok:
+            try:
+                rec = _record(out.value, reference, ph, t_push, m, dt, mean_steady)
+                rec["worker"] = out.worker
+            except SweepRunError as exc:
+                rec = _failed_record(ph, t_push, m, f"SweepRunError: {exc}", out.worker)
+        else:
+            rec = _failed_record(ph, t_push, m, str(out.error), out.worker)
+        records.append(rec)
     records.sort(key=lambda r: (r["phase"], r["magnitude_rad_s"]))
-    return SweepResult(name, cycle, reference, mags, phase_values, records, n_workers,
+    return SweepResult(name, cycle, reference, mags, phase_values, records, batch.workers,
                        time.perf_counter() - wall0, dt)

@@ -1,0 +1,369 @@
+"""Monte Carlo robustness: random draws around the paper's case 1, and the survival rate with
+its 95 % Wilson interval.
+
+Each draw takes values uniform in ranges (:data:`DEFAULT_RANGES`, or a TOML table) and puts
+them into the base scenario's disturbances: the ParameterMismatch scales, the JointFriction
+coefficients, the ConstantTorque, and (base ``push``) the Push time and rate jump, the 5 deg
+angle jump kept; a base with MeasurementNoise (``noise``) gets a fresh noise seed. A factor
+whose disturbance the base does not have is not drawn. Draws are made on the client from
+``numpy.random.default_rng(seed)``, one after the other, so the same seed gives the same draws
+and the same results whatever the number of workers.
+
+Survival: no fall and |distance - 1.2 m| <= 0.1 m. A run that raised counts in n as not
+survived (and not at rest). Units: SI (s, m, N m, rad/s).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from biped_codegen.outputs import json_clean, write_atomic, write_folder_atomic
+from biped_codegen.overrides import apply_overrides, for_json, to_toml
+
+#: Target distance (m) and the tolerance (m) of survival.
+TARGET_DISTANCE_M, DISTANCE_TOL_M = 1.2, 0.1
+#: z of a two-sided 95 % interval.
+Z95 = 1.959963984540054
+
+#: factor -> (disturbance type, field, unit, default range).
+FACTORS: dict[str, tuple[str, str, str, tuple[float, float]]] = {
+    "mass_scale": ("ParameterMismatch", "mass_scale", "", (1.3, 1.7)),
+    "inertia_scale": ("ParameterMismatch", "inertia_scale", "", (1.3, 1.7)),
+    "com_scale": ("ParameterMismatch", "com_scale", "", (1.3, 1.7)),
+    "coulomb_nm": ("JointFriction", "k1", "N m", (30.0, 60.0)),
+    "viscous_nms": ("JointFriction", "k2", "N m s/rad", (3.0, 9.0)),
+    "torque_nm": ("ConstantTorque", "torque", "N m", (15.0, 40.0)),
+    "push_time_s": ("Push", "t", "s", (1.5, 3.0)),
+    "push_rate_rad_s": ("Push", "ddtheta3", "rad/s", (0.5, 1.5)),
+}
+DEFAULT_RANGES: dict[str, tuple[float, float]] = {k: v[3] for k, v in FACTORS.items()}
+#: The drawn noise seed (top-level ``seed``) of a base with MeasurementNoise.
+NOISE_SEED = "noise_seed"
+
+CSV_COLUMNS = ("index", "survived", "fell", "distance_m", "ended_at_rest", "fall_time_s",
+               "fall_reason", "error", "worker")
+
+
+class MonteCarloError(ValueError):
+    """Bad Monte Carlo arguments (n, seed, ranges, base, overrides); the message names them."""
+
+
+# -- statistics ------------------------------------------------------------------------------
+
+
+def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of ``k`` successes in ``n`` trials (default 95 %)."""
+    if n <= 0:
+        return (math.nan, math.nan)
+    p = k / n
+    den = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z / den * math.sqrt(p * (1.0 - p) / n + z * z / (4 * n * n))
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def rate(k: int, n: int) -> dict[str, float | int | None]:
+    """{count, n, rate, ci_low, ci_high} (95 % Wilson); None values when n = 0."""
+    lo, hi = wilson(k, n)
+    return {"count": k, "n": n, "rate": k / n if n else None,
+            "ci_low": lo if n else None, "ci_high": hi if n else None}
+
+
+def survived(entry: Mapping[str, Any]) -> bool:
+    """No error, no fall, and the distance within 0.1 m of 1.2 m."""
+    d = entry.get("distance_m")
+    return (entry.get("error") is None and entry.get("fell") is False and d is not None
+            and abs(d - TARGET_DISTANCE_M) <= DISTANCE_TOL_M + 1e-12)
+
+
+# -- draws -----------------------------------------------------------------------------------
+
+
+def read_ranges(path: str | Path) -> dict[str, tuple[float, float]]:
+    """Ranges from a TOML file: factor = [low, high], at top level or in a ``[ranges]`` table.
+    Raises :class:`MonteCarloError` naming the file and key."""
+    from biped_codegen.params import read_toml
+
+    data = read_toml(Path(path), MonteCarloError, "ranges file")
+    table = data.get("ranges", data)
+    if not isinstance(table, dict):
+        raise MonteCarloError(f"{path}: ranges must be a table")
+    return check_ranges(table, str(path))
+
+
+def check_ranges(table: Mapping[str, Any], where: str = "ranges") -> dict[str, tuple[float,
+                                                                                      float]]:
+    """Validated {factor: (low, high)}: known factors, two finite numbers, low <= high."""
+    out = {}
+    for key, pair in table.items():
+        if key not in FACTORS:
+            raise MonteCarloError(f"{where}: {key}: unknown factor (known: "
+                                  f"{', '.join(FACTORS)})")
+        ok = (isinstance(pair, list | tuple) and len(pair) == 2
+              and all(isinstance(v, int | float) and not isinstance(v, bool)
+                      and math.isfinite(v) for v in pair))
+        if not ok or pair[0] > pair[1]:
+            raise MonteCarloError(f"{where}: {key}: expected [low, high] with finite low <= "
+                                  f"high, got {pair!r}")
+        out[key] = (float(pair[0]), float(pair[1]))
+    return out
+
+
+def _types(scenario: Mapping[str, Any]) -> set[str]:
+    return {d.get("type") for d in scenario.get("disturbances", [])}
+
+
+def factors_for(scenario: Mapping[str, Any], ranges: Mapping[str, tuple[float, float]],
+                explicit: Sequence[str] = ()) -> dict[str, tuple[float, float]]:
+    """The factors drawn for ``scenario``: those whose disturbance it has, in FACTORS order.
+    A factor in ``explicit`` (given by the user) that does not apply raises."""
+    have = _types(scenario)
+    for key in explicit:
+        if FACTORS[key][0] not in have:
+            raise MonteCarloError(f"ranges: {key}: the base has no {FACTORS[key][0]} "
+                                  f"disturbance to draw it into")
+    return {k: ranges[k] for k in FACTORS if k in ranges and FACTORS[k][0] in have}
+
+
+def draw(seed: int, n: int, factors: Mapping[str, tuple[float, float]],
+         noise_seed: bool = False) -> list[dict[str, float | int]]:
+    """``n`` draws, each {factor: value} uniform in its range (in FACTORS order), plus
+    ``noise_seed`` (an integer) when asked; from ``numpy.random.default_rng(seed)``."""
+    rng = np.random.default_rng(seed)
+    order = [k for k in FACTORS if k in factors]
+    out: list[dict[str, float | int]] = []
+    for _ in range(n):
+        d: dict[str, float | int] = {k: float(rng.uniform(*factors[k])) for k in order}
+        if noise_seed:
+            d[NOISE_SEED] = int(rng.integers(0, 2**31 - 1))
+        out.append(d)
+    return out
+
+
+def scenario_for(base: Mapping[str, Any], values: Mapping[str, float | int]) -> dict[str, Any]:
+    """The base scenario dict with one draw's values put into its disturbances."""
+    import copy
+
+    sc = copy.deepcopy(dict(base))
+    for d in sc.get("disturbances", []):
+        for key, v in values.items():
+            if key in FACTORS and FACTORS[key][0] == d.get("type"):
+                d[FACTORS[key][1]] = v
+    if NOISE_SEED in values:
+        sc["seed"] = int(values[NOISE_SEED])
+    return sc
+
+
+# -- the report ------------------------------------------------------------------------------
+
+
+def _entry(i: int, values: Mapping[str, Any], scenario: Mapping[str, Any], summary: Any,
+           error: str | None, worker: str | None) -> dict[str, Any]:
+    s = summary or {}
+    e = {"index": i, "draw": dict(values), "scenario": scenario,
+         "fell": s.get("fell") if error is None else None,
+         "distance_m": s.get("distance_m"),
+         "ended_at_rest": bool(s.get("ended_at_rest")) if error is None else False,
+         "fall_time_s": s.get("fall_time_s"), "fall_reason": s.get("fall_reason"),
+         "error": error, "worker": worker}
+    e["survived"] = survived(e)
+    return e
+
+
+@dataclass
+class MonteCarloResult:
+    """A finished Monte Carlo report (see :meth:`to_json` for the fields)."""
+
+    base: str
+    n: int
+    seed: int
+    ranges: dict[str, tuple[float, float]]  # the factors drawn
+    overrides: dict[str, Any]  # --set, dotted keys
+    runs: list[dict[str, Any]]
+    scheduler: str | None  # address, None for a local cluster
+    workers: int
+    wall_s: float
+
+    @property
+    def factors(self) -> list[str]:
+        """Names of the drawn values (ranges, then the noise seed if drawn)."""
+        return list(self.runs[0]["draw"]) if self.runs else list(self.ranges)
+
+    def survival(self) -> dict[str, Any]:
+        """Survival count, rate and 95 % Wilson interval over n."""
+        return rate(sum(r["survived"] for r in self.runs), self.n)
+
+    def at_rest(self) -> dict[str, Any]:
+        """Ended-at-rest count, rate and 95 % Wilson interval over n."""
+        return rate(sum(bool(r["ended_at_rest"]) for r in self.runs), self.n)
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain data of montecarlo.json."""
+        return {
+            "base": self.base, "n": self.n, "seed": self.seed,
+            "scheduler": self.scheduler or "local", "workers": self.workers,
+            "ranges": {k: list(v) for k, v in self.ranges.items()},
+            "units": {k: FACTORS[k][2] for k in self.ranges},
+            "overrides": for_json(self.overrides),
+            "survival_rule": f"no fall and |distance - {TARGET_DISTANCE_M} m| <= "
+                             f"{DISTANCE_TOL_M} m; a run that raised is not survived",
+            "survival": self.survival(), "at_rest": self.at_rest(),
+            "errors": sum(r["error"] is not None for r in self.runs),
+            "wall_s": self.wall_s,
+            "runs": [{**r, "scenario": for_json(r["scenario"])} for r in self.runs],
+        }
+
+    def table(self) -> str:
+        """Rates with their intervals, and the failures."""
+        def line(name: str, r: Mapping[str, Any]) -> str:
+            if not r["n"]:
+                return f"  {name}: no runs"
+            return (f"  {name}: {r['count']}/{r['n']} = {100 * r['rate']:.0f} % "
+                    f"(95 % Wilson {100 * r['ci_low']:.0f}-{100 * r['ci_high']:.0f} %)")
+        out = [f"montecarlo {self.base}: n {self.n}, seed {self.seed}, "
+               f"factors {', '.join(self.factors) or '-'}",
+               line("survival", self.survival()), line("at rest", self.at_rest())]
+        errs = [r for r in self.runs if r["error"] is not None]
+        if errs:
+            out.append(f"  {len(errs)} runs raised, e.g. run {errs[0]['index']} on "
+                       f"{errs[0]['worker']}: {errs[0]['error']}")
+        return "\n".join(out)
+
+    def csv_text(self) -> str:
+        """montecarlo.csv: one row per draw (index, drawn values, outcome)."""
+        text = io.StringIO()
+        w = csv.writer(text)
+        head = ["index", *self.factors, *CSV_COLUMNS[1:]]
+        w.writerow(head)
+        for r in self.runs:
+            row = {**r, **r["draw"]}
+            w.writerow(["" if row.get(k) is None else row[k] for k in head])
+        return text.getvalue()
+
+    def save(self, folder: str | Path) -> list[Path]:
+        """Write montecarlo.json, montecarlo.csv, survival.png and scenarios/run-NNNN.toml
+        (each re-runnable with ``biped simulate --config``) into ``folder``, atomically."""
+        folder = Path(folder)
+        names = ["montecarlo.json", "montecarlo.csv", "survival.png"]
+
+        def fill(tmp: Path) -> None:
+            (tmp / "scenarios").mkdir()
+            for r in self.runs:
+                name = f"run-{r['index']:04d}.toml"
+                try:
+                    text = to_toml(r["scenario"])
+                except ValueError as exc:  # (a None in the base): JSON only
+                    r["scenario_file"] = None
+                    r["scenario_file_note"] = str(exc)
+                    continue
+                write_atomic(tmp / "scenarios" / name, text.encode())
+                r["scenario_file"] = f"scenarios/{name}"
+            write_atomic(tmp / "montecarlo.json", (json.dumps(
+                json_clean(self.to_json()), indent=1, allow_nan=False) + "\n").encode())
+            write_atomic(tmp / "montecarlo.csv", self.csv_text().encode())
+            from biped_codegen.plots import save_figure
+
+            save_figure(survival_figure(self), tmp / "survival.png")
+
+        write_folder_atomic(folder, fill, keep_existing=False)
+        return [folder / n for n in names]
+
+
+def survival_figure(result: MonteCarloResult) -> Any:
+    """Survival against each drawn factor (matplotlib Figure, Agg): each run a dot at 1
+    (survived) or 0, jittered, and the survival rate in equal-count bins."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    names = result.factors or ["(none)"]
+    cols = min(3, len(names))
+    rows = math.ceil(len(names) / cols)
+    fig = Figure(figsize=(3.6 * cols, 2.6 * rows + 0.6), layout="constrained")
+    FigureCanvasAgg(fig)
+    ok = np.array([r["survived"] for r in result.runs], dtype=float)
+    jitter = np.random.default_rng(0).uniform(-0.06, 0.06, len(ok))
+    for j, name in enumerate(names):
+        ax = fig.add_subplot(rows, cols, j + 1)
+        x = np.array([r["draw"].get(name, np.nan) for r in result.runs], dtype=float)
+        if len(x):
+            ax.scatter(x, ok + jitter, s=9, c=np.where(ok > 0.5, "#1b7837", "#b2182b"),
+                       alpha=0.6, lw=0)
+            bins = max(1, min(5, len(x) // 10))
+            order = np.argsort(x)
+            for chunk in np.array_split(order, bins):
+                if len(chunk):
+                    ax.plot([x[chunk].min(), x[chunk].max()], [ok[chunk].mean()] * 2,
+                            color="k", lw=2)
+        unit = FACTORS[name][2] if name in FACTORS else ""
+        ax.set_xlabel(f"{name}" + (f" ({unit})" if unit else ""), fontsize=8)
+        ax.set_ylim(-0.15, 1.15)
+        ax.set_yticks([0, 0.5, 1], ["fell/off", "0.5", "survived"], fontsize=7)
+        ax.tick_params(labelsize=7)
+    s = result.survival()
+    title = f"Monte Carlo {result.base}: n = {result.n}, seed {result.seed}"
+    if s["n"]:
+        title += (f", survival {100 * s['rate']:.0f} % "
+                  f"(95 % CI {100 * s['ci_low']:.0f}-{100 * s['ci_high']:.0f} %)")
+    fig.suptitle(title + "\nbars: survival rate in equal-count bins", fontsize=9)
+    return fig
+
+
+def run_montecarlo(base: str, n: int, seed: int, ranges: Mapping[str, Any] | None = None,
+                   overrides: Mapping[str, Any] | None = None, scheduler: str | None = None,
+                   workers: int | None = None,
+                   progress: Callable[[str], None] | None = None) -> MonteCarloResult:
+    """``n`` closed-loop runs of ``base`` (a named scenario) with draws from ``seed``, on the
+    parallel runner (:func:`biped_codegen.parallel.run_jobs`). ``ranges`` replaces the default
+    range of the factors it names; ``overrides`` ({dotted key: value}) apply to every run
+    before the draws. Every scenario is resolved before any run: a bad one raises
+    :class:`MonteCarloError` naming the key; a bad cluster :class:`ClusterError`."""
+    from biped_codegen.compiled import load_model
+    from biped_codegen.parallel import run_jobs, run_summary
+    from biped_codegen.scenarios import SCENARIOS, ScenarioError, get_scenario
+
+    if base not in SCENARIOS:
+        raise MonteCarloError(f"--base: unknown scenario {base!r}; known: "
+                              f"{', '.join(SCENARIOS)}")
+    for name, v in (("--n", n), ("--seed", seed)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name == "--n" else 0):
+            raise MonteCarloError(f"{name}: must be an integer >= {1 if name == '--n' else 0}, "
+                                  f"got {v!r}")
+    given = check_ranges(ranges or {})
+    overrides = dict(overrides or {})
+    try:
+        base_sc = apply_overrides({**SCENARIOS[base], "name": base}, overrides)
+    except ValueError as exc:
+        raise MonteCarloError(f"--set {exc}") from None
+    factors = factors_for(base_sc, {**DEFAULT_RANGES, **given}, list(given))
+    noise = "MeasurementNoise" in _types(base_sc)
+    if not factors and not noise:
+        raise MonteCarloError(f"--base {base}: it has none of the disturbances drawn "
+                              f"({', '.join(sorted({v[0] for v in FACTORS.values()}))})")
+    draws = draw(seed, n, factors, noise)
+    scenarios = []
+    for i, values in enumerate(draws):
+        sc = scenario_for(base_sc, values)
+        sc["name"] = f"{base}-mc{seed}-{i:04d}"
+        try:
+            get_scenario(sc)
+        except ScenarioError as exc:
+            raise MonteCarloError(f"draw {i}: invalid scenario: {exc}") from None
+        scenarios.append(sc)
+    load_model()  # the client's own library first: LibraryError (make codegen) if missing
+    t0 = time.perf_counter()
+    batch = run_jobs(run_summary, scenarios, scheduler=scheduler, workers=workers,
+                     progress=progress, label="runs")
+    runs = [_entry(i, v, sc, o.value, o.error, o.worker)
+            for i, (v, sc, o) in enumerate(zip(draws, scenarios, batch.outcomes, strict=True))]
+    return MonteCarloResult(base, n, seed, factors, overrides, runs, batch.scheduler,
+                            batch.workers, time.perf_counter() - t0)

@@ -1,0 +1,282 @@
+"""The one parallel runner of the project, on dask.distributed (push-sweep, family, montecarlo).
+
+Local by default: a :class:`distributed.LocalCluster` of worker processes (spawned, not forked),
+one per core (or ``workers``), each single-threaded with one BLAS thread. Or an existing cluster
+by address: ``scheduler="tcp://HOST:PORT"`` (or the environment variable ``BIPED_SCHEDULER``).
+
+Before any run a pre-flight check on every worker (:func:`worker_check`) compares its compiled
+library's manifest with the client's, loads the library, and checks that it can use the NMPC's
+C cache (``generated/nlp/`` writable, a C compiler on PATH). A worker that fails stops
+everything with a :class:`ClusterError` naming it and what to run. An unreachable scheduler
+fails after :data:`CONNECT_TIMEOUT_S`, naming the address.
+
+A run that raises on a worker becomes a failed :class:`Outcome` with its message and the
+worker's address; the others go on. A worker needs: this package installed, ``make codegen``
+done in the checkout it imports, a C compiler, and a writable ``generated/``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import time
+import uuid
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+from biped_codegen.progress import bar
+
+#: Environment variable naming a scheduler address (``tcp://HOST:PORT``).
+SCHEDULER_ENV = "BIPED_SCHEDULER"
+#: Seconds to connect to a scheduler, and then for its first worker to be there.
+CONNECT_TIMEOUT_S = 5.0
+#: One BLAS/OpenMP thread per worker process (set before a worker process starts).
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: Manifest entries that must be the same on every worker as on the client.
+MANIFEST_KEYS = ("source_hash", "library_sha256", "param_layout")
+
+
+class ClusterError(RuntimeError):
+    """The cluster cannot run the simulations: the scheduler is unreachable or has no worker,
+    or a worker failed the pre-flight check. The message names the address and what to do."""
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """One job's result: ``value`` (what the function returned) or ``error`` (its message),
+    and ``worker``, the address of the worker that ran it (None if unknown)."""
+
+    value: Any
+    error: str | None
+    worker: str | None
+
+    @property
+    def ok(self) -> bool:
+        """True when the job returned."""
+        return self.error is None
+
+
+@dataclass(frozen=True)
+class Batch:
+    """The outcomes of :func:`run_jobs`, in the order of the jobs, with where they ran."""
+
+    outcomes: list[Outcome]
+    workers: int  # workers of the cluster
+    scheduler: str | None  # the address, or None for the local cluster
+    wall_s: float  # cluster start to last result, s
+
+    @property
+    def failed(self) -> int:
+        """Number of jobs that raised."""
+        return sum(not o.ok for o in self.outcomes)
+
+
+def scheduler_address(scheduler: str | None = None) -> str | None:
+    """The scheduler to use: ``scheduler``, else ``$BIPED_SCHEDULER``, else None (local)."""
+    addr = scheduler if scheduler else os.environ.get(SCHEDULER_ENV, "").strip()
+    return addr or None
+
+
+def _positive_workers(workers: int | None) -> int:
+    n = workers if workers is not None else (os.cpu_count() or 1)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"workers: must be an integer >= 1, got {workers!r}")
+    return n
+
+
+# -- the pre-flight check ----------------------------------------------------------------------
+
+
+def worker_check() -> dict[str, Any]:
+    """Run on a worker: its manifest entries, and the problems that stop it from running."""
+    from biped_codegen.compiled import LibraryError, load_model
+    from biped_codegen.manifest import generated_dir, read_manifest
+
+    folder = generated_dir()
+    problems: list[str] = []
+    actions: list[str] = []
+    manifest = read_manifest(folder)
+    if manifest is None:
+        problems.append(f"no compiled library in {folder} (manifest.json missing)")
+        actions.append("`make codegen`")
+    else:
+        try:
+            load_model(folder)
+        except LibraryError as exc:
+            problems.append(str(exc))
+            actions.append("`make codegen`")
+    nlp = folder / "nlp"
+    probe = nlp if nlp.exists() else folder
+    if not (probe.is_dir() and os.access(probe, os.W_OK | os.X_OK)):
+        problems.append(f"the NMPC cache {nlp} is not writable")
+        actions.append(f"make {probe} writable")
+    cc = os.environ.get("CC", "cc")
+    if shutil.which(cc.split()[0] if cc.split() else "cc") is None:
+        problems.append(f"no C compiler ({cc!r} not on PATH)")
+        actions.append("install a C compiler (e.g. gcc) or set CC")
+    return {"generated": str(folder), "problems": problems, "actions": actions,
+            "manifest": {k: (manifest or {}).get(k) for k in MANIFEST_KEYS}}
+
+
+def _client_manifest() -> dict[str, Any]:
+    from biped_codegen.manifest import read_manifest
+
+    m = read_manifest() or {}
+    return {k: m.get(k) for k in MANIFEST_KEYS}
+
+
+def preflight(client: Any) -> int:
+    """Check every worker of ``client`` (:func:`worker_check`); returns their number.
+
+    Raises :class:`ClusterError` naming each failing worker and what to run there."""
+    try:
+        reports = client.run(worker_check, on_error="return")
+    except Exception as exc:  # the check could not even be sent
+        raise ClusterError(f"pre-flight check failed: {type(exc).__name__}: {exc}") from None
+    if not reports:
+        raise ClusterError("the cluster has no worker")
+    mine = _client_manifest()
+    bad = []
+    for addr, rep in sorted(reports.items()):
+        if isinstance(rep, BaseException):
+            bad.append(f"worker {addr}: the check raised {type(rep).__name__}: {rep} (is "
+                       f"biped_codegen installed there?); install the package on that worker")
+            continue
+        problems, actions = list(rep["problems"]), list(rep["actions"])
+        if not problems and rep["manifest"] != mine:
+            problems.append(f"its compiled library ({rep['generated']}, source hash "
+                            f"{str(rep['manifest'].get('source_hash'))[:12]}) differs from "
+                            f"the client's (source hash {str(mine.get('source_hash'))[:12]})")
+            actions.append("`make codegen` from the same sources as the client")
+        if problems:
+            todo = "; ".join(dict.fromkeys(actions))
+            bad.append(f"worker {addr}: {'; '.join(problems)}. On that worker's machine: {todo}")
+    if bad:
+        raise ClusterError("pre-flight check failed, nothing was run:\n  " + "\n  ".join(bad))
+    return len(reports)
+
+
+# -- the cluster -------------------------------------------------------------------------------
+
+
+@contextmanager
+def open_client(scheduler: str | None = None, workers: int | None = None,
+                connect_timeout_s: float = CONNECT_TIMEOUT_S) -> Iterator[Any]:
+    """A checked ``distributed.Client``: to ``scheduler`` (see :func:`scheduler_address`), or
+    to a new local cluster of ``workers`` processes (default: one per core). Runs
+    :func:`preflight`; raises :class:`ClusterError` on an unreachable scheduler or a bad
+    worker, ValueError on a bad ``workers``."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    addr = scheduler_address(scheduler)
+    if addr is None:
+        n = _positive_workers(workers)
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": {
+                **dask.config.get("distributed.nanny.pre-spawn-environ", {}), **WORKER_ENV}}):
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                   host="127.0.0.1", dashboard_address=None,
+                                   silence_logs=logging.ERROR)
+        try:
+            with Client(cluster) as client:
+                client.wait_for_workers(n, timeout=60)
+                preflight(client)
+                yield client
+        finally:
+            cluster.close()
+        return
+    try:
+        client = Client(addr, timeout=connect_timeout_s)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ClusterError(f"--scheduler {addr}: cannot connect within {connect_timeout_s:g} s "
+                           f"({type(exc).__name__}: {exc}); is a `dask scheduler` running "
+                           f"there?") from None
+    try:
+        try:
+            client.wait_for_workers(1, timeout=connect_timeout_s)
+        except (TimeoutError, OSError):
+            raise ClusterError(f"--scheduler {addr}: no worker joined within "
+                               f"{connect_timeout_s:g} s; start `dask worker {addr}`") from None
+        preflight(client)
+        yield client
+    finally:
+        client.close()
+
+
+def _call(fn: Callable[[Any], Any], job: Any) -> tuple[Any, str | None, str | None]:
+    """On a worker: (fn(job), None, address), or (None, "Type: message", address)."""
+    try:
+        from distributed import get_worker
+
+        addr: str | None = get_worker().address
+    except (ImportError, ValueError):
+        addr = None
+    try:
+        return fn(job), None, addr
+    except Exception as exc:
+        return None, f"{type(exc).__name__}: {exc}", addr
+
+
+def run_jobs(fn: Callable[[Any], Any], jobs: Sequence[Any], scheduler: str | None = None,
+             workers: int | None = None, progress: Callable[[str], None] | None = None,
+             label: str = "runs") -> Batch:
+    """Run ``fn(job)`` for every job on the cluster (:func:`open_client`); ``fn`` must be a
+    module-level function (sent by reference). ``progress`` gets bar lines: runs done/total,
+    failures, time left. Local clusters get ``min(workers, len(jobs))`` processes."""
+    from distributed import as_completed
+
+    say = progress or (lambda _line: None)
+    t0 = time.perf_counter()
+    n_local = min(_positive_workers(workers), max(len(jobs), 1))
+    with open_client(scheduler, n_local) as client:
+        n_workers = len(client.scheduler_info(n_workers=-1)["workers"]) \
+            if _has_n_workers_arg(client) else len(client.scheduler_info()["workers"])
+        where = scheduler_address(scheduler) or "local cluster"
+        tag = uuid.uuid4().hex[:8]
+        futures = {client.submit(_call, fn, job, key=f"{label}-{tag}-{i}", pure=False): i
+                   for i, job in enumerate(jobs)}
+        outcomes: list[Outcome | None] = [None] * len(jobs)
+        say(bar(0, len(jobs), f"{label} on {n_workers} workers ({where})", failed=0))
+        t_run, done, failed = time.perf_counter(), 0, 0
+        for fut in as_completed(futures):
+            i = futures[fut]
+            try:
+                value, error, addr = fut.result()
+            except Exception as exc:  # the worker died (KilledWorker) or the result was lost
+                value, error, addr = None, f"{type(exc).__name__}: {exc}", None
+            outcomes[i] = Outcome(value, error, addr)
+            done += 1
+            failed += error is not None
+            elapsed = time.perf_counter() - t_run
+            say(bar(done, len(jobs), f"{label}, {elapsed:.0f} s elapsed", failed=failed,
+                    eta_s=elapsed / done * (len(jobs) - done)))
+    assert all(o is not None for o in outcomes)
+    return Batch([o for o in outcomes if o is not None], n_workers, scheduler_address(scheduler),
+                 time.perf_counter() - t0)
+
+
+def _has_n_workers_arg(client: Any) -> bool:
+    import inspect
+
+    return "n_workers" in inspect.signature(client.scheduler_info).parameters
+
+
+def run_summary(scenario: Mapping[str, Any]) -> dict[str, Any]:
+    """A job function: the summary of one closed-loop run of ``scenario`` (a dict)."""
+    from biped_codegen.scenarios import run_scenario
+
+    return run_scenario(dict(scenario)).summary
+
+
+def describe(batch: Batch) -> str:
+    """``N runs on K workers (where) in T s, F failed``."""
+    where = batch.scheduler or "local cluster"
+    return (f"{len(batch.outcomes)} runs on {batch.workers} workers ({where}) in "
+            f"{batch.wall_s:.1f} s, {batch.failed} failed")
+
+
+__all__ = ["Batch", "ClusterError", "Outcome", "describe", "open_client", "preflight",
+           "run_jobs", "run_summary", "scheduler_address", "worker_check"]
