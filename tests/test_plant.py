@@ -10,7 +10,6 @@ few seconds.
 
 from __future__ import annotations
 
-import ast
 import csv
 import math
 import re
@@ -26,7 +25,7 @@ from biped_codegen.disturbances import (
     Push,
 )
 from biped_codegen.log import COLUMNS, Log
-from biped_codegen.plant import Plant, PlantConfig, SimulationError
+from biped_codegen.plant import Plant, PlantConfig
 from biped_codegen.poses import start_pose
 from biped_codegen.relabel import relabel
 from biped_codegen.types import Phase
@@ -401,38 +400,38 @@ def test_step_before_reset_raises():
         Plant().step(ZERO)
 
 
-def _parse_state(msg: str) -> tuple[float, np.ndarray, np.ndarray]:
-    t = float(re.search(r"t = ([0-9.eE+-]+) s", msg).group(1))
-    th = np.array(ast.literal_eval(re.search(r"theta = (\[[^\]]*\])", msg).group(1)))
-    dth = np.array(ast.literal_eval(re.search(r"dtheta = (\[[^\]]*\])", msg).group(1)))
-    return t, th, dth
-
-
-def test_non_finite_dynamics_stop_with_time_and_state():
-    """Finite but absurd torques (1e300 N m) overflow inside the first RK4 sub-step."""
+def test_non_finite_dynamics_end_as_a_diverged_fall():
+    """Finite but absurd torques (1e300 N m) overflow inside the first RK4 sub-step: no
+    exception, the run ends as a fall "diverged" at the last finite state (the start), also
+    with the fall criteria off."""
     plant = Plant(config=FREE)
     theta0 = start_pose()
     plant.reset(theta0, ZERO, "SSP")
-    with pytest.raises(SimulationError, match="t =") as info:
-        plant.step(np.full(5, 1e300))
-    msg = str(info.value)
-    assert "theta" in msg and "dtheta" in msg
-    t, th, dth = _parse_state(msg)
-    assert t == pytest.approx(plant.config.h)
-    assert np.array_equal(th, theta0) and np.array_equal(dth, ZERO)
-    assert isinstance(info.value, RuntimeError)
+    meas = plant.step(np.full(5, 1e300))
+    fall = plant.fall
+    assert fall is not None and fall.reason == "diverged" and fall.t == 0.0
+    last = fall.last_finite_state
+    assert last.t == 0.0 and np.array_equal(last.theta, theta0)
+    assert np.array_equal(last.dtheta, ZERO)
+    ev = [e for e in plant.log.events if e["kind"] == "fall"]
+    assert len(ev) == 1 and ev[0]["reason"] == "diverged"
+    assert ev[0]["non_finite_at"] == pytest.approx(plant.config.h)
+    assert meas.t == 0.0 and np.array_equal(meas.theta, theta0)
+    assert np.array_equal(plant.state.theta, theta0)
+    assert np.all(np.isfinite(plant.log.arrays()["theta"]))
+    with pytest.raises(RuntimeError, match="diverged"):
+        plant.step(ZERO)
 
 
-def test_non_finite_error_reports_the_last_finite_state():
-    """1e8 N m stays finite for two sub-steps, overflows in the third: the message's time is
-    the first non-finite sub-step and its "last finite" state the sub-step before it."""
+def test_diverged_fall_reports_the_last_finite_state(tmp_path):
+    """1e8 N m stays finite for some sub-steps, then overflows: the fall's time and state are
+    the last finite sub-step's, checked against the compiled single step; the samples and the
+    log hold finite states only and the log saves and loads."""
     u = np.full(5, 1e8)
     plant = Plant(config=FREE)
     theta0 = start_pose()
     plant.reset(theta0, ZERO, "SSP")
-    with pytest.raises(SimulationError) as info:
-        plant.step(u)
-    t, th, dth = _parse_state(str(info.value))
+    meas = plant.step(u)
     # Independent: the compiled single step at the plant's h.
     m, h = plant.model, plant.config.h
     step = m.fn("ssp_step")
@@ -444,10 +443,54 @@ def test_non_finite_error_reports_the_last_finite_state():
         if not np.all(np.isfinite(x_next)):
             break
         x = x_next
-    assert k >= 2, "this torque should stay finite for at least one sub-step"
-    assert t == pytest.approx(k * h)
-    np.testing.assert_allclose(th, x[:5], rtol=1e-12, err_msg="reported 'last finite theta'")
-    np.testing.assert_allclose(dth, x[5:], rtol=1e-12, err_msg="reported 'last finite dtheta'")
+    assert k >= 3, "this torque should stay finite for at least two sub-steps"
+    fall = plant.fall
+    assert fall.reason == "diverged" and fall.t == pytest.approx((k - 1) * h)
+    ev = next(e for e in plant.log.events if e["kind"] == "fall")
+    assert ev["non_finite_at"] == pytest.approx(k * h)
+    last = fall.last_finite_state
+    np.testing.assert_allclose(last.theta, x[:5], rtol=1e-12, err_msg="last finite theta")
+    np.testing.assert_allclose(last.dtheta, x[5:], rtol=1e-12, err_msg="last finite dtheta")
+    assert plant.state.t == fall.t and meas.t == fall.t
+    s = meas.samples
+    assert np.all(np.isfinite(s.theta)) and np.all(np.isfinite(s.dtheta)) and s.t[-1] == fall.t
+    a = plant.log.arrays()
+    assert a["t"][-1] == fall.t and np.array_equal(a["theta"][-1], last.theta)
+    plant.log.save(tmp_path)
+    assert_logs_identical(plant.log, Log.load(tmp_path))
+
+
+def test_push_of_1e9_rad_per_s_diverges_with_contacts_and_falls_on():
+    """The issue's example: a 1e9 rad/s push in DSP ends as "diverged" (its state overflows
+    in the first interval after it), not as one of the fall criteria or an exception."""
+    theta0 = start_pose()
+    plant = Plant(disturbances=[Push(t=0.04, dtheta3_deg=0.0, ddtheta3=1e9)])
+    u, _ = _static_dsp_torque(plant, theta0)
+    plant.reset(theta0, ZERO, "DSP")
+    run(plant, 5, u)
+    assert plant.fall is not None and plant.fall.reason == "diverged"
+    assert 0.04 <= plant.fall.t < 0.06
+    last = plant.fall.last_finite_state
+    assert np.all(np.isfinite(last.theta)) and np.all(np.isfinite(last.dtheta))
+    assert np.all(np.isfinite(plant.log.arrays()["theta"]))
+
+
+@pytest.mark.parametrize(
+    ("make", "match"),
+    [
+        (lambda: Push(ddtheta3=math.inf), "Push.ddtheta3"),
+        (lambda: Push(t=math.nan), "Push.t"),
+        (lambda: ConstantTorque(torque=math.inf), "ConstantTorque.torque"),
+        (lambda: ParameterMismatch(mass_scale=0.0), "ParameterMismatch.mass_scale"),
+        (lambda: MeasurementNoise(theta3_var=-1.0), "MeasurementNoise.theta3_var"),
+        (lambda: MeasurementNoise(joint=6), "MeasurementNoise.joint"),
+        (lambda: JointFriction(k1=-1.0), "JointFriction.k1"),
+        (lambda: JointFriction(smoothing="x"), "JointFriction.smoothing"),
+    ],
+)
+def test_disturbances_reject_bad_values_by_name(make, match):
+    with pytest.raises(ValueError, match=re.escape(match)):
+        make()
 
 
 # -- disturbances ------------------------------------------------------------------------------
@@ -677,3 +720,112 @@ def test_rear_touchdown_needs_clearance():
     plant = _drop_behind(PlantConfig(touchdown_clearance=1.0, rear_contact_depth=1.0))
     assert all(e["kind"] != "rear-touchdown" for e in plant.log.events)
     assert plant.validity.scuff_samples > 0
+
+
+# -- lift-off ----------------------------------------------------------------------------------
+def _unloading_torque(plant: Plant, theta: np.ndarray, lam_y: float, du1: float) -> np.ndarray:
+    """DSP torque holding theta with lam_y (N) on the rear foot, plus du1 (N m) at the ankle."""
+    m, p = plant.model, plant.p_true
+    lam = np.array([0.0, lam_y])
+    u = np.linalg.solve(R.T, m.G(theta, p) - m.tip_jacobian(theta, p).T @ lam)
+    return u + np.array([du1, 0.0, 0.0, 0.0, 0.0])
+
+
+def _spy_lifted(plant: Plant) -> list:
+    """Record the state the plant hands to _lifted (just after the switch to SSP)."""
+    seen = []
+    lifted = plant._lifted
+
+    def spy(s):
+        seen.append(s)
+        lifted(s)
+
+    plant._lifted = spy
+    return seen
+
+
+def test_liftoff_when_the_rear_reaction_reaches_zero():
+    """The reaction rule: ankle torque shifts the weight forward until the rear foot's vertical
+    reaction reaches 0 inside an interval. At the located event lambda_y = 0 (the model's own
+    DSP dynamics, an oracle apart from the plant's Baumgarte step), the state and even the
+    accelerations are continuous across it (DSP and SSP agree when lambda = 0), and rear_x is
+    cleared in the state, the measurement and the log."""
+    theta0 = start_pose()
+    plant = Plant()
+    u = _unloading_torque(plant, theta0, lam_y=10.0, du1=-30.0)
+    located = []
+    locate = plant._locate
+
+    def spy_locate(s, x_prev, h_full, kind):
+        tau, x = locate(s, x_prev, h_full, kind)
+        located.append((s, x_prev, tau, x, kind))
+        return tau, x
+
+    plant._locate = spy_locate
+    seen = _spy_lifted(plant)
+    plant.reset(theta0, ZERO, "DSP")
+    ms = run(plant, 10, u)
+    assert plant.fall is None
+    ev = [e for e in plant.log.events if e["kind"] == "lift-off"]
+    assert len(ev) == 1 and ev[0]["cause"] == "rear reaction reached zero"
+    t_ev = ev[0]["t"]
+    assert 0.02 < t_ev < 0.2 and t_ev % 0.02 > 1e-4, "the event should be inside an interval"
+    ((s_dsp, x_prev, tau, x_ev, kind),) = located
+    assert 0.0 < tau <= plant.config.h
+    assert kind == "lift-off" and s_dsp.phase is Phase.DSP and s_dsp.rear_x is not None
+    m, p = plant.model, plant.p_true
+    _, lam = m.dsp_dynamics(x_ev[:5], x_ev[5:], u, p)
+    _, lam_before = m.dsp_dynamics(x_prev[:5], x_prev[5:], u, p)
+    assert lam_before[1] > 0.0  # loaded a moment before the event
+    # measured 2.3e-8 N (bisection to event_tol = 1e-9 s, lambda_y' ~ 6 N per 1/3 ms)
+    assert abs(lam[1]) <= 1e-6, f"rear vertical reaction at the event: {lam[1]:.3e} N"
+    # Continuity: the SSP state starts exactly at the located DSP state. (The accelerations
+    # may jump: the horizontal reaction need not vanish with the vertical one.)
+    (s_ssp,) = seen
+    assert s_ssp.phase is Phase.SSP and s_ssp.t == t_ev
+    assert np.array_equal(s_ssp.theta, x_ev[:5]) and np.array_equal(s_ssp.dtheta, x_ev[5:])
+    # The samples around the event are continuous (no jump beyond one sample's motion).
+    _, th_s, dth_s = sample_arrays(ms)
+    assert np.abs(np.diff(th_s, axis=0)).max() < 0.01
+    assert np.abs(np.diff(dth_s, axis=0)).max() < 0.1
+    # rear_x cleared; no reaction at the (former) rear foot from then on.
+    assert plant.state.rear_x is None and ms[-1].rear_x is None
+    a = plant.log.arrays()
+    after = a["t"] > t_ev
+    assert np.all(np.isnan(a["rear_x"][after])) and np.all(np.isfinite(a["rear_x"][~after]))
+    assert np.all(a["reaction"][after, 2:4] == 0.0) and np.all(a["phase"][after] == 0)
+    assert plant._liftoff_y == pytest.approx(0.0, abs=1e-6)  # left from the ground
+
+
+def test_liftoff_asked_by_the_controller():
+    """The request: at the start of the interval the plant switches to SSP from the same state
+    (continuous: its samples are bit-identical to an SSP plant started there), the rear foot
+    carries nothing from then on, and rear_x is cleared."""
+    theta0 = start_pose()
+    plant = Plant()
+    u = _unloading_torque(plant, theta0, lam_y=50.0, du1=0.0)
+    plant.reset(theta0, ZERO, "DSP")
+    run(plant, 2, u)
+    before = plant.state
+    assert before.phase is Phase.DSP and before.rear_x is not None
+    seen = _spy_lifted(plant)
+    meas = plant.step(u, lift_off=True)
+    ev = [e for e in plant.log.events if e["kind"] == "lift-off"]
+    assert len(ev) == 1 and ev[0]["cause"] == "controller" and ev[0]["t"] == before.t
+    (s_ssp,) = seen
+    assert s_ssp.phase is Phase.SSP and s_ssp.rear_x is None and s_ssp.t == before.t
+    assert np.array_equal(s_ssp.theta, before.theta)
+    assert np.array_equal(s_ssp.dtheta, before.dtheta)
+    ref = Plant(config=PlantConfig(contacts=False))
+    ref.reset(before.theta, before.dtheta, "SSP", base_x=before.base_x, t=before.t)
+    mr = ref.step(u)
+    assert np.array_equal(meas.samples.theta, mr.samples.theta)
+    assert np.array_equal(meas.samples.dtheta, mr.samples.dtheta)
+    assert np.all(meas.samples.phase == 0)
+    assert meas.rear_x is None and plant.state.rear_x is None
+    a = plant.log.arrays()
+    assert np.isnan(a["rear_x"][-1]) and np.all(a["reaction"][-1, 2:4] == 0.0)
+    assert a["reaction"][-2, 3] > 10.0  # the foot was loaded before the request
+    # A request in SSP does nothing.
+    plant.step(u, lift_off=True)
+    assert len([e for e in plant.log.events if e["kind"] == "lift-off"]) == 1
