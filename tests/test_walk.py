@@ -66,3 +66,15 @@ def test_w2_is_monotone_and_saturated():
     top = cfg.eta * math.exp((toe + cfg.epsilon) / cfg.epsilon - 1.0)
     assert w[-1] == pytest.approx(top)
     assert w[0] < 1.0 * cfg.eta
+
+
+def test_nominal_walk_regression_pin(nominal):
+    """Regression pin: the nominal walk as recorded when the controller was regrouped (every
+    named scenario's log bit-identical across that change). Not an independent truth: a
+    deliberate change of behaviour updates these numbers, and says so."""
+    assert nominal["steps"] == 6
+    assert nominal["distance_m"] == pytest.approx(1.1992673452267388, abs=1e-6)
+    np.testing.assert_allclose(
+        nominal["step_lengths_m"],
+        [0.17855232648361527, 0.20557679986974553, 0.19345716941042126, 0.20739737236401068,
+         0.21888548000155483, 0.14741512474797858], rtol=0, atol=1e-6)
