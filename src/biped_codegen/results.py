@@ -28,8 +28,8 @@ def summarize(sc, plant, ctrl, end_reason: str, rest_since: float | None, wall: 
     """The run's summary.json content (SI units; angles in degrees at this edge, except the
     ``last_finite_state`` of a diverged run, in rad and rad/s).
 
-    Needs ``sc.name``, ``sc.description``, ``sc.controller`` (for alpha, ``solver`` and
-    ``architecture``), ``plant.log``, ``plant.validity``, ``plant.fall``, ``ctrl.stats`` and
+    Needs ``sc.name``, ``sc.description``, ``sc.controller`` (``paper`` for alpha,
+    ``solver.method``, ``architecture``), ``plant.log``, ``plant.validity``, ``plant.fall``, ``ctrl.stats`` and
     ``ctrl.timing()``."""
     with np.errstate(over="ignore", invalid="ignore"):  # a diverged run's last row: to None
         return _summarize(sc, plant, ctrl, end_reason, rest_since, wall)
@@ -90,7 +90,7 @@ def _summarize(sc, plant, ctrl, end_reason: str, rest_since: float | None, wall:
         "inner_loop_clipped": ctrl.stats["inner_clipped"],
         "control_step_ms": timing["control_step"],
         "nmpc_ms": {k: val for k, val in timing.items() if k != "control_step"},
-        "solver": getattr(sc.controller.solver, "method", sc.controller.solver),
+        "solver": sc.controller.solver.method,
         "architecture": sc.controller.architecture,
         "wall_s": wall,
         "events": [e for e in plant.log.events if e["kind"] != "disturbance"],
