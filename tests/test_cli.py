@@ -18,7 +18,8 @@ from biped_codegen.compiled import LibraryError
 def test_help_lists_the_subcommands(capsys):
     assert cli.main(["--help"]) == 0
     out = capsys.readouterr().out
-    for word in ("simulate", "scenarios", "bench", "compare", "figures"):
+    for word in ("simulate", "scenarios", "bench", "compare", "figures", "push-sweep",
+                 "family", "montecarlo", "--scheduler", "BIPED_SCHEDULER"):
         assert word in out
 
 

@@ -1,4 +1,5 @@
-"""The family runner (biped_codegen.robustness) and its acceptance-line checks."""
+"""The family runner (biped_codegen.robustness, on the Dask runner) and its acceptance-line
+checks; --set takes dotted scenario keys."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import math
 import pytest
 
 from biped_codegen.cli import main
+from biped_codegen.overrides import parse_value
 from biped_codegen.robustness import (
     FamilyError,
     case1_lines,
@@ -77,20 +79,31 @@ def test_members_are_the_documented_family():
 
 
 def test_a_short_family_runs_counts_and_saves(tmp_path):
-    result = run_family({"lift_reward": 350.0}, workers=2, only=["nominal", "push"], t_max=0.3)
+    # a scenario override by its dotted key (t_max: robust to the controller's regrouping;
+    # a controller key would be e.g. controller.departures.w_torso_angle)
+    result = run_family({"t_max": 0.3}, workers=2, only=["nominal", "push"])
     assert [r["label"] for r in result.rows] == ["nominal", "push"]
     counts = result.counts()
     assert counts["nominal"]["rest"] == (0, 1)  # 0.3 s: not at rest yet
     assert counts["push"]["survived"] == (0, 1)
-    assert "lift_reward" in result.table()
+    assert "t_max" in result.table()
+    assert all(r["error"] is None and r["worker"].startswith("tcp://") for r in result.rows)
     data = json.loads(result.save(tmp_path).read_text())
-    assert data["controller"] == {"lift_reward": 350.0}
+    assert data["overrides"] == {"t_max": 0.3}
     assert data["rows"][0]["summary"]["distance_m"] == pytest.approx(
         result.rows[0]["summary"]["distance_m"])
 
 
+def test_a_member_that_raised_misses_every_line():
+    from biped_codegen.robustness import _FAILED, _LINES
+
+    for group, lines in _LINES.items():
+        assert not any(lines(_FAILED).values()), group
+
+
 @pytest.mark.parametrize("kwargs, match", [
-    ({"controller": {"no_such_field": 1}}, "no_such_field"),
+    ({"overrides": {"controller.no_such_field": 1}}, "no_such_field"),
+    ({"overrides": {"description.x": 1}}, "description"),
     ({"workers": 0}, "workers"),
     ({"only": ["nobody"]}, "nobody"),
     ({"only": []}, "no member"),
@@ -102,12 +115,12 @@ def test_bad_family_arguments_are_rejected(kwargs, match):
 
 
 def test_family_cli_rejects_bad_input(capsys):
-    assert main(["family", "--set", "no_such_field=1", "--quiet"]) == 2
+    assert main(["family", "--set", "controller.no_such_field=1", "--quiet"]) == 2
     assert "no_such_field" in capsys.readouterr().err
     assert main(["family", "--set", "novalue", "--quiet"]) == 2
     assert "KEY=VALUE" in capsys.readouterr().err
-    assert main(["family", "--set", "eq18_past_step=sideways", "--quiet"]) == 2
-    assert "eq18_past_step" in capsys.readouterr().err
+    assert main(["family", "--set", "plant.no_such_key=sideways", "--quiet"]) == 2
+    assert "no_such_key" in capsys.readouterr().err
 
 
 def test_non_finite_summary_values_are_saved_as_null(tmp_path):
@@ -118,8 +131,9 @@ def test_non_finite_summary_values_are_saved_as_null(tmp_path):
            "summary": {"observer_rms_error_nm": _finite_or_none(float("nan"))}}
     data = json.loads(FamilyResult({}, [row], 1, 0.0).save(tmp_path).read_text())
     assert data["rows"][0]["summary"]["observer_rms_error_nm"] is None
-    # an infinite override (--set swing_speed_cap=Infinity) is saved as the text --set reads
-    data = json.loads(FamilyResult({"swing_speed_cap": math.inf}, [row], 1, 0.0)
+    # an infinite override (--set KEY=Infinity) is saved as the text --set reads back
+    key = "controller.departures.swing_speed_cap"
+    data = json.loads(FamilyResult({key: math.inf}, [row], 1, 0.0)
                       .save(tmp_path).read_text())
-    assert data["controller"] == {"swing_speed_cap": "Infinity"}
-    assert json.loads(data["controller"]["swing_speed_cap"]) == math.inf
+    assert data["overrides"] == {key: "Infinity"}
+    assert parse_value(data["overrides"][key]) == math.inf

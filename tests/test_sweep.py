@@ -1,9 +1,11 @@
-"""The push-recovery sweep: a small map on the nominal walk (2 magnitudes x 2 phases, on 2
-workers), its files, its consistency with the reference run, bad arguments and the CLI."""
+"""The push-recovery sweep: a small map on the nominal walk (2 magnitudes x 2 phases, on a
+local Dask cluster of 2 workers), its files, its consistency with the reference run, a run
+that raised, bad arguments and the CLI."""
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 
@@ -11,8 +13,14 @@ import numpy as np
 import pytest
 
 from biped_codegen import cli
-from biped_codegen.control import ControllerConfig
-from biped_codegen.sweep import CSV_COLUMNS, SweepError, gait_cycle, push_sweep
+from biped_codegen.sweep import (
+    CSV_COLUMNS,
+    SweepError,
+    _failed_record,
+    gait_cycle,
+    push_map_figure,
+    push_sweep,
+)
 
 MAGNITUDES = (0.5, 3.0)  # rad/s: a small push and a very large one
 PHASES = 2
@@ -63,7 +71,7 @@ def test_reference_walks_and_the_pushes_act_only_from_their_time(sweep):
     ref = r.reference
     # the nominal walk reaches its target distance (1.2 m) without falling, and stops
     assert not ref["fell"]
-    assert ref["distance_m"] == pytest.approx(ControllerConfig().distance, abs=0.05)
+    assert ref["distance_m"] == pytest.approx(1.2, abs=0.05)  # the controller's target
     assert ref["ended_at_rest"]
     ref_tds = _touchdowns(ref)
     for x in r.records:
@@ -115,7 +123,32 @@ def test_progress_bar_counts_to_the_number_of_runs(sweep):
     n = len(MAGNITUDES) * PHASES
     bars = [ln for ln in lines if ln.startswith("[")]
     assert bars[-1].split("]")[1].split()[0] == f"{n}/{n}"
-    assert "ETA" in bars[-1]
+    assert "0 failed" in bars[-1] and "s left" in bars[-1]
+
+
+def test_each_run_names_its_worker(sweep):
+    r, _ = sweep
+    assert r.workers == 2
+    assert all(x["error"] is None and x["worker"].startswith("tcp://") for x in r.records)
+
+
+def test_a_run_that_raised_is_a_row_with_its_error(sweep, tmp_path):
+    r, _ = sweep
+    first = r.records[0]
+    bad = _failed_record(first["phase"], first["t_push_s"], first["magnitude_rad_s"],
+                         "RuntimeError: boom", "tcp://127.0.0.1:1")
+    failed = dataclasses.replace(r, records=[bad, *r.records[1:]])
+    others = [x["magnitude_rad_s"] for x in r.records[1:]
+              if x["phase"] == first["phase"] and x["fell"] is False]
+    assert failed.largest_survived_by_phase()[first["phase"]] == (max(others) if others
+                                                                  else None)
+    text = failed.table()
+    assert "error: RuntimeError: boom" in text and "raised" in text
+    push_map_figure(failed)
+    failed.save(tmp_path / "out")
+    with open(tmp_path / "out" / "sweep.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert rows[0]["error"] == "RuntimeError: boom" and rows[0]["fell"] == ""
 
 
 def test_save_writes_csv_json_png(sweep, tmp_path):
@@ -204,6 +237,7 @@ def test_cli_help_explains_every_option(capsys):
     assert "push-sweep" in capsys.readouterr().out
     assert cli.main(["push-sweep", "--help"]) == 0
     out = capsys.readouterr().out
-    for opt in ("--base", "--magnitudes", "--phases", "--workers", "--out", "--quiet",
+    for opt in ("--base", "--magnitudes", "--phases", "--workers", "--scheduler", "--out",
+                "--quiet",
                 "results/push-sweep", "0.5,1,1.5,2,2.5,3", "rad/s"):
         assert opt in out

@@ -358,6 +358,9 @@ def run_montecarlo(base: str, n: int, seed: int, ranges: Mapping[str, Any] | Non
             get_scenario(sc)
         except ScenarioError as exc:
             raise MonteCarloError(f"draw {i}: invalid scenario: {exc}") from None
+        except (ValueError, TypeError) as exc:  # a bad value the scenario does not name
+            raise MonteCarloError(f"draw {i}: invalid scenario ({type(exc).__name__}: {exc}; "
+                                  f"overrides {overrides})") from None
         scenarios.append(sc)
     load_model()  # the client's own library first: LibraryError (make codegen) if missing
     t0 = time.perf_counter()

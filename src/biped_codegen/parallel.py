@@ -178,8 +178,8 @@ def open_client(scheduler: str | None = None, workers: int | None = None,
         with dask.config.set({"distributed.nanny.pre-spawn-environ": {
                 **dask.config.get("distributed.nanny.pre-spawn-environ", {}), **WORKER_ENV}}):
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", dashboard_address=None,
-                                   silence_logs=logging.ERROR)
+                                   host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                   silence_logs=logging.ERROR)  # (":0": no clash on 8787)
         try:
             with Client(cluster) as client:
                 client.wait_for_workers(n, timeout=60)

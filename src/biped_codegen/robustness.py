@@ -258,8 +258,8 @@ def run_family(
             get_scenario({**sc, "name": label})
         except ScenarioError as exc:
             raise FamilyError(f"--set: {exc} (member {label!r})") from None
-        except ValueError as exc:
-            raise FamilyError(f"--set {exc}") from None
+        except (ValueError, TypeError) as exc:  # a path through a non-table, a bad value
+            raise FamilyError(f"--set {exc} (overrides {overrides})") from None
         jobs.append((label, sc))
     say = progress or (lambda _line: None)
     t0 = time.perf_counter()
