@@ -5,6 +5,9 @@ gravity feedforward, u = R^-T G_n(theta0) - Kp (phi - phi0) - Kd phi', phi = R t
 to +-300 N m, recomputed every 20 ms. With the observer's nominal model equal to the plant's,
 a ConstantTorque(30) is the only disturbance: T_dist = R^T (30, ..., 30) = (0, 0, 0, 0, 30) N m.
 The worst normalised errors are printed in the ``max errors`` section at the end of the run.
+
+Tolerances are about 10x what the observer achieves here (measured values beside each), so a
+loss of accuracy shows; checks at round-off level allow about 1000 ulp.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from biped_codegen.poses import start_pose
 from biped_codegen.relabel import relabel
 from biped_codegen.types import Samples
 
-R = np.eye(5) - np.eye(5, k=-1)
+R = np.eye(5) - np.eye(5, k=-1)  # written out: the tests' own, independent of joints.R
 FREE = PlantConfig(contacts=False, falls=False)
 ZERO = np.zeros(5)
 P_NOM = default_params()
@@ -39,7 +42,7 @@ T_TRUE = R.T @ np.full(5, TAU)  # (0, 0, 0, 0, 30) N m
 KP = np.array([2000.0, 1000.0, 600.0, 300.0, 400.0])
 KD = np.array([150.0, 80.0, 50.0, 20.0, 20.0])
 DT = 0.02  # control interval, s
-CONVERGED = 0.25  # s after which the estimate must be within 1 % of |T_dist|
+CONVERGED = 0.25  # s after which the converged tolerances apply (the error decays ~e^-40t)
 FIELDS = ("t", "theta", "dtheta", "u", "phase", "steps")
 
 
@@ -131,8 +134,11 @@ def test_reset_state_and_input_checks():
                   np.array([0]), np.array([0]))
     with pytest.raises(ValueError, match="theta"):
         obs.update(bad)
-    for c in (0.0, -1.0, float("nan")):
-        with pytest.raises(ValueError, match="gain"):
+    for c in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match=r"^observer\.c: must be > 0"):
+            Observer(P_NOM, c=c)
+    for c in ("abc", None, True):
+        with pytest.raises(ValueError, match=r"^observer\.c: expected a number"):
             Observer(P_NOM, c=c)
 
 
@@ -142,15 +148,16 @@ def test_ssp_constant_torque_converges(ssp_run):
     log = plant.log.arrays()
     truth = log["disturbance"][1:]  # rows at the control instants (row 0 is the reset)
     np.testing.assert_allclose(log["t"][1:], t, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(truth, np.tile(T_TRUE, (len(t), 1)), rtol=0, atol=1e-8)
+    # round-off (measured 2.8e-14 N m)
+    np.testing.assert_allclose(truth, np.tile(T_TRUE, (len(t), 1)), rtol=0, atol=1e-12)
     after = t >= CONVERGED - 1e-9
     scale = np.linalg.norm(T_TRUE)
     err = np.linalg.norm(est - T_TRUE, axis=1)
     record("observer SSP |T_hat - R^T tau| / |T| (t>=.25)", float(err[after].max()) / scale,
-           0.01)
+           2e-5)  # measured 2.0e-6 (at 0.25 s; the trapezoid's floor after it is ~9e-7)
     err_log = np.linalg.norm(est - truth, axis=1)
     record("observer SSP vs log disturbance (t>=.25)", float(err_log[after].max()) / scale,
-           0.01)
+           2e-5)  # measured 2.0e-6
     # It is an estimate from motion, not a copy: the pose did move.
     assert np.abs(plant.state.theta - start_pose()).max() > 0.05
     assert err[0] < scale  # and it started from 0
@@ -167,13 +174,16 @@ def test_ssp_parameter_mismatch_is_tracked():
     rms = float(np.sqrt(np.mean(np.sum(truth**2, axis=1))))
     assert rms > 50.0
     err = np.linalg.norm(est - truth, axis=1)[t >= CONVERGED - 1e-9]
-    record("observer SSP mismatch vs log / rms|T| (t>=.25)", float(err.max()) / rms, 0.03)
+    record("observer SSP mismatch vs log / rms|T| (t>=.25)", float(err.max()) / rms,
+           0.03)  # measured 7.4e-3 (a state-dependent T_dist lags: 4x headroom)
 
 
 # -- stability -----------------------------------------------------------------------------------
 def test_eigenvalues_make_explicit_euler_unstable_at_20ms():
     rates = Observer(P_NOM).rates(start_pose())
-    assert rates[-1] == pytest.approx(1250.0, rel=0.01)  # max eigenvalue of c D_n^-1, 1/s
+    # regression pin: ~1250 1/s is a recorded value (max eigenvalue of c D_n^-1 at the start
+    # pose), not an independent truth; the stability claims below follow from it.
+    assert rates[-1] == pytest.approx(1250.0, rel=0.01)
     assert rates[0] > 0.0
     assert DT * rates[-1] > 2.0  # |1 - h lambda| > 1: explicit Euler diverges at 20 ms
     assert 1e-3 * rates[-1] < 2.0  # ... but not at 1 ms
@@ -201,7 +211,7 @@ def test_exact_step_is_stable_where_explicit_euler_diverges(ssp_run):
     after = t >= CONVERGED - 1e-9
     err = np.linalg.norm(est50 - T_TRUE, axis=1)[after].max()
     record("observer 50 Hz |T_hat - T| / |T| (t>=.25)", float(err) / np.linalg.norm(T_TRUE),
-           0.01)
+           4e-3)  # measured 3.6e-4
     # Explicit Euler on the same 50 Hz samples blows up; on the 1 kHz samples it does not.
     idx = np.r_[0, np.arange(20, len(samples.t), 20)]
     sub = Samples(*(getattr(samples, f)[idx] for f in FIELDS))
@@ -209,7 +219,8 @@ def test_exact_step_is_stable_where_explicit_euler_diverges(ssp_run):
     blown = _explicit_euler(model, sub)
     assert blown[-1] > 1e6, blown
     fine = _explicit_euler(model, samples)
-    assert np.all(np.isfinite(fine)) and abs(fine[-1] - np.linalg.norm(T_TRUE)) < 1.0
+    # measured 1.6e-4 N m off
+    assert np.all(np.isfinite(fine)) and abs(fine[-1] - np.linalg.norm(T_TRUE)) < 2e-3
 
 
 def test_noisy_samples_stay_bounded():
@@ -254,13 +265,14 @@ def test_dsp_component_off_range_jt_converges():
         est = obs.update(meas.samples)
         assert meas.phase == 1 and meas.steps == 0
         truth = plant.log.arrays()["disturbance"][-1]
-        np.testing.assert_allclose(truth, T_TRUE, rtol=0, atol=1e-8)
+        np.testing.assert_allclose(truth, T_TRUE, rtol=0, atol=1e-12)  # measured 4.3e-14
         proj = projector_off_jt(plant.model, meas.theta)
         if meas.t >= CONVERGED - 1e-9:
             worst = max(worst, float(np.linalg.norm(proj @ (est - truth))))
     assert np.linalg.norm(proj @ T_TRUE) > 0.5 * scale  # a real part of T is observable
     assert np.abs(plant.state.theta - theta0).max() > 0.01  # the disturbance moved the robot
-    record("observer DSP |P(T_hat - T)| / |T| (t>=.25)", worst / scale, 0.01)
+    record("observer DSP |P(T_hat - T)| / |T| (t>=.25)", worst / scale,
+           8e-3)  # measured 7.6e-4
 
 
 def test_dsp_component_along_jt_is_carried_by_the_ground():
@@ -275,21 +287,23 @@ def test_dsp_component_along_jt_is_carried_by_the_ground():
     for _ in range(25):
         meas = plant.step(u)
         est = obs.update(meas.samples)
-    assert np.abs(plant.state.theta - theta0).max() < 1e-6
+    assert np.abs(plant.state.theta - theta0).max() < 1e-12  # measured 1.6e-17 rad
     proj = projector_off_jt(plant.model, theta0)
-    assert np.linalg.norm(proj @ (est - T_TRUE)) < 1e-4
-    assert np.linalg.norm((np.eye(5) - proj) @ est) < 1e-6
+    assert np.linalg.norm(proj @ (est - T_TRUE)) < 1e-6  # measured 1.0e-7 N m
+    assert np.linalg.norm((np.eye(5) - proj) @ est) < 1e-10  # measured 6.5e-12 N m
     assert np.linalg.norm((np.eye(5) - proj) @ T_TRUE) > 10.0  # ... though T has such a part
     lam = plant.model.dsp_dynamics(meas.theta, meas.dtheta, u + np.linalg.solve(R.T, est),
                                    P_NOM)[1]
+    # round-off (measured 1.1e-13 N of ~400 N)
     np.testing.assert_allclose(obs.ground_force(meas.theta, meas.dtheta, u, est), lam,
-                               rtol=1e-10, atol=1e-8)
-    np.testing.assert_allclose(obs.state["lam"], lam, rtol=1e-10, atol=1e-8)
+                               rtol=1e-13, atol=1e-11)
+    np.testing.assert_allclose(obs.state["lam"], lam, rtol=1e-13, atol=1e-11)
     # Ground force and disturbance together are explained; their split along J^T is not:
     # J^T lambda_n + T_hat = J^T lambda + T_dist with lambda the plant's rear-foot force.
     jt = plant.model.tip_jacobian(meas.theta, P_NOM).T
     lam_true = plant.log.arrays()["reaction"][-1, 2:4]
-    np.testing.assert_allclose(jt @ lam + est, jt @ lam_true + T_TRUE, rtol=0, atol=1e-3)
+    np.testing.assert_allclose(jt @ lam + est, jt @ lam_true + T_TRUE, rtol=0,
+                               atol=1e-6)  # measured 9.8e-8 N m
     assert np.linalg.norm(lam - lam_true) > 10.0
 
 
@@ -338,7 +352,8 @@ def test_impact_is_not_taken_as_disturbance():
     k = int(np.argmax(np.diff(s.steps) > 0))
     jump = np.linalg.norm(relabel(None, s.dtheta[k]).dtheta - s.dtheta[k + 1])
     assert obs.c * jump > 100.0
-    record("observer |T_hat| N m through a touchdown (T=0)", float(np.abs(ests).max()), 1.0)
+    record("observer |T_hat| N m through a touchdown (T=0)", float(np.abs(ests).max()),
+           5e-2)  # measured 4.4e-3 N m
 
 
 def test_rear_touchdown_impact_is_not_taken_as_disturbance():
@@ -350,7 +365,7 @@ def test_rear_touchdown_impact_is_not_taken_as_disturbance():
     jump = np.linalg.norm(s.dtheta[k + 1] - s.dtheta[k])
     assert obs.c * jump > 100.0  # what the impact would have put into T_hat
     record("observer |T_hat| N m through a rear touchdown (T=0)", float(np.abs(ests).max()),
-           1.0)
+           5e-2)  # measured 4.5e-3 N m
 
 
 # -- eq. 35 --------------------------------------------------------------------------------------
