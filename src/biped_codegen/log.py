@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from biped_codegen.outputs import write_atomic  # noqa: F401  (re-exported for old importers)
+from biped_codegen.outputs import write_atomic
 
 #: Logged arrays and the width of one row of each (0: a scalar per row).
 COLUMNS: dict[str, int] = {
