@@ -29,8 +29,8 @@ def summarize(sc, plant, ctrl, end_reason: str, rest_since: float | None, wall: 
     ``last_finite_state`` of a diverged run, in rad and rad/s).
 
     Needs ``sc.name``, ``sc.description``, ``sc.controller`` (``paper`` for alpha,
-    ``solver.method``, ``architecture``), ``plant.log``, ``plant.validity``, ``plant.fall``, ``ctrl.stats`` and
-    ``ctrl.timing()``."""
+    ``solver.method``, ``architecture``), ``plant.log``, ``plant.validity``, ``plant.fall``,
+    ``ctrl.stats`` and ``ctrl.timing()``."""
     with np.errstate(over="ignore", invalid="ignore"):  # a diverged run's last row: to None
         return _summarize(sc, plant, ctrl, end_reason, rest_since, wall)
 
