@@ -111,7 +111,7 @@ class Fall:
 
     t: float
     reason: str
-    last_finite_state: PlantState | None = None
+    last_finite_state: PlantState | None = field(default=None, compare=False)  # arrays
 
 
 @dataclass
