@@ -147,3 +147,8 @@ def test_the_controller_takes_dt_from_its_caller():
 
     with pytest.raises(ValueError, match=r"dt: the control interval must be a number > 0"):
         Controller(dt=0.0)
+
+
+def test_the_plants_old_foot_keys_name_their_new_place():
+    with pytest.raises(ScenarioError, match=r"plant\.foot_front: moved to params\.toe"):
+        get_scenario({"plant": {"foot_front": 0.2}})

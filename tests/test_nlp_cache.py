@@ -56,11 +56,13 @@ def test_a_cached_library_is_reused_for_the_same_inputs(model_copy, compiles):
     assert [float(v) for v in fn([1.0, -3.0])[0]] == [2.0, -6.0]
 
 
-@pytest.mark.parametrize("change", ["function", "runtime.c", "library sha"])
-def test_the_cache_key_changes_with_each_input(model_copy, compiles, change):
+@pytest.mark.parametrize("change", ["function", "runtime.c", "library sha", "compiler"])
+def test_the_cache_key_changes_with_each_input(model_copy, compiles, change, monkeypatch):
     first = jit._build(model_copy, "grp", [tiny()])
     fns = [tiny()]
-    if change == "function":
+    if change == "compiler":
+        monkeypatch.setenv("CC", shutil.which("gcc") or "gcc")  # another name, same compiler
+    elif change == "function":
         fns = [tiny(3.0)]
     elif change == "runtime.c":
         path = Path(model_copy.folder) / "runtime.c"

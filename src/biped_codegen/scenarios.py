@@ -108,9 +108,16 @@ class ScenarioError(ValueError):
     """A scenario name or configuration is invalid; the message names the key."""
 
 
+#: Keys that moved out of a table, with their new place.
+_MOVED = {"plant.foot_front": "params.toe", "plant.foot_back": "params.heel"}
+
+
 def _dataclass_from(cls, base, table: Mapping[str, Any], where: str):
     allowed = {f.name for f in fields(cls)}
     for key in table:
+        if f"{where}.{key}" in _MOVED:
+            raise ScenarioError(f"{where}.{key}: moved to {_MOVED[f'{where}.{key}']} (the "
+                                "foot belongs to the plant's parameters)")
         if key not in allowed:
             names = ", ".join(sorted(allowed))
             raise ScenarioError(f"{where}.{key}: unknown key (allowed: {names})")

@@ -20,6 +20,9 @@ import casadi as ca
 
 from biped_codegen.compiled import CFunction, CompiledModel, LibraryError
 
+#: Compiler flags of the NMPC functions (part of the cache key, with the compiler).
+CFLAGS = ("-O1", "-fPIC", "-shared")
+
 
 def _spec(f: ca.Function) -> dict:
     return {
@@ -37,8 +40,9 @@ def _build(model: CompiledModel, name: str, fns: list[ca.Function]) -> Path:
         gen.add(f)
     text = gen.dump()
     runtime = (model.folder / "runtime.c").read_text()
+    cc = os.environ.get("CC", "cc")
     key = hashlib.sha256(
-        (text + runtime + model.manifest["library_sha256"]).encode()
+        (text + runtime + model.manifest["library_sha256"] + cc + " ".join(CFLAGS)).encode()
     ).hexdigest()[:16]
     lib = cache / f"{name}-{key}.so"
     if lib.exists():
@@ -47,7 +51,7 @@ def _build(model: CompiledModel, name: str, fns: list[ca.Function]) -> Path:
         src = Path(tmp) / f"{name}.c"
         src.write_text(text)
         out = Path(tmp) / lib.name
-        cmd = [os.environ.get("CC", "cc"), "-O1", "-fPIC", "-shared", str(src),
+        cmd = [cc, *CFLAGS, str(src),
                str(model.folder / "runtime.c"), "-o", str(out), f"-L{model.folder}",
                f"-l:{model.library_path.name}", f"-Wl,-rpath,{model.folder}", "-lm"]
         res = subprocess.run(cmd, capture_output=True, text=True)
