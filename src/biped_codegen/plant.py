@@ -76,6 +76,12 @@ class PlantConfig:
     # below the height it lifted off from (<= 0) without having cleared touchdown_clearance (a
     # foot pushed back down right after a lift-off) touches down there, instead of sinking
     # through the ground
+    engine: str = "hybrid"  # "hybrid" (this plant) or "mujoco" (biped_codegen.mujoco_plant)
+    contact_check: str = "ideal"  # "ideal": violations counted; "strict": the first ends the
+    # run as a fall, and the ground may refuse a lift-off
+    delay_s: float = 0.0  # computation delay: NMPC torques apply from t + delay, s
+    mujoco_timestep: float = 0.0005  # s, the MuJoCo plant's integration step
+    foot_mass: float = 0.1  # kg, each foot body of the MuJoCo plant (the paper's: massless)
 
     def __post_init__(self) -> None:
         if not (self.dt > 0 and math.isfinite(self.dt)):
@@ -129,6 +135,14 @@ class Validity:
     min_swing_tip_height: float = math.inf  # m, in SSP
     impact_faults: int = 0  # touchdowns with a negative vertical impulse
     negative_force_time: float = 0.0  # s, current run of negative contact force
+    # contact checks (both plants, both contact_check modes): episodes (a run of consecutive
+    # violating sub-steps of one kind at one foot counts once) per kind, "lift", "slip",
+    # "cop", "impact", "penetration"
+    contact_violations: dict = field(default_factory=dict)
+    first_contact_violation: dict | None = None  # {"t", "kind", "foot"} or None
+    max_foot_slip: float = 0.0  # m, how far a loaded foot slid (0 on the hybrid plant)
+    max_liftoff_rear_load: float = 0.0  # N, the rear foot's load at lift-off requests
+    liftoff_refusals: int = 0  # lift-off requests the ground refused (strict / MuJoCo)
 
     def as_dict(self) -> dict:
         return {k: (None if isinstance(v, float) and math.isinf(v) else v)
