@@ -79,12 +79,13 @@ class Controller:
         }
         self.order = [name for name, _, _ in spec]
         compiled = None
-        if self.cfg.solver.compile_nlp and self.cfg.solver.method == "gauss-newton":
+        if self.cfg.solver.compile_nlp and self.cfg.solver.method.startswith("gauss-newton"):
             from biped_codegen.control import jit
+            from biped_codegen.control.solvers import gn_loop
 
-            compiled = jit.compile_all(
-                self.model, {p.name: p.jit_functions() for p in self.problems.values()}
-            )
+            compiled = jit.compile_groups(
+                self.model, {p.name: p.jit_functions() for p in self.problems.values()},
+                solvers=gn_loop(self.cfg.solver) == "c")
         self.solvers = {key: make_solver(prob, self.cfg.solver, self.cfg.soft.rho, compiled)
                         for key, prob in self.problems.items()}
         est = self.cfg.estimate

@@ -3,10 +3,13 @@
 Every solver has one verb, ``solve(U0, P) -> (U, SolveInfo)``: ``U0`` the warm start (the
 previous plan, N m), ``P`` the packed problem data (``nlp.Layout``).
 
-* :class:`GaussNewton` (the default): box-constrained Gauss-Newton on the least-squares
-  residuals (soft constraints as rho * max(v, 0)^2) plus the scalar terms' gradient, a dense
-  active-set QP on the torque bounds, and an Armijo line search on the true objective. Its
-  functions are the compiled C of :mod:`biped_codegen.control.jit` when given.
+* :class:`GaussNewton`: box-constrained Gauss-Newton on the least-squares residuals (soft
+  constraints as rho * max(v, 0)^2) plus the scalar terms' gradient, a dense active-set QP on
+  the torque bounds, and an Armijo line search on the true objective, in Python. Its functions
+  are the compiled C of :mod:`biped_codegen.control.jit` when given. The reference.
+* :class:`CGaussNewton` (the default): the same algorithm, the whole solve in C (emitted by
+  :mod:`biped_codegen.control.jit` from its template), one call per solve. It reproduces the
+  Python loop's iterates (same BLAS calls in the same order; tests/test_c_solver.py).
 * :class:`NlpSol`: CasADi ``nlpsol`` (IPOPT or sqpmethod) with the soft constraints as
   penalised slacks.
 """
@@ -148,6 +151,54 @@ class GaussNewton:
         return U, status, it, F
 
 
+#: The C solver's status codes (jit.GN_TEMPLATE) as the Python loop's status strings.
+C_STATUS = {
+    0: "converged",
+    1: "max_iter",
+    2: "failed: non-finite objective at the warm start",
+    3: "failed: non-finite step",
+    4: "failed: singular QP",
+    5: "failed: evaluation error",
+}
+
+#: ``controller.solver.options`` of Gauss-Newton: which loop runs it.
+GN_LOOPS = ("c", "python")
+
+
+class CGaussNewton:
+    """:class:`GaussNewton` as one C call per solve (``jit.GN_TEMPLATE``)."""
+
+    def __init__(self, problem: Problem, settings: Solver, nlp) -> None:
+        """``nlp``: the problem's :class:`jit.CompiledNlp`, built with its solver."""
+        if nlp.solve is None:
+            raise ValueError(f"{problem.name}: compiled without its C solver")
+        self.problem = problem
+        self.settings = settings
+        self.nlp = nlp
+        n = problem.n_u
+        self._u0 = np.zeros(n)
+        self._p = np.zeros(problem.layout.size)
+        self._u = np.zeros(n)
+        self._out = np.zeros(2)
+        self._lb = np.ascontiguousarray(problem.lb, dtype=float)
+        self._ub = np.ascontiguousarray(problem.ub, dtype=float)
+        ptr = lambda a: a.ctypes.data  # noqa: E731
+        self._args = (ptr(self._u0), ptr(self._p), ptr(self._lb), ptr(self._ub),
+                      int(settings.max_iter), float(settings.tol), ptr(self._u),
+                      ptr(self._out))
+        self._fn = nlp.solve
+
+    def solve(self, U0: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, SolveInfo]:
+        """One solve from the warm start ``U0`` (N m) with the packed data ``P``."""
+        t0 = time.perf_counter()
+        self._u0[:] = U0
+        self._p[:] = P
+        rc = self._fn(*self._args)
+        U = self._u.copy()
+        return U, SolveInfo(C_STATUS[rc], int(self._out[0]), float(self._out[1]),
+                            time.perf_counter() - t0)
+
+
 class NlpSol:
     """CasADi nlpsol (``settings.method`` "ipopt" or "sqpmethod") with the soft constraints
     as penalised slacks S >= v, cost r^T r + c + rho S^T S."""
@@ -193,9 +244,31 @@ class NlpSol:
                             time.perf_counter() - t0)
 
 
+def gn_loop(settings: Solver) -> str:
+    """Which Gauss-Newton loop the settings ask for: "c" (default) or "python" (the
+    reference), from ``options = {"loop": ...}`` (or ``method = "gauss-newton-python"``)."""
+    if settings.method == "gauss-newton-python":
+        return "python"
+    extra = set(settings.options) - {"loop"}
+    if extra:
+        raise ValueError(f"controller.solver.options: Gauss-Newton takes only 'loop', got "
+                         f"{', '.join(sorted(extra))}")
+    loop = settings.options.get("loop", "c")
+    if loop not in GN_LOOPS:
+        raise ValueError(f"controller.solver.options.loop: expected one of "
+                         f"{', '.join(map(repr, GN_LOOPS))}, got {loop!r}")
+    return loop
+
+
 def make_solver(problem: Problem, settings: Solver, rho: float,
-                compiled: dict | None = None) -> GaussNewton | NlpSol:
-    """The solver ``settings.method`` names, for ``problem``."""
-    if settings.method == "gauss-newton":
+                compiled: dict | None = None) -> GaussNewton | CGaussNewton | NlpSol:
+    """The solver ``settings.method`` names, for ``problem``. ``compiled``: {problem name:
+    jit.CompiledNlp} (or {function name: CFunction} for the Python loop), None for CasADi."""
+    if settings.method.startswith("gauss-newton"):
+        nlp = (compiled or {}).get(problem.name)
+        if nlp is not None and not isinstance(nlp, dict) and hasattr(nlp, "functions"):
+            if gn_loop(settings) == "c" and nlp.solve is not None:
+                return CGaussNewton(problem, settings, nlp)
+            return GaussNewton(problem, settings, nlp.functions)
         return GaussNewton(problem, settings, compiled)
     return NlpSol(problem, settings, rho)
