@@ -29,6 +29,7 @@ from biped_codegen.manifest import (  # noqa: E402
     hash_sources,
     read_manifest,
 )
+from codegen import extension  # noqa: E402
 
 GENERATED = generated_dir()
 BUILD = GENERATED / "build"
@@ -43,6 +44,7 @@ SOURCES = (
     "codegen/__init__.py",
     "codegen/__main__.py",
     "codegen/build.py",
+    "codegen/extension.py",
     "codegen/runtime.c",
 )
 
@@ -69,6 +71,7 @@ def source_hash() -> str:
 def tool_versions() -> dict[str, str]:
     """Versions of everything that shapes the emitted code and the binary."""
     import casadi
+    import numpy
     import sympy
 
     try:
@@ -81,6 +84,7 @@ def tool_versions() -> dict[str, str]:
         "python": platform.python_version(),
         "sympy": sympy.__version__,
         "casadi": casadi.__version__,
+        "numpy": numpy.__version__,
         "cc": cc,
     }
 
@@ -92,7 +96,13 @@ def up_to_date(manifest: dict | None, src_hash: str, tools: dict[str, str]) -> b
     if manifest.get("tools") != tools:
         return False
     lib = GENERATED / manifest.get("library", LIBRARY_NAME)
-    return lib.exists() and file_sha256(lib) == manifest.get("library_sha256")
+    if not (lib.exists() and file_sha256(lib) == manifest.get("library_sha256")):
+        return False
+    ext = manifest.get("extension")
+    if ext is not None:  # rebuilt when deleted or changed
+        path = GENERATED / ext["file"]
+        return path.exists() and file_sha256(path) == ext["sha256"]
+    return True
 
 
 def _describe(f) -> dict:
@@ -117,6 +127,26 @@ def _compile(c_file: Path, obj: Path, opt: str) -> tuple[str, float]:
     if res.returncode != 0:
         raise SystemExit(f"codegen: compiling {c_file.name} failed:\n{' '.join(cmd)}\n{res.stderr}")
     return c_file.name, time.perf_counter() - t0
+
+
+def _build_extension(c_file: Path, functions: dict, work: dict, src_hash: str,
+                     lib: Path) -> dict | None:
+    """Emit and compile the CPython extension (codegen/extension.py) beside the library;
+    returns its manifest entry, or None (with a warning) when it cannot be compiled, e.g.
+    without the Python headers: the loader then uses ctypes alone."""
+    _write_if_changed(c_file, extension.extension_source(functions, work, src_hash))
+    out = GENERATED / extension.extension_filename()
+    tmp = out.with_name(out.name + ".tmp")
+    cmd = extension.compile_command(compiler(), c_file, tmp, lib)
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        print(f"codegen: warning: the CPython extension did not compile (the ctypes path "
+              f"stays):\n{' '.join(cmd)}\n{res.stderr[-2000:]}", file=sys.stderr)
+        out.unlink(missing_ok=True)
+        return None
+    os.replace(tmp, out)
+    return {"module": extension.MODULE, "file": out.name, "c_file": c_file.name,
+            "sha256": file_sha256(out)}
 
 
 def build(force: bool = False, jobs: int | None = None) -> int:
@@ -151,12 +181,14 @@ def build(force: bool = False, jobs: int | None = None) -> int:
     GENERATED.mkdir(exist_ok=True)
     BUILD.mkdir(exist_ok=True)
     functions: dict[str, dict] = {}
+    work: dict[str, tuple[int, int, int, int]] = {}
     c_files: dict[str, Path] = {}
     for group, fns in groups.items():
         gen = ca.CodeGenerator(f"{group}.c", {"with_header": False, "verbose": False})
         for f in fns:
             gen.add(f)
             functions[f.name()] = {**_describe(f), "file": f"{group}.c"}
+            work[f.name()] = (f.sz_arg(), f.sz_res(), f.sz_iw(), f.sz_w())
             if group == "derivatives":  # sparse outputs: for casadi.external only
                 functions[f.name()]["external_only"] = True
         path = GENERATED / f"{group}.c"
@@ -165,8 +197,9 @@ def build(force: bool = False, jobs: int | None = None) -> int:
     runtime = GENERATED / "runtime.c"
     _write_if_changed(runtime, (ROOT / "codegen" / "runtime.c").read_text())
     c_files["runtime"] = runtime
+    ext_c = GENERATED / f"{extension.MODULE}.c"
     for old in GENERATED.glob("*.c"):  # files of groups that no longer exist
-        if old not in c_files.values():
+        if old not in c_files.values() and old != ext_c:
             old.unlink()
             (BUILD / f"{old.stem}.o").unlink(missing_ok=True)
     stages["emit C"] = time.perf_counter() - t0
@@ -193,6 +226,10 @@ def build(force: bool = False, jobs: int | None = None) -> int:
     os.replace(lib_tmp, lib)
     stages[f"compile ({len(todo)} of {len(c_files)} files) + link"] = time.perf_counter() - t0
 
+    t0 = time.perf_counter()
+    ext_info = _build_extension(ext_c, functions, work, src_hash, lib)
+    stages["CPython extension"] = time.perf_counter() - t0
+
     new_manifest = {
         "comment": "Written by `make codegen`; do not edit. The loader refuses a library "
         "whose sources differ from source_hash.",
@@ -206,6 +243,7 @@ def build(force: bool = False, jobs: int | None = None) -> int:
         "c_files": c_hashes,
         "c_bytes": {name: path.stat().st_size for name, path in c_files.items()},
         "functions": functions,
+        "extension": ext_info,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
     tmp = GENERATED / (MANIFEST_NAME + ".tmp")

@@ -1,9 +1,13 @@
 """Loader of the generated library and typed numpy wrappers around its functions.
 
-Two paths into the same ``.so``:
+Three paths into the same ``.so``:
 
-* the fast numeric path calls the generated C directly through ctypes, with a preallocated
-  call plan per function (one crossing into C per call, batches looped in C);
+* single states: the CPython extension ``_biped_ext`` that codegen emits beside the library
+  (codegen/extension.py), about 0.2 us a call, when the arguments are float64 1-D arrays of
+  the right lengths; it checks them for NaN/inf like the ctypes path;
+* the ctypes path calls the generated C directly, with a preallocated call plan per function
+  (one crossing into C per call, batches looped in C): batches, other argument types, and the
+  fallback when the extension is missing;
 * :meth:`CompiledModel.external` returns a ``casadi.external`` for building NLPs.
 
 The library is refused when it is missing, or when the derivation sources or the parameter
@@ -13,6 +17,7 @@ layout differ from the manifest: run ``make codegen``.
 from __future__ import annotations
 
 import ctypes
+import importlib.util
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
@@ -119,6 +124,8 @@ class CFunction:
         self._run = lib.biped_run
         self._run.restype = ctypes.c_longlong
         self._run.argtypes = [ctypes.c_void_p, ctypes.c_longlong, ctypes.c_int]
+        #: The extension's wrapper (single states, checked), or None.
+        self.ext: Any = None
 
     def _make_plan(self, ins, in_strides, outs, out_strides) -> _Plan:
         plan = _Plan()
@@ -156,6 +163,11 @@ class CFunction:
         if len(args) != len(self.inputs):
             names = ", ".join(p.name for p in self.inputs)
             raise TypeError(f"{self.name}({names}): expected {len(self.inputs)} arguments")
+        ext = self.ext
+        if ext is not None and check:  # the extension: float64 1-D arrays of the lengths
+            out = ext(*args)
+            if out is not None:
+                return out
         # Fast path: one state, float64 arrays of the exact shapes (vectors only).
         if self._vectors_only:
             for buf, shape, a in zip(self._in1, self._shapes, args, strict=True):
@@ -238,6 +250,32 @@ def _params_vector(p: Params | Sequence[float] | np.ndarray) -> np.ndarray:
     return v
 
 
+def _none(*args: Any) -> None:
+    return None
+
+
+def load_extension(folder: Path, manifest: dict) -> Any:
+    """The CPython extension the manifest names (its sha256 checked), or None when it is
+    absent, changed or does not load (the ctypes path then serves every call)."""
+    info = manifest.get("extension")
+    if not info:
+        return None
+    path = folder / info["file"]
+    try:
+        if not path.is_file() or file_sha256(path) != info["sha256"]:
+            return None
+        spec = importlib.util.spec_from_file_location(info["module"], path)
+        if spec is None or spec.loader is None:
+            return None
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    except (OSError, ImportError):
+        return None
+    if getattr(module, "SOURCE_HASH", None) != manifest.get("source_hash"):
+        return None
+    return module
+
+
 class CompiledModel:
     """The compiled five-link model. Every method takes the parameters ``p`` (a
     :class:`~biped_codegen.params.Params` or its vector) and accepts a leading batch axis."""
@@ -255,6 +293,11 @@ class CompiledModel:
             for name, spec in manifest["functions"].items()
             if not spec.get("external_only")
         }
+        #: The CPython extension (None: ctypes only).
+        self.extension = load_extension(folder, manifest)
+        for name, f in self.functions.items():
+            f.ext = getattr(self.extension, name, None)
+        self._fd_ext = getattr(self.extension, "forward_dynamics", _none)
 
     def fn(self, name: str) -> CFunction:
         """The raw wrapper of a generated function (inputs in the manifest's order)."""
@@ -289,6 +332,9 @@ class CompiledModel:
 
     def forward_dynamics(self, theta, dtheta, u, p) -> np.ndarray:
         """SSP accelerations (eq. 1) under actuator torques u (N m): theta'' (5,), rad/s^2."""
+        out = self._fd_ext(theta, dtheta, u, p)  # one state of float64 arrays: ~0.2 us
+        if out is not None:
+            return out[0]
         return self.functions["forward_dynamics"](theta, dtheta, u, _params_vector(p))[0]
 
     def dsp_dynamics(self, theta, dtheta, u, p) -> tuple[np.ndarray, np.ndarray]:
