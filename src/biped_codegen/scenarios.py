@@ -88,8 +88,14 @@ SCENARIOS: dict[str, dict[str, Any]] = {
         "disturbances": _CASE1,
     },
     "nominal-ipopt": {
-        "description": "nominal walk with IPOPT (nlpsol, penalised slacks) in every NMPC",
+        "description": "nominal walk with IPOPT (nlpsol: the least-squares objective, bounds as "
+        "bounds, Gauss-Newton Hessian, warm start) in every NMPC",
         "controller": {"solver": {"method": "ipopt"}},
+    },
+    "nominal-sqp": {
+        "description": "nominal walk with CasADi's sqpmethod (qrqp, Gauss-Newton Hessian, "
+        "line search) in every NMPC",
+        "controller": {"solver": {"method": "sqpmethod"}},
     },
 }
 

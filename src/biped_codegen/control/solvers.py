@@ -10,8 +10,8 @@ previous plan, N m), ``P`` the packed problem data (``nlp.Layout``).
 * :class:`CGaussNewton` (the default): the same algorithm, the whole solve in C (emitted by
   :mod:`biped_codegen.control.jit` from its template), one call per solve. It reproduces the
   Python loop's iterates (same BLAS calls in the same order; tests/test_c_solver.py).
-* :class:`NlpSol`: CasADi ``nlpsol`` (IPOPT or sqpmethod) with the soft constraints as
-  penalised slacks.
+* :class:`NlpSol`: CasADi ``nlpsol`` (IPOPT or sqpmethod, qrqp) on the same least-squares
+  objective, bounds as bounds, with the Gauss-Newton Hessian and warm starts.
 """
 
 from __future__ import annotations
@@ -38,9 +38,16 @@ MIN_STEP = 1e-3
 QP_EXTRA_SWEEPS = 3
 #: The box QP has converged when two sweeps agree to this (N m).
 QP_TOL = 1e-12
-#: IPOPT's tolerance and iteration limit in the slack formulation.
+#: IPOPT's tolerance, acceptable tolerance, iteration limit and initial barrier parameter.
 IPOPT_TOL = 1e-6
+IPOPT_ACCEPTABLE_TOL = 1e-4
 IPOPT_MAX_ITER = 100
+IPOPT_MU_INIT = 1e-3
+#: sqpmethod's dual tolerance, line-search tries (its default 3 accepts rising steps here)
+#: and iteration limit.
+SQP_TOL_DU = 1e-4
+SQP_MAX_ITER_LS = 30
+SQP_MAX_ITER = 100
 
 
 @dataclass
@@ -200,46 +207,72 @@ class CGaussNewton:
 
 
 class NlpSol:
-    """CasADi nlpsol (``settings.method`` "ipopt" or "sqpmethod") with the soft constraints
-    as penalised slacks S >= v, cost r^T r + c + rho S^T S."""
+    """CasADi nlpsol (``settings.method`` "ipopt" or "sqpmethod") on the Gauss-Newton solver's
+    problem: the same objective r^T r + c (soft constraints as rho max(v, 0)^2 residuals), the
+    torque bounds as bounds, and the Gauss-Newton Hessian 2 lam_f J^T J (``hess_lag``: no
+    second derivatives of the dynamics, and the curvature a least-squares cost has). Warm
+    started from the previous plan, IPOPT with the previous bound multipliers shifted by one
+    interval (``warm_start_init_point``).
+
+    Status as the Gauss-Newton loop's: "converged" on success, "max_iter" when the iteration
+    limit stopped a finite point no worse than the warm start (the controller uses it, as it
+    uses Gauss-Newton's last iterate), otherwise "failed: <return status>"."""
 
     def __init__(self, problem: Problem, settings: Solver, rho: float) -> None:
         self.problem = problem
         self.settings = settings
         U, Pm, r_main, c, v = problem.symbols
-        S = ca.MX.sym("S", v.shape[0])
-        opts: dict = {"print_time": False}
-        if settings.method == "ipopt":
+        r_all = ca.vertcat(r_main, math.sqrt(rho) * ca.fmax(v, 0))
+        f = ca.sumsqr(r_all) + c
+        J = ca.jacobian(r_all, U)
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", 0)
+        H = lam_f * 2.0 * ca.mtimes(J.T, J)
+        ipopt = settings.method == "ipopt"
+        hess = ca.Function("hess_lag", [U, Pm, lam_f, lam_g], [ca.triu(H) if ipopt else H],
+                           ["x", "p", "lam_f", "lam_g"], ["hess"])
+        opts: dict = {"print_time": False, "hess_lag": hess}
+        if ipopt:
             opts["ipopt"] = {"print_level": 0, "sb": "yes", "max_iter": IPOPT_MAX_ITER,
-                             "tol": IPOPT_TOL, "hessian_approximation": "limited-memory"}
+                             "tol": IPOPT_TOL, "acceptable_tol": IPOPT_ACCEPTABLE_TOL,
+                             "acceptable_iter": 3, "mu_init": IPOPT_MU_INIT,
+                             "warm_start_init_point": "yes",
+                             "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6}
         else:
             opts.update({"qpsol": "qrqp", "print_header": False, "print_iteration": False,
-                         "print_status": False, "hessian_approximation": "limited-memory",
+                         "print_status": False, "tol_du": SQP_TOL_DU,
+                         "max_iter_ls": SQP_MAX_ITER_LS,
                          "qpsol_options": {"print_iter": False, "print_header": False,
                                            "error_on_fail": False},
-                         "max_iter": settings.max_iter, "error_on_fail": False})
+                         "max_iter": max(settings.max_iter, SQP_MAX_ITER),
+                         "error_on_fail": False})
         opts.update(settings.options)
         self._nlp = ca.nlpsol(f"{problem.name}_nlp", settings.method,
-                              {"x": ca.vertcat(U, S), "p": Pm,
-                               "f": ca.sumsqr(r_main) + c + rho * ca.sumsqr(S), "g": v - S},
-                              opts)
-        self._nv = v.shape[0]
-        self._vfun = ca.Function("v", [U, Pm], [v])
+                              {"x": U, "p": Pm, "f": f}, opts)
+        self._objective = problem.objective
+        self._lam = np.zeros(problem.n_u)
+        self._shift = len(problem.own)
 
     def solve(self, U0: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, SolveInfo]:
+        """One solve from the warm start ``U0`` (N m) with the packed data ``P``."""
         t0 = time.perf_counter()
-        lb, ub, n_u = self.problem.lb, self.problem.ub, self.problem.n_u
+        lb, ub = self.problem.lb, self.problem.ub
         U0 = np.clip(U0, lb, ub)
-        s0 = np.maximum(np.asarray(self._vfun(U0, P)).ravel(), 0.0)
-        lbx = np.concatenate((lb, np.zeros(self._nv)))
-        ubx = np.concatenate((ub, np.full(self._nv, np.inf)))
-        sol = self._nlp(x0=np.concatenate((U0, s0)), p=P, lbx=lbx, ubx=ubx,
-                        lbg=-np.inf, ubg=0.0)
+        k = self._shift  # the previous multipliers, shifted by one interval like the plan
+        lam0 = np.concatenate((self._lam[k:], self._lam[-k:]))
+        sol = self._nlp(x0=U0, p=P, lbx=lb, ubx=ub, lam_x0=lam0)
         stats = self._nlp.stats()
-        U = np.asarray(sol["x"]).ravel()[:n_u]
+        U = np.clip(np.asarray(sol["x"]).ravel(), lb, ub)  # IPOPT relaxes bounds by ~1e-8
         fval = float(sol["f"])
-        ok = stats.get("success", False) and np.all(np.isfinite(U))
-        status = "converged" if ok else f"failed: {stats.get('return_status', 'unknown')}"
+        finite = bool(np.all(np.isfinite(U))) and math.isfinite(fval)
+        if stats.get("success", False) and finite:
+            status = "converged"
+        elif (stats.get("return_status") == "Maximum_Iterations_Exceeded" and finite
+              and fval <= float(self._objective(U0, P))):
+            status = "max_iter"
+        else:
+            status = f"failed: {stats.get('return_status', 'unknown')}"
+        if finite:
+            self._lam = np.asarray(sol["lam_x"]).ravel()
         return U, SolveInfo(status, int(stats.get("iter_count", 0)), fval,
                             time.perf_counter() - t0)
 
