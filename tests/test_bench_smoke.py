@@ -26,8 +26,12 @@ def test_bench_quick_writes_results_and_keeps_other_sections(tmp_path, capsys):
 
     model = data["model"]
     assert model["quick"] is True
-    for name in ("ours", "lambdify", "casadi_external"):
+    for name in ("ours", "ours_ctypes", "lambdify", "casadi_external"):
         assert {"median", "p99"} <= set(model["single"][name])
+    if model["extension"]:  # the CPython extension's price of the NaN/inf check
+        assert {"extension_raw", "extension_raw_no_check"} <= set(model["single"])
+        assert "validation_us" in model and "method_layer_us" in model
+    assert model["ratios"]["ctypes_over_ours_single"]["of_medians"] > 0
     for name in ("ours", "lambdify_vectorised"):
         assert {"median", "p99"} <= set(model["batched"][name])
     for name in ("lambdify_over_ours_single", "lambdify_vec_over_ours_batched"):
@@ -44,6 +48,19 @@ def test_bench_quick_writes_results_and_keeps_other_sections(tmp_path, capsys):
 
     table = capsys.readouterr().out
     assert "forward_dynamics" in table and "simulated / wall" in table
+
+
+def test_readme_table_from_the_results(tmp_path, capsys):
+    out = tmp_path / "results.json"
+    out.write_text(json.dumps({"controller": {
+        "default": {"scenario": "nominal", "t_max_s": None, "solver_failures": 0, "solves": 9,
+                    "fell": False, "control_step_ms": {"median": 0.9, "p99": 2.0},
+                    "walk_wall_s": 1.5},
+        "ratios": {}, "nlp_cold_build_s": 17.0}}))
+    assert bench.main(["--readme-table", "--out", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert "| control step, default (nominal; failed 0 of 9, fell False) | 0.9 ms | 2 ms |" \
+        in table and "cold build | 17.0 s" in table
 
 
 def test_bench_rejects_unknown_section(tmp_path, capsys):

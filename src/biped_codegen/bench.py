@@ -47,12 +47,18 @@ SECTIONS = ("model", "plant", "controller", "codegen")
 
 #: The targets printed beside the figures (us = microseconds).
 TARGETS: dict[str, tuple[str, float]] = {
-    "single_us": ("<=", 5.0),
-    "batched_us_per_state": ("<=", 1.0),
+    "single_us": ("<=", 1.5),
+    "batched_us_per_state": ("<=", 0.2),
+    "pinocchio_over_ours_single": (">=", 1.0),
     "lambdify_over_ours_single": (">=", 20.0),
     "lambdify_vec_over_ours_batched": (">=", 3.0),
     "plant_sim_over_wall": (">=", 50.0),
     "plant_wall_s_per_5s": ("<=", 0.1),
+    "controller_step_median_ms": ("<=", 1.0),
+    "controller_step_p99_ms": ("<=", 3.0),
+    "python_gn_over_default_step_median": (">=", 3.0),
+    "walk_wall_s": ("<=", 0.5),
+    "nlp_cold_build_s": ("<=", 30.0),
 }
 
 #: Relative coordinates of the Pinocchio tree (torso and swing thigh both hang off the hip):
@@ -271,11 +277,37 @@ def bench_model(model: CompiledModel, cfg: Settings) -> dict[str, Any]:
         for a, b, c in window(r):
             ext(a, b, c, p)
 
+    from biped_codegen.compiled import CFunction
+
+    ctypes_fd = CFunction(model._lib, "forward_dynamics",
+                          model.manifest["functions"]["forward_dynamics"])  # no extension
+
+    def run_ctypes(r: int) -> None:
+        for a, b, c in window(r):
+            ctypes_fd(a, b, c, p)
+
     contenders: dict[str, tuple[Callable[[int], None], int]] = {
         "ours": (run_ours, calls),
+        "ours_ctypes": (run_ctypes, calls),
         "lambdify": (run_lambdify, calls),
         "casadi_external": (run_external, calls),
     }
+    module = model.extension
+    if module is not None:
+        raw = module.forward_dynamics
+
+        def run_ext_checked(r: int) -> None:
+            for a, b, c in window(r):
+                raw(a, b, c, p)
+
+        def run_ext_unchecked(r: int) -> None:
+            module.set_check(False)
+            for a, b, c in window(r):
+                raw(a, b, c, p)
+            module.set_check(True)
+
+        contenders["extension_raw"] = (run_ext_checked, calls)
+        contenders["extension_raw_no_check"] = (run_ext_unchecked, calls)
     result: dict[str, Any] = {"library": str(model.library_path),
                               "library_created": model.manifest.get("created")}
     checks: dict[str, float] = {}
@@ -339,6 +371,7 @@ def bench_model(model: CompiledModel, cfg: Settings) -> dict[str, Any]:
         }
     )
     ratios = {
+        "ctypes_over_ours_single": _ratio(single["ours_ctypes"], single["ours"]),
         "lambdify_over_ours_single": _ratio(single["lambdify"], single["ours"]),
         "lambdify_vec_over_ours_batched": _ratio(batched["lambdify_vectorised"],
                                                  batched["ours"]),
@@ -347,15 +380,27 @@ def bench_model(model: CompiledModel, cfg: Settings) -> dict[str, Any]:
     if "pinocchio_aba" in single:
         ratios["pinocchio_over_ours_single"] = _ratio(single["pinocchio_aba"], single["ours"])
     result["ratios"] = ratios
+    result["extension"] = module is not None
+    if module is not None:  # the price of the NaN/inf check, and of the Python method layer
+        result["validation_us"] = (result["single"]["extension_raw"]["median"]
+                                   - result["single"]["extension_raw_no_check"]["median"])
+        result["method_layer_us"] = (result["single"]["ours"]["median"]
+                                     - result["single"]["extension_raw"]["median"])
+    checks["ctypes_vs_ours_max_rel_diff"] = _max_rel(
+        np.array([ctypes_fd(a, b, c, p)[0] for a, b, c in states[:200]]),
+        np.array([fd(a, b, c, p) for a, b, c in states[:200]]))
     result["checks"] = checks
     result["targets"] = {
         "single_us": TARGETS["single_us"],
+        "pinocchio_over_ours_single": TARGETS["pinocchio_over_ours_single"],
         "batched_us_per_state": TARGETS["batched_us_per_state"],
         "lambdify_over_ours_single": TARGETS["lambdify_over_ours_single"],
         "lambdify_vec_over_ours_batched": TARGETS["lambdify_vec_over_ours_batched"],
     }
     result["meets"] = {
         "single_us": _meets("single_us", result["single"]["ours"]["median"]),
+        "pinocchio_over_ours_single": ("pinocchio_over_ours_single" in ratios and _meets(
+            "pinocchio_over_ours_single", ratios["pinocchio_over_ours_single"]["of_medians"])),
         "batched_us_per_state": _meets("batched_us_per_state",
                                        result["batched"]["ours"]["median"]),
         "lambdify_over_ours_single": _meets(
@@ -489,49 +534,104 @@ def bench_codegen() -> dict[str, Any]:
 # -- machine, results file, table ------------------------------------------------------------
 
 
-def bench_controller(quick: bool) -> dict[str, Any]:
-    """Per-NMPC and per-control-step solve times (ms) over closed-loop walks, in one run:
-    the default solver (series), IPOPT (series) and the monolithic NMPC, with ratios."""
-    from biped_codegen.scenarios import SCENARIOS, run_scenario
+#: The controller section's walks: key -> (scenario, solver override or None).
+CONTROLLER_RUNS: dict[str, tuple[str, dict | None]] = {
+    "default": ("nominal", None),
+    "python_gn": ("nominal", {"solver": {"options": {"loop": "python"}}}),
+    "ipopt": ("nominal-ipopt", None),
+    "sqp": ("nominal-sqp", None),
+    "monolithic": ("nominal-monolithic", None),
+}
 
-    runs = {
-        "default": ("nominal", None),
-        "ipopt": ("nominal-ipopt", 1.0 if quick else 3.0),
-        "monolithic": ("nominal-monolithic", 1.0 if quick else None),
-    }
-    if quick:
-        runs["default"] = ("nominal", 1.0)
+
+def nlp_cold_build(model: CompiledModel) -> dict[str, Any]:
+    """Wall seconds of building the six NMPC libraries (functions and C solvers) of the
+    default controller from nothing, in a temporary cache."""
+    import tempfile
+
+    from biped_codegen.control import jit
+    from biped_codegen.control.series import Controller
+
+    with tempfile.TemporaryDirectory() as tmp:
+        ctrl = Controller(model=model)  # the problems (the cache is warm here)
+        groups = {p.name: p.jit_functions() for p in ctrl.problems.values()}
+        t0 = time.perf_counter()
+        jit.compile_groups(model, groups, solvers=True, cache=Path(tmp))
+        wall = time.perf_counter() - t0
+    return {"seconds": wall, "problems": len(groups), "cflags": list(jit.CFLAGS),
+            "jobs": os.cpu_count()}
+
+
+def bench_controller(quick: bool, model: CompiledModel | None = None) -> dict[str, Any]:
+    """Control-step times (ms) over closed-loop nominal walks, all in this run: the default
+    (the C Gauss-Newton, series), the Python Gauss-Newton loop, IPOPT, sqpmethod and the
+    monolithic NMPC, with their ratios to the default; the default walk's wall time after
+    warm-up and the NMPCs' cold build time."""
+    from biped_codegen.control.series import Controller
+    from biped_codegen.robustness import nominal_lines
+    from biped_codegen.scenarios import SCENARIOS, get_scenario, run_scenario
+
     out: dict[str, Any] = {}
-    for key, (name, t_max) in runs.items():
-        _progress(f"controller: {name} walk" + (f" (first {t_max:g} s)" if t_max else ""))
+    t_max = 1.0 if quick else None
+    runs = dict(CONTROLLER_RUNS)
+    if quick:
+        runs = {k: runs[k] for k in ("default", "python_gn")}
+    warm = dict(SCENARIOS["nominal"], name="nominal", t_max=0.2)
+    run_scenario(warm)  # warm-up: the NMPC cache, imports, the first allocations
+    for key, (name, override) in runs.items():
+        _progress(f"controller: {key} ({name})" + (f", first {t_max:g} s" if t_max else ""))
         sc = dict(SCENARIOS[name])
+        if override:
+            sc["controller"] = {**sc.get("controller", {}), **override}
         if t_max:
             sc["t_max"] = t_max
-        if key == "monolithic":  # it trips within 0.3 s (foot 2 cm below ground): time the solves
-            sc["plant"] = {"fall_scuff_depth": 1.0}  # over a walk long enough to measure
         sc["name"] = name
-        s = run_scenario(sc, progress=lambda m, n=name: _progress(f"controller: {n} {m.strip()}")
+        t0 = time.perf_counter()
+        Controller(get_scenario(sc).params, get_scenario(sc).controller,
+                   dt=get_scenario(sc).plant.dt)
+        setup = time.perf_counter() - t0  # the controller's construction (cache warm)
+        s = run_scenario(sc, progress=lambda m, n=key: _progress(f"controller: {n} {m.strip()}")
                          ).summary
         out[key] = {
             "scenario": name,
             "t_max_s": t_max,
+            "solver": override or SCENARIOS[name].get("controller", {}).get("solver", {}),
             "control_step_ms": s["control_step_ms"],
             "nmpc_ms": s["nmpc_ms"],
             "solves": s["solves"],
             "solver_failures": s["solver_failures"],
+            "solver_max_iter": s["solver_max_iter"],
             "fell": s["fell"],
             "distance_m": s["distance_m"],
+            "steps": s["steps"],
             "duration_s": s["duration_s"],
+            "wall_s": s["wall_s"],
+            "controller_setup_s": setup,
+            "walk_wall_s": s["wall_s"] - setup,
+            "nominal_lines": nominal_lines(s) if not t_max else None,
         }
     d = out["default"]["control_step_ms"]
-    out["ratios"] = {
-        "ipopt_over_default_step_median": out["ipopt"]["control_step_ms"]["median"] / d["median"],
-        "monolithic_over_series_step_median":
-            out["monolithic"]["control_step_ms"]["median"] / d["median"],
-        "realtime_factor_default_median": 20.0 / d["median"],
-    }
-    out["meets"] = {"controller_step_median_ms": d["median"] <= 3.0,
-                    "controller_step_p99_ms": d["p99"] <= 15.0}
+    ratios: dict[str, float] = {}
+    for key in out:
+        if key != "default":
+            ratios[f"{key}_over_default_step_median"] = (
+                out[key]["control_step_ms"]["median"] / d["median"])
+    ratios["realtime_factor_default_median"] = 20.0 / d["median"]
+    out["ratios"] = ratios
+    if model is not None and not quick:
+        _progress("controller: cold build of the six NMPC libraries in a temporary cache ...")
+        out["nlp_cold_build"] = nlp_cold_build(model)
+        out["nlp_cold_build_s"] = out["nlp_cold_build"]["seconds"]
+    meets = {"controller_step_median_ms": _meets("controller_step_median_ms", d["median"]),
+             "controller_step_p99_ms": _meets("controller_step_p99_ms", d["p99"]),
+             "python_gn_over_default_step_median": _meets(
+                 "python_gn_over_default_step_median",
+                 ratios["python_gn_over_default_step_median"])}
+    if not quick:
+        meets["walk_wall_s"] = _meets("walk_wall_s", out["default"]["walk_wall_s"])
+        if "nlp_cold_build_s" in out:
+            meets["nlp_cold_build_s"] = _meets("nlp_cold_build_s", out["nlp_cold_build_s"])
+    out["meets"] = meets
     return out
 
 
@@ -622,6 +722,12 @@ def format_table(results: dict[str, Any]) -> str:
             "single_us", meets["single_us"])
         fig("model", f"forward_dynamics, ours, batch of {n}", batched["ours"], "us/state",
             "batched_us_per_state", meets["batched_us_per_state"])
+        fig("model", "forward_dynamics, ctypes path, 1 state/call", single["ours_ctypes"],
+            "us/call")
+        if "extension_raw" in single:
+            fig("model", "  extension called directly", single["extension_raw"], "us/call")
+            fig("model", "  ... without the NaN/inf check", single["extension_raw_no_check"],
+                "us/call")
         fig("model", "sympy lambdify + np.linalg.solve, 1 state", single["lambdify"], "us/call")
         fig("model", f"sympy lambdify vectorised, batch of {n}",
             batched["lambdify_vectorised"], "us/state")
@@ -635,7 +741,9 @@ def format_table(results: dict[str, Any]) -> str:
               "lambdify_vec_over_ours_batched", meets["lambdify_vec_over_ours_batched"])
         if "pinocchio_over_ours_single" in r:
             ratio("model", "pinocchio / ours, single (>1: ours faster)",
-                  r["pinocchio_over_ours_single"])
+                  r["pinocchio_over_ours_single"], "pinocchio_over_ours_single",
+                  meets.get("pinocchio_over_ours_single"))
+        ratio("model", "ctypes path / ours, single", r["ctypes_over_ours_single"])
         ratio("model", "casadi.external / ours, single", r["external_over_ours_single"])
     elif m:
         rows.append(("model", f"error: {m.get('error')}", "", "", "", ""))
@@ -657,19 +765,40 @@ def format_table(results: dict[str, Any]) -> str:
         rows.append(("plant", f"error: {pl.get('error')}", "", "", "", ""))
     ct = results.get("controller")
     if ct and "default" in ct:
-        for key in ("default", "ipopt", "monolithic"):
+        for key in CONTROLLER_RUNS:
+            if key not in ct:
+                continue
             r = ct[key]
             first = f", first {r['t_max_s']:g} s" if r["t_max_s"] else ""
             label = f"{key} ({r['scenario']}{first})"
             step = r["control_step_ms"]
+            target = ""
+            if key == "default" and "meets" in ct:
+                target = (f"<= 1 / p99 <= 3  {_ok(ct['meets']['controller_step_median_ms'])}"
+                          f"/{_ok(ct['meets']['controller_step_p99_ms'])}")
             rows.append(("controller", f"{label}: control step", f"{step['median']:.3g}",
-                         f"{step['p99']:.3g}", "ms",
-                         "<= 3 / p99 <= 15" if key == "default" else ""))
+                         f"{step['p99']:.3g}", "ms", target))
             for nmpc, t in r["nmpc_ms"].items():
                 rows.append(("controller", f"  {nmpc}", f"{t['median']:.3g}", f"{t['p99']:.3g}",
                              "ms", ""))
+            rows.append(("controller", f"  fell {r['fell']}, {r['distance_m']:.3f} m, "
+                         f"failed {r['solver_failures']} of {r['solves']} solves, max_iter "
+                         f"{r.get('solver_max_iter')}", "", "", "", ""))
+        dw = ct["default"].get("walk_wall_s")
+        if dw is not None and not ct["default"]["t_max_s"]:
+            rows.append(("controller", "default: whole nominal walk after warm-up (wall)",
+                         f"{dw:.3g}", "", "s",
+                         f"{_target_text('walk_wall_s')}  {_ok(ct['meets'].get('walk_wall_s'))}"))
+        if "nlp_cold_build_s" in ct:
+            rows.append(("controller", "NMPC libraries, cold build (6 problems)",
+                         f"{ct['nlp_cold_build_s']:.3g}", "", "s",
+                         f"{_target_text('nlp_cold_build_s')}  "
+                         f"{_ok(ct['meets'].get('nlp_cold_build_s'))}"))
         for name, value in ct["ratios"].items():
-            rows.append(("controller", name, f"{value:.3g}x", "", "ratio", ""))
+            target = ""
+            if name in TARGETS:
+                target = f"{_target_text(name)}x  {_ok(_meets(name, value))}"
+            rows.append(("controller", name, f"{value:.3g}x", "", "ratio", target))
     cg = results.get("codegen")
     if cg and "wall_s" in cg:
         rows.append(("codegen", f"python -m codegen --force (rc {cg['returncode']})",
@@ -705,6 +834,41 @@ def format_table(results: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def readme_table(results: dict[str, Any]) -> str:
+    """The README's benchmark table (markdown), every figure from ``results`` (one run)."""
+    m, ct = results.get("model", {}), results.get("controller", {})
+    rows = ["| figure | median | p99 |", "|---|---|---|"]
+
+    def row(name: str, med: str, p99: str = "") -> None:
+        rows.append(f"| {name} | {med} | {p99} |")
+
+    if "single" in m:
+        s = m["single"]
+        row("forward dynamics, one state from Python", f"{s['ours']['median']:.2f} µs",
+            f"{s['ours']['p99']:.2f} µs")
+        row("... through ctypes", f"{s['ours_ctypes']['median']:.2f} µs",
+            f"{s['ours_ctypes']['p99']:.2f} µs")
+        if "pinocchio_aba" in s:
+            row("Pinocchio `aba` from Python, one state", f"{s['pinocchio_aba']['median']:.2f} µs",
+                f"{s['pinocchio_aba']['p99']:.2f} µs")
+        row(f"forward dynamics, batch of {m['batch_size']}",
+            f"{m['batched']['ours']['median']:.3f} µs/state")
+    for key in CONTROLLER_RUNS:
+        if key in ct:
+            r = ct[key]
+            ratio = ct["ratios"].get(f"{key}_over_default_step_median")
+            extra = f" ({ratio:.2f}× the default)" if ratio else ""
+            row(f"control step, {key} ({r['scenario']}; failed {r['solver_failures']} of "
+                f"{r['solves']}, fell {r['fell']})",
+                f"{r['control_step_ms']['median']:.3g} ms{extra}",
+                f"{r['control_step_ms']['p99']:.3g} ms")
+    if "default" in ct and not ct["default"]["t_max_s"]:
+        row("whole nominal walk after warm-up", f"{ct['default']['walk_wall_s']:.2f} s")
+    if "nlp_cold_build_s" in ct:
+        row("NMPC libraries, cold build", f"{ct['nlp_cold_build_s']:.1f} s")
+    return "\n".join(rows)
+
+
 # -- entry point -----------------------------------------------------------------------------
 
 
@@ -718,6 +882,8 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
                     "(default model,plant,controller)")
     ap.add_argument("--with-codegen", action="store_true",
                     help="also time `python -m codegen --force` (rewrites the library)")
+    ap.add_argument("--readme-table", action="store_true",
+                    help="print the README's table from --out and exit (runs nothing)")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT,
                     help=f"results JSON, merged into (default {DEFAULT_OUT})")
     args = ap.parse_args(argv)
@@ -736,6 +902,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the selected sections, print the table, merge the results into ``--out``.
     Returns 0, or 1 when a section could not run (e.g. the library is missing or stale)."""
     args = _parse(argv)
+    if args.readme_table:
+        print(readme_table(json.loads(args.out.read_text())))
+        return 0
     cfg = QUICK if args.quick else FULL
     t_start = time.perf_counter()
     results: dict[str, Any] = {"machine": machine_info()}
@@ -759,7 +928,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 results[sec]["section_wall_s"] = time.perf_counter() - t0
     if "controller" in args.sections and model is not None:
         t0 = time.perf_counter()
-        results["controller"] = bench_controller(cfg.quick)
+        results["controller"] = bench_controller(cfg.quick, model)
         results["controller"]["section_wall_s"] = time.perf_counter() - t0
     if "codegen" in args.sections:
         results["codegen"] = bench_codegen()
