@@ -124,7 +124,7 @@ def test_passive_energy_is_conserved(start):
     [
         JointFriction(k1=0.0, k2=6.0),
         JointFriction(k1=50.0, k2=6.0),
-        JointFriction(k1=50.0, k2=6.0, on_absolute=True),
+        JointFriction(k1=50.0, k2=6.0, space="generalized"),
     ],
     ids=["viscous", "coulomb+viscous", "coulomb+viscous-absolute"],
 )
@@ -546,8 +546,8 @@ def test_friction_disturbance_is_the_friction_force():
 
 def test_friction_reading_absolute_vs_relative_differ():
     ends = []
-    for on_abs in (False, True):
-        plant = Plant(disturbances=[JointFriction(on_absolute=on_abs)], config=FREE)
+    for space in ("joint", "generalized"):
+        plant = Plant(disturbances=[JointFriction(space=space)], config=FREE)
         plant.reset(start_pose(), DTH0, "SSP")
         run(plant, 10)
         ends.append(plant.state.theta)

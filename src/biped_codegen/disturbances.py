@@ -3,6 +3,11 @@
 The plant asks every disturbance, through the hooks of :class:`Disturbance`, for its part:
 true parameters, joint-space torques, friction, state jumps and sensor corruption. Joint-space
 torques act on the relative angles phi = R theta and enter as Q = R^T tau, like the actuators.
+
+The constant torque and the friction take a ``space``: "joint" (default) acts on the joints,
+"generalized" is eq. 1's T read as printed, a generalized torque on every absolute angle
+theta_i (the same as joint torques tau = R^-T Q; for 30 N m on every theta_i that is
+(150, 120, 90, 60, 30) N m, most of it at the stance ankle).
 """
 
 from __future__ import annotations
@@ -13,7 +18,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from biped_codegen.joints import generalized_force, joint_torque
 from biped_codegen.params import Params
+
+#: Where a torque disturbance acts: on the joints phi, or on the absolute angles theta.
+SPACES = ("joint", "generalized")
 
 
 def _check(obj: object, name: str, lo: float | None = None, lo_open: bool = False) -> None:
@@ -24,6 +33,13 @@ def _check(obj: object, name: str, lo: float | None = None, lo_open: bool = Fals
         raise ValueError(f"{key} must be a finite number, got {v!r}")
     if lo is not None and (v <= lo if lo_open else v < lo):
         raise ValueError(f"{key} must be {'>' if lo_open else '>='} {lo:g}, got {v}")
+
+
+def _check_space(owner: str, v: object) -> None:
+    """``space`` must be one of :data:`SPACES`; ValueError names ``owner``.space."""
+    if v not in SPACES:
+        raise ValueError(f"{owner}.space must be one of "
+                         f"{', '.join(repr(x) for x in SPACES)}, got {v!r}")
 
 
 class Disturbance:
@@ -78,35 +94,51 @@ class JointFriction(Disturbance):
 
     ``sign`` is smoothed as tanh(w / smoothing) so the fixed-step integrator does not chatter
     (smoothing = 0.05 rad/s: 76 % of K1 at 0.05 rad/s, 99.9 % at 0.2 rad/s).
-    ``on_absolute=False`` (default) uses the relative joint rates w = phi' = R theta', the
-    physical reading; ``True`` is the paper's printed reading, w = theta'_i on each absolute
-    angle.
+    ``space = "joint"`` (default) uses the relative joint rates w = phi' = R theta' and joint
+    torques (Q = R^T tau), the physical reading; ``"generalized"`` is the paper's printed
+    reading, w = theta'_i and the torque on each absolute angle (Q = tau).
+    K1 in N m, K2 in N m s/rad, smoothing in rad/s.
     """
 
     k1: float = 50.0
     k2: float = 6.0
     smoothing: float = 0.05
-    on_absolute: bool = False
+    space: str = "joint"
 
     def __post_init__(self) -> None:
         _check(self, "k1", 0.0)
         _check(self, "k2", 0.0)
         _check(self, "smoothing", 0.0, lo_open=True)
+        _check_space(type(self).__name__, self.space)
 
     def friction(self) -> np.ndarray:
-        return np.array([self.k1, self.k2, self.smoothing, 1.0 if self.on_absolute else 0.0])
+        return np.array([self.k1, self.k2, self.smoothing,
+                         1.0 if self.space == "generalized" else 0.0])
 
 
 @dataclass(frozen=True)
 class ConstantTorque(Disturbance):
-    """The same constant torque on every joint (case 1: 30 N m)."""
+    """The same constant torque (N m) on every joint (``space = "joint"``, default: Q = R^T
+    tau = (0, 0, 0, 0, tau), equal joint torques cancel but on the swing shank) or on every
+    absolute angle theta_i (``"generalized"``: Q = tau (1, 1, 1, 1, 1), eq. 1's T as printed).
+    Case 1: 30 N m."""
 
     torque: float = 30.0
+    space: str = "joint"
 
     def __post_init__(self) -> None:
         _check(self, "torque")
+        _check_space(type(self).__name__, self.space)
+
+    def generalized_torque(self) -> np.ndarray:
+        """Q on theta, (5,), N m."""
+        tau = np.full(5, float(self.torque))
+        return tau if self.space == "generalized" else generalized_force(tau)
 
     def joint_torque(self) -> np.ndarray:
+        """Joint torques with R^T tau = Q, (5,), N m (the stance ankle's share is tau[0])."""
+        if self.space == "generalized":
+            return joint_torque(np.full(5, float(self.torque)))
         return np.full(5, float(self.torque))
 
 

@@ -19,11 +19,34 @@ A state that goes non-finite (e.g. after a push of 1e9 rad/s) ends the run as a 
 with reason "diverged" at the last finite sub-step, with or without the fall criteria (they are
 not asked of the chunk that overflowed: its finite part is already far from physical). The
 run's log and samples hold finite states only.
+
+Contact checks (``PlantConfig.contact_check``; tolerances: the module constants below). At
+every sub-step, for each foot on the ground: "lift" (normal force below
+:data:`LIFT_MIN_NORMAL_N`), "slip" (|tangential| > :data:`CONE_FACTOR` mu max(normal, 0)),
+"cop" (the base foot's stance-ankle torque tau1 outside [-(toe + m) Fy+, (heel + m) Fy+], i.e.
+the CoP -tau1/Fy outside [-heel - m, toe + m], m = :data:`COP_MARGIN_M`, Fy+ = max(Fy, 0): a
+sole without load transmits no torque); in SSP "penetration" (the swing tip below
+-:data:`PENETRATION_DEPTH_M`); at every impact "impact" (at the landing foot and at the foot
+already on the ground: normal impulse < 0 or outside the cone). tau1 = u1 + the ankle's share
+of the constant torque and of the friction: for a generalized force Q on theta it is the joint
+torque (R^-T Q)_1 = sum(Q). The rear foot of DSP is a point (its ankle passive, its CoP at the
+ankle). "ideal" (default) is the plant as it was: it counts episodes (a run of consecutive
+violating sub-steps of one kind at one foot) and records each one's time; "strict" ends the run
+at the first as a :class:`Fall` ("contact lift at the base foot (...)"), and refuses a
+controller's lift-off while the rear foot carries more than :data:`LIFTOFF_MAX_REAR_LOAD_N`
+(DSP continues; counted in ``liftoff_refusals``).
+
+A computation delay (``PlantConfig.delay_s``, a whole number of sub-steps): the torques passed
+to :meth:`Plant.step` at t apply from t + delay, the ones before are held until then (a queue:
+delays longer than an interval work too). A sensor-rate inner loop is not delayed: its output
+minus the newest command is added to the command in force (e.g. the observer's cancellation
+acts at once on the torques still held). A controller's lift-off request is not delayed.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
@@ -33,14 +56,84 @@ from biped_codegen.compiled import CompiledModel, load_model
 from biped_codegen.disturbances import Disturbance, combined_friction
 from biped_codegen.joints import generalized_force
 from biped_codegen.log import Log
-from biped_codegen.params import Params, default_params
+from biped_codegen.params import Params, default_params, param_index
 from biped_codegen.relabel import relabel, relabel_held
 from biped_codegen.types import POINT_INDEX, Measurement, Phase, Samples
+
+#: "lift": a foot on the ground needs a normal force >= this, N.
+LIFT_MIN_NORMAL_N = -1.0
+#: "slip" and "impact": |tangential| <= CONE_FACTOR * mu * normal (force or impulse).
+CONE_FACTOR = 1.01
+#: "cop": the base foot's CoP within [-heel - COP_MARGIN_M, toe + COP_MARGIN_M], m.
+COP_MARGIN_M = 1e-3
+#: "impact": every impact impulse's normal part >= this, N s.
+IMPACT_MIN_NORMAL_NS = 0.0
+#: "penetration": the swing tip never below -PENETRATION_DEPTH_M, m.
+PENETRATION_DEPTH_M = 1e-3
+#: strict: a lift-off request while the rear foot carries more than this is refused, N.
+LIFTOFF_MAX_REAR_LOAD_N = 1.0
+#: The kinds of contact violation, in the order a fall names them when several coincide.
+CONTACT_KINDS: tuple[str, ...] = ("lift", "slip", "cop", "impact", "penetration")
+#: PlantConfig choices.
+ENGINES: tuple[str, ...] = ("hybrid", "mujoco")
+CONTACT_CHECKS: tuple[str, ...] = ("ideal", "strict")
+
+
+def force_violations(ft: np.ndarray, fn: np.ndarray, mu: float) -> dict[str, np.ndarray]:
+    """"lift" and "slip" masks of contact forces (tangential ``ft``, normal ``fn``, N)."""
+    ft, fn = np.asarray(ft, dtype=float), np.asarray(fn, dtype=float)
+    return {"lift": fn < LIFT_MIN_NORMAL_N,
+            "slip": np.abs(ft) > CONE_FACTOR * mu * np.maximum(fn, 0.0)}
+
+
+def cop_violation(tau1: np.ndarray, fy: np.ndarray, heel: float, toe: float) -> np.ndarray:
+    """"cop" mask: the ankle torque tau1 (N m) outside what the sole transmits at the normal
+    force fy (N): -(toe + m) Fy+ <= tau1 <= (heel + m) Fy+ (m = COP_MARGIN_M, Fy+ = max(Fy, 0);
+    the CoP -tau1/Fy lies on [-heel - m, toe + m])."""
+    tau1, fy = np.asarray(tau1, dtype=float), np.maximum(np.asarray(fy, dtype=float), 0.0)
+    return (tau1 < -(toe + COP_MARGIN_M) * fy) | (tau1 > (heel + COP_MARGIN_M) * fy)
+
+
+def impact_violation(impulse: np.ndarray, mu: float) -> bool:
+    """An impact impulse (tangential, normal; N s) with a negative normal part or outside the
+    cone."""
+    it, inn = float(impulse[0]), float(impulse[1])
+    return inn < IMPACT_MIN_NORMAL_NS or abs(it) > CONE_FACTOR * mu * max(inn, 0.0)
+
+
+def _check_choice(key: str, value: object, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ValueError(f"plant.{key}: expected one of {', '.join(map(repr, choices))}, "
+                         f"got {value!r}")
+
+
+def _check_number(key: str, value: object, lo: float, lo_open: bool = False) -> None:
+    ok = (not isinstance(value, bool) and isinstance(value, int | float)
+          and math.isfinite(value) and (value > lo if lo_open else value >= lo))
+    if not ok:
+        raise ValueError(f"plant.{key}: expected a finite number {'>' if lo_open else '>='} "
+                         f"{lo:g}, got {value!r}")
+
 
 # Columns of the points array.
 _KNEE1, _HIP, _TOP, _KNEE2, _TIP, _COM = (
     POINT_INDEX[k] for k in ("knee1", "hip", "torso_top", "knee2", "swing_tip", "com")
 )
+_MASSES = slice(param_index("m1"), param_index("m5") + 1)
+#: The (kind, foot) pairs checked at sub-steps; "impact" is checked at impacts.
+_SUBSTEP_CHECKS = (("lift", "base"), ("slip", "base"), ("cop", "base"), ("lift", "rear"),
+                   ("slip", "rear"), ("penetration", "swing"))
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) index of each run of True in a 1-D mask."""
+    idx = np.flatnonzero(mask)
+    if idx.size == 0:
+        return []
+    breaks = np.flatnonzero(np.diff(idx) > 1)
+    starts = np.concatenate(([idx[0]], idx[breaks + 1]))
+    ends = np.concatenate((idx[breaks], [idx[-1]]))
+    return list(zip(starts.tolist(), ends.tolist(), strict=True))
 
 
 def _concat_samples(parts: list[Samples]) -> Samples:
@@ -63,7 +156,7 @@ class PlantConfig:
     falls: bool = True  # stop at a fall (a non-finite state always ends the run, "diverged")
     baumgarte: float = 20.0  # DSP constraint stabilisation rate a, 1/s
     event_tol: float = 1e-9  # event time tolerance, s
-    mu: float = 0.8  # friction ratio above which a sample is flagged
+    mu: float = 0.8  # the ground's friction coefficient: limits the contact checks
     reaction_slack: float = 1.0  # N: vertical reaction may dip this far below 0 (numerics)
     negative_force_time: float = 0.05  # s of negative contact force that count as a fall
     fall_hip_height: float = 0.5  # m
@@ -79,7 +172,8 @@ class PlantConfig:
     engine: str = "hybrid"  # "hybrid" (this plant) or "mujoco" (biped_codegen.mujoco_plant)
     contact_check: str = "ideal"  # "ideal": violations counted; "strict": the first ends the
     # run as a fall, and the ground may refuse a lift-off
-    delay_s: float = 0.0  # computation delay: NMPC torques apply from t + delay, s
+    delay_s: float = 0.0  # computation delay: NMPC torques apply from t + delay, s (a whole
+    # number of sub-steps h, any length; the inner loop is not delayed)
     mujoco_timestep: float = 0.0005  # s, the MuJoCo plant's integration step
     foot_mass: float = 0.1  # kg, each foot body of the MuJoCo plant (the paper's: massless)
 
@@ -91,10 +185,28 @@ class PlantConfig:
         if not (self.rear_contact_depth > 0 and math.isfinite(self.rear_contact_depth)):
             raise ValueError(f"PlantConfig.rear_contact_depth must be > 0, got "
                              f"{self.rear_contact_depth}")
+        _check_choice("engine", self.engine, ENGINES)
+        _check_choice("contact_check", self.contact_check, CONTACT_CHECKS)
+        _check_number("mu", self.mu, 0.0)
+        _check_number("delay_s", self.delay_s, 0.0)
+        n = self.delay_s / self.h
+        if abs(n - round(n)) > 1e-6:
+            raise ValueError(f"plant.delay_s: must be a whole number of sub-steps h = dt / "
+                             f"substeps = {self.h * 1e3:.6g} ms, got {self.delay_s} s")
+        _check_number("mujoco_timestep", self.mujoco_timestep, 0.0, lo_open=True)
+        if self.mujoco_timestep > self.dt:
+            raise ValueError(f"plant.mujoco_timestep: must be <= plant.dt = {self.dt} s, got "
+                             f"{self.mujoco_timestep}")
+        _check_number("foot_mass", self.foot_mass, 0.0, lo_open=True)
 
     @property
     def h(self) -> float:
         return self.dt / self.substeps
+
+    @property
+    def delay_substeps(self) -> int:
+        """The delay in sub-steps."""
+        return int(round(self.delay_s / self.h))
 
 
 @dataclass(frozen=True)
@@ -143,6 +255,8 @@ class Validity:
     max_foot_slip: float = 0.0  # m, how far a loaded foot slid (0 on the hybrid plant)
     max_liftoff_rear_load: float = 0.0  # N, the rear foot's load at lift-off requests
     liftoff_refusals: int = 0  # lift-off requests the ground refused (strict / MuJoCo)
+    contact_episodes: list = field(default_factory=list)  # each episode: {"t", "t_end" (s,
+    # its first and last violating sub-step), "kind", "foot"}
 
     def as_dict(self) -> dict:
         return {k: (None if isinstance(v, float) and math.isinf(v) else v)
@@ -191,6 +305,10 @@ class Plant:
         self._ssp_acc = m.fn("ssp_accel_total")
         self._dsp_acc = m.fn("dsp_accel_total")
         self._points = m.fn("points")
+        self._friction = m.fn("friction")
+        self._has_friction = bool(self.fric[0] != 0.0 or self.fric[1] != 0.0)
+        self._strict = self.config.contact_check == "strict"
+        self._delay_n = self.config.delay_substeps
         self._nsub = m.n_substeps
         self._heel, self._toe = true.heel, true.toe  # the CoP check's foot, m
         self._state: PlantState | None = None
@@ -246,7 +364,13 @@ class Plant:
         self._u_held = np.zeros(5)
         self._rng = np.random.default_rng(self.seed)
         self._log = Log()
-        self.validity = Validity()
+        self.validity = Validity(contact_violations={k: 0 for k in CONTACT_KINDS})
+        self._open_episodes: dict[tuple[str, str], dict] = {}  # (kind, foot) -> the episode
+        # running at the end of the last checked sub-step
+        self._cmds = deque(np.zeros(5) for _ in range(self._delay_n // self.config.substeps + 1))
+        self._u_active = np.zeros(5)  # the delayed command in force
+        self._switch_at: int | None = None  # sub-step of the interval where the next applies
+        self._inner = None
         self.fall: Fall | None = None
         self.substeps_taken = 0
         self._touched_down_this_interval = False
@@ -290,14 +414,22 @@ class Plant:
                 self._log.event(t0, "push", delta_theta=list(jump[0]),
                                 delta_dtheta=list(jump[1]))
         s = replace(s, theta=theta, dtheta=dtheta)
-        if lift_off and s.phase is Phase.DSP:
-            s = replace(s, phase=Phase.SSP, rear_x=None)
-            self._lifted(s)
-            self._log.event(t0, "lift-off", cause="controller")
-        self._state = s
-        self._u_held = u.copy()
-        self._touched_down_this_interval = False
         self._inner = inner
+        self._begin_interval(u)
+        if lift_off and s.phase is Phase.DSP:
+            load = self._rear_load(s)
+            v = self.validity
+            v.max_liftoff_rear_load = max(v.max_liftoff_rear_load, load)
+            if self._strict and load > LIFTOFF_MAX_REAR_LOAD_N:
+                v.liftoff_refusals += 1
+                self._log.event(t0, "lift-off-refused", rear_load=load)
+            else:
+                s = replace(s, phase=Phase.SSP, rear_x=None)
+                self._lifted(s)
+                self._log.event(t0, "lift-off", cause="controller")
+                self._end_episodes(("rear",))
+        self._state = s
+        self._touched_down_this_interval = False
         self._inner_samples: list[Samples] = []
         states, us = self._integrate(t0)
         if inner is None:
@@ -306,6 +438,37 @@ class Plant:
             samples = _concat_samples(self._inner_samples)
         self._record(self._u_held)
         return self._measurement(samples)
+
+    def _begin_interval(self, u: np.ndarray) -> None:
+        """The torques held from the interval's start: u, or with a delay the command in force
+        (its queue: c_(k-q-1) for the first r sub-steps, then c_(k-q), q, r = divmod(delay in
+        sub-steps, substeps))."""
+        if not self._delay_n:
+            self._u_held = u.copy()
+            self._switch_at = None
+            return
+        self._cmds.append(u.copy())
+        first = self._cmds.popleft()  # c_(k-q-1); c_(k-q) is now self._cmds[0]
+        r = self._delay_n % self.config.substeps
+        self._switch_at = r if r else None
+        self._u_active = (first if r else self._cmds[0]).copy()
+        self._u_held = self._u_active.copy()
+
+    def _switch_command(self) -> None:
+        """The delayed command c_(k-q) takes over inside the interval; an inner loop's
+        correction (held minus the command in force) is kept."""
+        new = self._cmds[0].copy()
+        if self._inner is None:
+            self._u_held = new.copy()
+        else:
+            self._u_held = self._u_held + (new - self._u_active)
+        self._u_active = new
+        self._switch_at = None
+
+    def _rear_load(self, s: PlantState) -> float:
+        """The rear foot's vertical reaction (N) in DSP at ``s`` with the torques held."""
+        x = np.concatenate((s.theta, s.dtheta))[:, None]
+        return float(self._accel(s, x)[1][0, 1])
 
     # -- integration ---------------------------------------------------------------------------
     def _integrate(self, t0: float) -> tuple[list[PlantState], list[np.ndarray]]:
@@ -319,8 +482,12 @@ class Plant:
         sample_us: list[np.ndarray] = []
         j = 0  # index of the next grid point to reach
         while j < n_total:
+            if self._switch_at is not None and j >= self._switch_at:
+                self._switch_command()
             s = self._state
             n = min(self._nsub, n_total - j)
+            if self._switch_at is not None:  # the delayed command applies from a grid point
+                n = min(n, self._switch_at - j)
             if self._inner is not None:  # end every chunk on a sample for the inner loop
                 n = min(n, cfg.sample_every - j % cfg.sample_every)
             hs = np.zeros(self._nsub)
@@ -376,14 +543,19 @@ class Plant:
                 self._diverged(self._state_at(s, x_prev, t_prev), t_prev + tau)
                 break
             at_event, u_at_event = self._state, self._u_held.copy()
+            if kind != "lift-off" and self._check_impact(self._state):
+                break  # strict: the ground cannot give this impulse; the run ends before it
             if kind == "touchdown":
                 self._touchdown()
+                self._end_episodes(("base", "rear", "swing"))
             elif kind in ("rear-touchdown", "rear-contact"):
                 self._rear_touchdown(kind)
+                self._end_episodes(("swing",))
             else:
                 self._state = replace(self._state, phase=Phase.SSP, rear_x=None)
                 self._lifted(self._state)
                 self._log.event(self._state.t, "lift-off", cause="rear reaction reached zero")
+                self._end_episodes(("rear",))
             if not np.all(np.isfinite(self._state.dtheta)):  # the impact overflowed
                 self._u_held = u_at_event
                 self._diverged(at_event, at_event.t)
@@ -412,7 +584,10 @@ class Plant:
         if self._inner is not None:
             sample = self._make_samples([state], [self._u_held])
             self._inner_samples.append(sample)
-            self._u_held = self._vec("inner-loop torque", self._inner(sample))
+            out = self._vec("inner-loop torque", self._inner(sample))
+            if self._delay_n:  # the loop's correction on the command in force
+                out = out + (self._u_active - self._cmds[-1])
+            self._u_held = out
 
     def _lifted(self, s: PlantState) -> None:
         """The rear foot left the ground: restart the swing's peak and remember the height it
@@ -445,7 +620,7 @@ class Plant:
         Returns (index of the sub-step whose end passes the event, kind) or (None, None).
         """
         cfg = self.config
-        if not (cfg.contacts or cfg.falls):
+        if not (cfg.contacts or cfg.falls or self._strict):
             return None, None
         pts = self._points(X[:5].T, self.p_true)[0]  # (n, 2, 7)
         acc, lam = self._accel(s, X)
@@ -495,6 +670,18 @@ class Plant:
         if X.shape[1] == 0:
             return None
         in_dsp = s.phase is Phase.DSP
+        tau1 = np.full(X.shape[1], self._u_held[0] + self.tau_ext[0]) + self._friction_ankle(X)
+        masks = self._contact_masks(s, pts, base_f, lam, tau1)
+        k_contact = None
+        if self._strict and check_falls:
+            firsts = [int(np.argmax(m)) for m in masks.values() if m.any()]
+            if firsts:  # the run ends at the first violation: nothing after it counts
+                k_contact = min(firsts)
+                keep = k_contact + 1
+                X, times, pts, base_f, lam, tau1 = (X[:, :keep], times[:keep], pts[:keep],
+                                                    base_f[:keep], lam[:keep], tau1[:keep])
+                masks = {key: m[:keep] for key, m in masks.items()}
+        self._count_episodes(masks, times)
         fy = base_f[:, 1]
         fy_all = np.minimum(fy, lam[:, 1]) if in_dsp else fy
         if self._touched_down_this_interval:
@@ -511,9 +698,8 @@ class Plant:
         if finite.size:
             v.max_friction_ratio = max(v.max_friction_ratio, float(finite.max()))
         v.friction_flags += int(np.sum(ratio > cfg.mu))
-        u1 = self._u_held[0] + self.tau_ext[0]
         with np.errstate(divide="ignore", invalid="ignore"):
-            cop = -u1 / fy
+            cop = -tau1 / fy
         exc = np.maximum(-self._heel - cop, cop - self._toe)
         exc = np.where(fy > 0, np.maximum(exc, 0.0), 0.0)
         v.max_cop_excursion = max(v.max_cop_excursion, float(exc.max()))
@@ -524,7 +710,7 @@ class Plant:
             v.min_swing_tip_height = min(v.min_swing_tip_height, float(tip_y.min()))
             v.scuff_samples += int(np.sum(tip_y < -1e-9))
         if not (cfg.falls and check_falls):
-            return None
+            return self._contact_fall(k_contact, masks, times, base_f, lam, tau1, pts)
         h = cfg.h
         negative = fy_all < -cfg.reaction_slack
         for k in range(X.shape[1]):
@@ -545,7 +731,117 @@ class Plant:
                 self.fall = Fall(float(times[k]), reason)
                 self._log.event(times[k], "fall", reason=reason)
                 return k
-        return None
+        return self._contact_fall(k_contact, masks, times, base_f, lam, tau1, pts)
+
+    # -- contact checks ------------------------------------------------------------------------
+    def _friction_ankle(self, X: np.ndarray) -> np.ndarray | float:
+        """The stance ankle's share of the joint friction at the states X (10, n), N m: the
+        joint torque (R^-T Q)_1 = sum(Q) of its generalized force Q (0 without friction)."""
+        if not self._has_friction:
+            return 0.0
+        return self._friction(X[:5].T, X[5:].T, self.fric)[0].sum(axis=1)
+
+    def _contact_masks(self, s: PlantState, pts: np.ndarray, base_f: np.ndarray,
+                       lam: np.ndarray, tau1) -> dict[tuple[str, str], np.ndarray]:
+        """Violation masks over the sub-steps, per (kind, foot) checked in this phase."""
+        mu = self.config.mu
+        base = force_violations(base_f[:, 0], base_f[:, 1], mu)
+        masks = {("lift", "base"): base["lift"], ("slip", "base"): base["slip"],
+                 ("cop", "base"): cop_violation(tau1, base_f[:, 1], self._heel, self._toe)}
+        if s.phase is Phase.DSP:
+            rear = force_violations(lam[:, 0], lam[:, 1], mu)
+            masks[("lift", "rear")] = rear["lift"]
+            masks[("slip", "rear")] = rear["slip"]
+        else:
+            masks[("penetration", "swing")] = pts[:, 1, _TIP] < -PENETRATION_DEPTH_M
+        return masks
+
+    def _count_episodes(self, masks: dict[tuple[str, str], np.ndarray],
+                        times: np.ndarray) -> None:
+        """Count the episodes of the checked sub-steps (a run continuing from the previous
+        chunk extends its episode) and record each one's time."""
+        if not any(m.any() for m in masks.values()):  # the usual case: nothing to count
+            self._open_episodes.clear()
+            return
+        for key in _SUBSTEP_CHECKS:
+            m = masks.get(key)
+            if m is None:
+                self._open_episodes.pop(key, None)
+                continue
+            runs = _runs(m)
+            open_ep = self._open_episodes.pop(key, None)
+            for a, b in runs:
+                if a == 0 and open_ep is not None:
+                    open_ep["t_end"] = float(times[b])
+                    ep = open_ep
+                else:
+                    ep = self._new_episode(float(times[a]), key[0], key[1])
+                    ep["t_end"] = float(times[b])
+                if b == len(m) - 1:
+                    self._open_episodes[key] = ep
+
+    def _new_episode(self, t: float, kind: str, foot: str) -> dict:
+        """Record a new episode of a violation (and the run's first one)."""
+        v = self.validity
+        v.contact_violations[kind] = v.contact_violations.get(kind, 0) + 1
+        ep = {"t": t, "t_end": t, "kind": kind, "foot": foot}
+        v.contact_episodes.append(ep)
+        first = v.first_contact_violation
+        if first is None or t < first["t"]:
+            v.first_contact_violation = {"t": t, "kind": kind, "foot": foot}
+        return ep
+
+    def _end_episodes(self, feet: tuple[str, ...]) -> None:
+        """An event changed these feet's contact: their running episodes end."""
+        for key in list(self._open_episodes):
+            if key[1] in feet:
+                del self._open_episodes[key]
+
+    def _contact_fall(self, k: int | None, masks, times, base_f, lam, tau1, pts) -> int | None:
+        """strict: end the run at sub-step k, naming the first kind violated there."""
+        if k is None:
+            return None
+        kind, foot = next(key for key in sorted(masks, key=lambda kf: CONTACT_KINDS.index(kf[0]))
+                          if masks[key][k])
+        fx, fy = base_f[k] if foot == "base" else (lam[k] if foot == "rear" else (0.0, 0.0))
+        if kind == "lift":
+            what = f"normal force {fy:.4g} N"
+        elif kind == "slip":
+            what = f"|Fx| = {abs(fx):.4g} N at Fy = {fy:.4g} N, mu = {self.config.mu:g}"
+        elif kind == "cop":
+            t1 = float(tau1[k])
+            what = (f"CoP {-t1 / fy:+.4g} m" if fy > 0 else f"tau1 {t1:.4g} N m") + \
+                f" at Fy = {fy:.4g} N, sole [{-self._heel:g}, {self._toe:g}] m"
+        else:
+            what = f"tip at {pts[k, 1, _TIP] * 1e3:.3g} mm"
+        self._contact_fall_at(float(times[k]), kind, foot, what)
+        return k
+
+    def _contact_fall_at(self, t: float, kind: str, foot: str, what: str) -> None:
+        reason = f"contact {kind} at the {foot} foot ({what})"
+        self.fall = Fall(t, reason)
+        self._log.event(t, "fall", reason=reason, contact_kind=kind, foot=foot)
+
+    def _check_impact(self, s: PlantState) -> bool:
+        """Check the impulses of the impact (eq. 5) at ``s``: at the landing foot, and at the
+        foot on the ground (M dv_com - the landing impulse). Records the violations; returns
+        True when strict ends the run here (the state stays before the impact)."""
+        m = self.model
+        dth_plus, impulse = m.impact_impulse(s.theta, s.dtheta, self.p_true)
+        dv = (m.com_velocity(s.theta, dth_plus, self.p_true)
+              - m.com_velocity(s.theta, s.dtheta, self.p_true))
+        base_imp = float(self.p_true[_MASSES].sum()) * dv - impulse
+        mu = self.config.mu
+        bad = [(foot, imp) for foot, imp in (("landing", impulse), ("base", base_imp))
+               if impact_violation(imp, mu)]
+        for foot, _ in bad:
+            self._new_episode(s.t, "impact", foot)
+        if not (self._strict and bad):
+            return False
+        foot, imp = bad[0]
+        self._contact_fall_at(s.t, "impact", foot,
+                              f"impulse ({imp[0]:.4g}, {imp[1]:.4g}) N s, mu = {mu:g}")
+        return True
 
     def _locate(self, s: PlantState, x_prev: np.ndarray, h_full: float, kind: str):
         """Bisect the step size from x_prev to the event; returns (tau, state at tau)."""
@@ -599,6 +895,9 @@ class Plant:
         k1, _ = m.energy(s.theta, dth_plus, self.p_true)
         sw = relabel(s.theta, dth_plus, base_x=s.base_x, tip_x=tip[0])
         self._u_held = relabel_held(self._u_held)
+        if self._delay_n:  # the commands still to apply, in the new labels
+            self._u_active = relabel_held(self._u_active)
+            self._cmds = deque(relabel_held(c) for c in self._cmds)
         self._state = PlantState(s.t, sw.theta, sw.dtheta, Phase.DSP, sw.base_x, sw.rear_x,
                                  s.steps + 1)
         self._log.event(s.t, "touchdown", step=s.steps + 1, step_length=float(tip[0]),
@@ -663,7 +962,7 @@ class Plant:
         pts = self._points(s.theta, self.p_true)[0]
         off = np.array([s.base_x, 0.0])
         fy = base_f[1]
-        u1 = u[0] + self.tau_ext[0]
+        u1 = u[0] + self.tau_ext[0] + (self._friction_ankle(x)[0] if self._has_friction else 0.0)
         self._log.append(
             t=s.t,
             phase=int(s.phase),

@@ -84,6 +84,7 @@ def _summarize(sc, plant, ctrl, end_reason: str, rest_since: float | None, wall:
         "scuff_substeps": v.scuff_samples,
         "min_swing_tip_height_m": v.min_swing_tip_height,
         "impact_faults": v.impact_faults,
+        **_contact_figures(plant),
         "solver_failures": ctrl.stats["failures"],
         "solver_max_iter": ctrl.stats["max_iter"],
         "solves": ctrl.stats["solves"],
@@ -104,6 +105,29 @@ def _summarize(sc, plant, ctrl, end_reason: str, rest_since: float | None, wall:
     summary.update(_push_figures(plant.log.events, tds, steady_steps))
     summary.update(_torque_content(a))
     return json_clean(summary)
+
+
+def _contact_figures(plant) -> dict:
+    """The contact checks' figures, the same for every plant (``plant.config`` gives the
+    engine, the check mode and the delay; a stand-in without a config reads as the defaults):
+    episodes per kind, the first violation {t (s), kind, foot}, every episode's
+    {t, t_end (s), kind, foot} in time order, the largest slide of a loaded foot (m), the rear
+    foot's largest load at a lift-off request (N) and the refused requests."""
+    v = plant.validity
+    cfg = getattr(plant, "config", None)
+    return {
+        "plant": getattr(cfg, "engine", "hybrid"),
+        "contact_check": getattr(cfg, "contact_check", "ideal"),
+        "delay_s": float(getattr(cfg, "delay_s", 0.0)),
+        "contact_violations": dict(v.contact_violations),
+        "first_contact_violation": (dict(v.first_contact_violation)
+                                    if v.first_contact_violation else None),
+        "contact_violation_episodes": sorted((dict(e) for e in v.contact_episodes),
+                                             key=lambda e: e["t"]),
+        "max_foot_slip_m": v.max_foot_slip,
+        "max_liftoff_rear_load_n": v.max_liftoff_rear_load,
+        "liftoff_refusals": v.liftoff_refusals,
+    }
 
 
 def _observer_figures(a: dict, td_times: list[float]) -> dict:
