@@ -134,13 +134,15 @@ def _parser() -> argparse.ArgumentParser:
         help="the push-recovery map: push sizes x push times across one gait cycle",
         description="Run the base scenario once without a push (the reference) and take one "
         "gait cycle from it (touchdowns k and k+2 of the steady walk, before the stop); then, "
-        "in parallel on all cores, one closed-loop run per push magnitude x phase, the push "
+        "in parallel (a local Dask cluster on all cores, or the cluster at --scheduler), one "
+        "closed-loop run per push magnitude x phase, the push "
         "being a jump of the torso rate theta3-dot by MAGNITUDE rad/s (theta3 itself "
         "unchanged) at t = t_start + phase * T_cycle, phase = 0, 1/N, ..., (N-1)/N. Writes "
         "sweep.csv, sweep.json and push_map.png (survived/fell, each cell annotated with the "
         "change of the step closed by the first touchdown after the push, in % of the "
         "reference's mean steady step) into the output folder, and prints the table and the "
-        "largest push survived at each phase. A progress bar goes to stderr.",
+        "largest push survived at each phase. A run that raises is a row with its error; the "
+        "others go on. A progress bar goes to stderr.",
     )
     ps.add_argument("--base", metavar="NAME", default="nominal",
                     help="the scenario to push (see `biped scenarios`; default: nominal)")
@@ -152,7 +154,7 @@ def _parser() -> argparse.ArgumentParser:
                     "(default: 8)")
     ps.add_argument("--workers", metavar="N", type=int, default=None,
                     help="worker processes of the local cluster, >= 1 (default: the number "
-                    "of cores)")
+                    "of cores; not used with --scheduler)")
     _scheduler_arg(ps)
     ps.add_argument("--out", metavar="DIR", type=Path, default=Path("results/push-sweep"),
                     help="output folder (default: results/push-sweep); its sweep.* and "
@@ -164,10 +166,11 @@ def _parser() -> argparse.ArgumentParser:
         "family", formatter_class=_SubFormatter,
         help="the acceptance lines over a family of runs: nominal, case 1 and 11 versions of "
         "it, the push on three",
-        description="Run, in parallel on all cores, the nominal walk, case 1 and 11 perturbed "
+        description="Run, in parallel (a local Dask cluster on all cores, or the cluster at "
+        "--scheduler), the nominal walk, case 1 and 11 perturbed "
         "versions of it (mass/inertia/CoM scale 1.4-1.6, Coulomb friction 40-60 N m, constant "
         "torque 25 or 35 N m, 48 plant sub-steps) and the push on case 1 and on its scale-1.45 "
-        "and 1.55 versions, all with one controller configuration; print which acceptance "
+        "and 1.55 versions, all with the same --set overrides; print which acceptance "
         "lines each run keeps and how many runs keep each, and write family.json.",
     )
     fam.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
@@ -176,7 +179,7 @@ def _parser() -> argparse.ArgumentParser:
                      help="run only this member (its label in the table), repeatable")
     fam.add_argument("--workers", metavar="N", type=int, default=None,
                      help="worker processes of the local cluster, >= 1 (default: the number "
-                     "of cores)")
+                     "of cores; not used with --scheduler)")
     _scheduler_arg(fam)
     fam.add_argument("--out", metavar="DIR", type=Path, default=Path("results/family"),
                      help="output folder (default: results/family); family.json is replaced")
@@ -212,7 +215,7 @@ def _parser() -> argparse.ArgumentParser:
                     dest="overrides", help=_SET_HELP)
     mc.add_argument("--workers", metavar="N", type=int, default=None,
                     help="worker processes of the local cluster, >= 1 (default: the number "
-                    "of cores)")
+                    "of cores; not used with --scheduler)")
     _scheduler_arg(mc)
     mc.add_argument("--out", metavar="DIR", type=Path, required=True,
                     help="output folder, replaced atomically")

@@ -35,6 +35,12 @@ SCHEDULER_ENV = "BIPED_SCHEDULER"
 CONNECT_TIMEOUT_S = 5.0
 #: One BLAS/OpenMP thread per worker process (set before a worker process starts).
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: Dask settings of the local cluster's workers: no statistical profiler (it samples the
+#: running simulation's stack every 10 ms, about 10 % of its time), a slower event-loop tick,
+#: no GIL monitor.
+WORKER_CONFIG = {"distributed.worker.profile.enabled": False,
+                 "distributed.admin.tick.interval": "500ms",
+                 "distributed.admin.system-monitor.gil.enabled": False}
 #: Manifest entries that must be the same on every worker as on the client.
 MANIFEST_KEYS = ("source_hash", "library_sha256", "param_layout")
 
@@ -175,8 +181,8 @@ def open_client(scheduler: str | None = None, workers: int | None = None,
     addr = scheduler_address(scheduler)
     if addr is None:
         n = _positive_workers(workers)
-        with dask.config.set({"distributed.nanny.pre-spawn-environ": {
-                **dask.config.get("distributed.nanny.pre-spawn-environ", {}), **WORKER_ENV}}):
+        env = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), **WORKER_ENV}
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": env, **WORKER_CONFIG}):
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                    host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                    silence_logs=logging.ERROR)  # (":0": no clash on 8787)
@@ -206,8 +212,22 @@ def open_client(scheduler: str | None = None, workers: int | None = None,
         client.close()
 
 
+_FROZEN = False
+
+
 def _call(fn: Callable[[Any], Any], job: Any) -> tuple[Any, str | None, str | None]:
-    """On a worker: (fn(job), None, address), or (None, "Type: message", address)."""
+    """On a worker: (fn(job), None, address), or (None, "Type: message", address).
+
+    Before the worker's first job, its own long-lived objects (Dask's state, the imports) are
+    moved out of the garbage collector's view (``gc.freeze``), so that the collections the
+    simulation triggers do not walk them."""
+    global _FROZEN
+    if not _FROZEN:
+        import gc
+
+        gc.collect()
+        gc.freeze()
+        _FROZEN = True
     try:
         from distributed import get_worker
 
