@@ -600,7 +600,8 @@ class Plant:
 
     @staticmethod
     def _state_at(s: PlantState, x: np.ndarray, t: float) -> PlantState:
-        return replace(s, t=float(t), theta=x[:5].copy(), dtheta=x[5:].copy())
+        return PlantState(float(t), x[:5].copy(), x[5:].copy(), s.phase, s.base_x, s.rear_x,
+                          s.steps)
 
     def _accel(self, s: PlantState, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(theta'' (n, 5), rear-foot force lambda (n, 2)) of the true plant at the states X."""
@@ -713,6 +714,15 @@ class Plant:
             return self._contact_fall(k_contact, masks, times, base_f, lam, tau1, pts)
         h = cfg.h
         negative = fy_all < -cfg.reaction_slack
+        if not negative.any():  # the usual case, without the loop: no criterion crossed?
+            crossed = ((pts[:, 1, _HIP] < cfg.fall_hip_height)
+                       | (np.abs(X[2]) > math.radians(cfg.fall_torso_deg))
+                       | (links_y.min(axis=1) < 0.0))
+            if s.phase is Phase.SSP:
+                crossed |= pts[:, 1, _TIP] < -cfg.fall_scuff_depth
+            if not crossed.any():
+                v.negative_force_time = 0.0
+                return self._contact_fall(k_contact, masks, times, base_f, lam, tau1, pts)
         for k in range(X.shape[1]):
             reason = None
             if pts[k, 1, _HIP] < cfg.fall_hip_height:
