@@ -47,12 +47,21 @@ JOINTS = ("root_x", "root_z", "root_pitch", "hip_a", "knee_a", "ankle_a", "hip_b
 SPHERE_RADIUS = 0.002
 #: The ankle's stops: the foot's angle to the perpendicular of the shank within +-this (rad).
 ANKLE_RANGE = math.radians(60.0)
-#: Contact softness: solref (time constant s, damping ratio) and solimp. The impedance is
-#: 0.9999 at every depth: MuJoCo lets (1 - d) of a contact's unconstrained acceleration through,
-#: and a light foot under an ankle torque has a huge one (with d = 0.99 a 1 g foot under 45 N m
-#: sank 0.85 mm and the link angles drifted 1.7e-3 rad from the pinned plant in 0.1 s).
+#: The ankle drive's reflected rotor inertia (kg m^2; the other joints have none). A foot of
+#: 0.1 kg alone has 1e-3 kg m^2 about the ankle: a tipped foot under a few hundred N m then
+#: turns at hundreds of rad/s, and its toe lands centimetres deep within one step. A 300 N m
+#: geared drive reflects 0.1-1 kg m^2; 0.05 keeps a flipping foot's toe within a fraction of a
+#: millimetre per step. With the foot flat it adds 0.05 to the stance shank's inertia, whose
+#: D_11 about the ankle is about 30 kg m^2.
+ANKLE_ARMATURE = 0.05
+#: Contact softness: solref (time constant s, damping ratio) and solimp. MuJoCo lets (1 - d) of
+#: a contact's unconstrained acceleration through, and a light foot under an ankle torque has
+#: a huge one: with d = 0.99 a 1 g foot under 45 N m sank 0.85 mm and the link angles drifted
+#: 1.7e-3 rad from the pinned plant in 0.1 s. d = 0.9999 at every depth made the flat foot
+#: rock from heel to toe (one sphere at a time, the force ratio reaching mu); 0.999 rising to
+#: 0.9999 at 0.5 mm does neither (3.5e-4 rad, force ratio 0.013, in that test).
 SOLREF = (0.002, 1.0)
-SOLIMP = (0.9999, 0.9999, 0.001, 0.5, 2.0)
+SOLIMP = (0.999, 0.9999, 0.0005, 0.5, 2.0)
 #: Constraint solver settings (tightened from MuJoCo's defaults).
 SOLVER = {"solver": "Newton", "iterations": 200, "tolerance": 1e-12, "ls_iterations": 50,
           "impratio": 10.0}
@@ -125,7 +134,7 @@ def mjcf_xml(params: Params, *, foot_mass: float = 0.1, mu: float = 0.8,
           <body name="foot_{name}" pos="0 0 {_f(-l[shank])}">
             <joint name="ankle_{name}" limited="true"
                    range="{_f(-ANKLE_RANGE)} {_f(ANKLE_RANGE)}" solreflimit="{solref}"
-                   solimplimit="{solimp}"/>
+                   solimplimit="{solimp}" armature="{_f(ANKLE_ARMATURE)}"/>
             <inertial pos="{_f(foot_com_x)} 0 0" mass="{_f(foot_mass)}"
                       diaginertia="{_f(foot_i)} {_f(foot_i)} {_f(foot_i)}"/>
             <geom name="heel_{name}" class="sole" pos="{_f(-heel)} 0 {_f(r)}"/>

@@ -221,7 +221,7 @@ class MujocoPlant:
         self._sphere_geom = np.array([m.geom(f"{k}_{leg}").id for leg in LEGS
                                       for k in ("heel", "toe")])
         self._foot_weight = cfg.foot_mass * true.gravity
-        i_ankle = float(m.body_inertia[self._foot_body[0], 1]
+        i_ankle = float(m.body_inertia[self._foot_body[0], 1] + m.dof_armature[self._ankle_q[0]]
                         + cfg.foot_mass * (0.5 * (true.toe - true.heel)) ** 2)
         self._kp = i_ankle * SWING_FOOT_OMEGA**2
         self._kd = 2.0 * SWING_FOOT_ZETA * i_ankle * SWING_FOOT_OMEGA
