@@ -18,7 +18,9 @@ import pytest
 
 from biped_codegen.control import ControllerConfig
 from biped_codegen.disturbances import Push
+from biped_codegen.joints import joint_torque
 from biped_codegen.log import Log
+from biped_codegen.params import default_params
 from biped_codegen.plant import Plant, PlantConfig
 from biped_codegen.poses import start_pose
 from biped_codegen.results import Result, summarize
@@ -171,3 +173,34 @@ def test_divergence_ends_the_run_with_or_without_the_fall_criteria(falls):
     plant.reset(start_pose(), ZERO, "SSP")
     plant.step(np.full(5, 1e300))
     assert plant.fall is not None and plant.fall.reason == "diverged"
+
+
+def test_strict_contact_fall_is_summarized_and_saved(tmp_path):
+    """Strict: the base foot pulled (a knee torque accelerates the body down faster than
+    gravity from t = 0.06 s) ends the run; the summary names the kind, the foot and the time
+    (fall and first_contact_violation), carries the contact figures, and the run saves with
+    its log up to the fall."""
+    theta = start_pose()
+    plant = Plant(replace(default_params(), heel=1.0, toe=1.0),
+                  config=PlantConfig(contact_check="strict", mu=1e9))
+    m, p, tp = plant.model, plant.p_true, plant.true_params
+    lam = np.array([0.0, tp.total_mass * tp.gravity / 2])  # standing, half on each foot
+    u = joint_torque(m.G(theta, p) - m.tip_jacobian(theta, p).T @ lam)
+    plant.reset(theta, ZERO, "DSP")
+    for k in range(6):
+        plant.step(u + (np.array([0.0, -100.0, 0, 0, 0]) if k >= 3 else 0.0))
+        if plant.fall is not None:
+            break
+    sc, ctrl = _stand_ins()
+    summary = summarize(sc, plant, ctrl, "fall", None, 0.0)
+    text = json.dumps(summary, allow_nan=False)
+    assert summary["fell"] and summary["fall_reason"].startswith("contact lift at the base foot")
+    t = summary["fall_time_s"]
+    assert summary["first_contact_violation"] == {"t": t, "kind": "lift", "foot": "base"}
+    assert summary["plant"] == "hybrid" and summary["contact_check"] == "strict"
+    assert summary["contact_violations"]["lift"] == 1 and summary["delay_s"] == 0.0
+    assert summary["max_foot_slip_m"] == 0.0 and summary["liftoff_refusals"] == 0
+    folder = Result(sc, summary, plant.log).save(tmp_path / "run")
+    assert json.loads((folder / "summary.json").read_text()) == json.loads(text)
+    log = Log.load(folder)
+    assert len(log) == len(plant.log) and log.arrays()["t"][-1] == t

@@ -515,6 +515,59 @@ def test_constant_torque_is_joint_space_and_logged():
         np.testing.assert_allclose(b["disturbance"], 0.0, atol=1e-8, err_msg=phase)
 
 
+def test_constant_torque_in_generalized_space_is_eq1s_t_as_printed():
+    """space = "generalized": 30 N m on every theta_i, Q = 30 (1, 1, 1, 1, 1), the same as
+    joint torques (150, 120, 90, 60, 30); joint space gives Q = R^T 30 1 = (0, 0, 0, 0, 30)."""
+    tau = 30.0
+    gen, joint = ConstantTorque(tau, space="generalized"), ConstantTorque(tau)
+    np.testing.assert_array_equal(gen.generalized_torque(), np.full(5, tau))
+    np.testing.assert_array_equal(gen.joint_torque(), [150.0, 120.0, 90.0, 60.0, 30.0])
+    np.testing.assert_array_equal(joint.generalized_torque(), [0.0, 0.0, 0.0, 0.0, tau])
+    np.testing.assert_allclose(R.T @ gen.joint_torque(), np.full(5, tau), rtol=0, atol=1e-12)
+    plant = Plant(disturbances=[gen], config=FREE)
+    plain = Plant(config=FREE)
+    for phase in ("SSP", "DSP"):
+        plant.reset(start_pose(), ZERO, phase)
+        plain.reset(start_pose(), ZERO, phase)
+        run(plant, 5, U_TEST)
+        run(plain, 5, U_TEST + gen.joint_torque())
+        a, b = plant.log.arrays(), plain.log.arrays()
+        assert np.array_equal(a["theta"], b["theta"]) and np.array_equal(a["dtheta"], b["dtheta"])
+        np.testing.assert_allclose(a["disturbance"], np.tile(np.full(5, tau), (len(a["t"]), 1)),
+                                   rtol=0, atol=1e-8, err_msg=phase)
+        # the stance ankle's share of the disturbance is in the CoP: tau1 = u1 + 150
+        fy = a["reaction"][:, 1]
+        u1 = a["u"][:, 0] + 150.0
+        np.testing.assert_allclose(a["cop"], np.where(fy > 0, -u1 / fy, np.nan), rtol=1e-12)
+
+
+@pytest.mark.parametrize("space", ["joint", "generalized"])
+def test_friction_share_of_the_ankle_is_in_the_cop(space):
+    """tau1 = u1 + the ankle's share of the friction, (R^-T Q)_1 = sum(Q) for its generalized
+    force Q: in joint space the stance ankle's own friction -(K1 tanh(w1/v) + K2 w1)."""
+    fr = JointFriction(space=space)
+    plant = Plant(disturbances=[fr], config=FREE)
+    plant.reset(start_pose(), DTH0, "SSP")
+    run(plant, 5, U_TEST)
+    a = plant.log.arrays()
+    q = plant.model.fn("friction")(a["theta"], a["dtheta"], fr.friction())[0]
+    share = q.sum(axis=1)
+    if space == "joint":
+        w1 = a["dtheta"][:, 0]
+        np.testing.assert_allclose(share, -(fr.k1 * np.tanh(w1 / fr.smoothing) + fr.k2 * w1),
+                                   rtol=1e-12, atol=1e-9)
+    fy = a["reaction"][:, 1]
+    assert np.all(fy > 0)
+    np.testing.assert_allclose(a["cop"], -(a["u"][:, 0] + share) / fy, rtol=1e-12)
+
+
+@pytest.mark.parametrize("make", [lambda: ConstantTorque(space="absolute"),
+                                  lambda: JointFriction(space="relative")])
+def test_disturbance_space_is_checked(make):
+    with pytest.raises(ValueError, match=r"\.space must be one of 'joint', 'generalized'"):
+        make()
+
+
 def test_parameter_mismatch_disturbance_matches_model_terms():
     plant = Plant(disturbances=[ParameterMismatch()], config=FREE)
     assert not np.array_equal(plant.p_true, plant.p_nom)

@@ -17,7 +17,7 @@ import pytest
 
 from biped_codegen.control import ControllerConfig
 from biped_codegen.log import Log
-from biped_codegen.plant import Validity
+from biped_codegen.plant import PlantConfig, Validity
 from biped_codegen.results import summarize
 
 DT = 0.02  # s, the log's row spacing (one row per control interval)
@@ -46,10 +46,13 @@ def touchdown(log: Log, t: float, step_length: float) -> None:
               step_length=step_length, impulse=[0.0, 1.0], kinetic_loss=0.0, base_x=0.0)
 
 
-def run_summary(log: Log, fall=None, end_reason: str = "t_max") -> dict:
+def run_summary(log: Log, fall=None, end_reason: str = "t_max", validity=None,
+                config=None) -> dict:
     cfg = ControllerConfig()
     sc = SimpleNamespace(name="synthetic", description="a made-up log", controller=cfg)
-    plant = SimpleNamespace(log=log, validity=Validity(), fall=fall)
+    plant = SimpleNamespace(log=log, validity=validity or Validity(), fall=fall)
+    if config is not None:
+        plant.config = config
     ctrl = SimpleNamespace(
         stats={"failures": 0, "max_iter": 0, "solves": 0, "inner_clipped": 0},
         timing=lambda: {"control_step": {"median": 1.0}},
@@ -192,3 +195,38 @@ def test_summary_of_a_fall_and_of_no_fall():
     assert s["fell"] is True and s["fall_reason"] == "hip below 0.5 m"
     assert s["fall_time_s"] == 0.1 and s["end_reason"] == "fall" and not s["ended_at_rest"]
     assert "last_finite_state" not in s
+
+
+# -- the contact figures -----------------------------------------------------------------------
+def test_contact_figures_for_every_plant():
+    """The keys of issue 13, from the plant's validity and config: the engine, the check mode
+    and the delay; episodes per kind, the first violation and every episode in time order;
+    the old contact keys keep their names."""
+    v = Validity(contact_violations={"lift": 1, "slip": 0, "cop": 2, "impact": 0,
+                                     "penetration": 0},
+                 first_contact_violation={"t": 0.1, "kind": "cop", "foot": "base"},
+                 contact_episodes=[{"t": 0.3, "t_end": 0.31, "kind": "cop", "foot": "base"},
+                                   {"t": 0.1, "t_end": 0.2, "kind": "cop", "foot": "base"},
+                                   {"t": 0.2, "t_end": 0.2, "kind": "lift", "foot": "rear"}],
+                 max_foot_slip=0.019, max_liftoff_rear_load=250.0, liftoff_refusals=3,
+                 max_cop_excursion=0.4, max_friction_ratio=1.2, min_vertical_reaction=-5.0,
+                 min_vertical_reaction_touchdown=-144.0, min_swing_tip_height=-0.0089)
+    cfg = PlantConfig(engine="mujoco", contact_check="strict", delay_s=0.005)
+    s = run_summary(make_log(10), validity=v, config=cfg)
+    assert s["plant"] == "mujoco" and s["contact_check"] == "strict" and s["delay_s"] == 0.005
+    assert s["contact_violations"] == v.contact_violations
+    assert s["first_contact_violation"] == {"t": 0.1, "kind": "cop", "foot": "base"}
+    assert [e["t"] for e in s["contact_violation_episodes"]] == [0.1, 0.2, 0.3]
+    assert s["max_foot_slip_m"] == 0.019 and s["max_liftoff_rear_load_n"] == 250.0
+    assert s["liftoff_refusals"] == 3
+    assert (s["max_cop_excursion_m"], s["max_friction_ratio"], s["min_vertical_reaction_n"],
+            s["min_vertical_reaction_touchdown_interval_n"], s["min_swing_tip_height_m"]) == (
+        0.4, 1.2, -5.0, -144.0, -0.0089)
+
+
+def test_contact_figures_of_a_clean_run_and_of_a_stand_in_without_config():
+    s = run_summary(make_log(10), validity=Validity(
+        contact_violations={k: 0 for k in ("lift", "slip", "cop", "impact", "penetration")}))
+    assert s["plant"] == "hybrid" and s["contact_check"] == "ideal" and s["delay_s"] == 0.0
+    assert s["first_contact_violation"] is None and s["contact_violation_episodes"] == []
+    assert set(s["contact_violations"].values()) == {0} and s["liftoff_refusals"] == 0
