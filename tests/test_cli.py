@@ -96,7 +96,8 @@ def override_run(tmp_path_factory):
     """One short run of a TOML override file through the CLI (default output folder)."""
     work = tmp_path_factory.mktemp("cli")
     cfg = work / "short_walk.toml"
-    cfg.write_text('base = "nominal"\nt_max = 0.5\n\n[controller]\nw_stance_speed = 500.0\n')
+    # a plant override (not a controller one: the controller's keys are being regrouped)
+    cfg.write_text('base = "nominal"\nt_max = 0.5\n\n[plant]\nsubsteps = 48\n')
     mp = pytest.MonkeyPatch()
     mp.chdir(work)
     try:
@@ -116,7 +117,7 @@ def test_toml_override_run_writes_the_result(override_run):
     assert summary["scenario"] == "short_walk"
     assert summary["duration_s"] == pytest.approx(0.5, abs=0.03)
     raw = json.loads((folder / "scenario.json").read_text())
-    assert raw["controller"]["w_stance_speed"] == 500.0
+    assert raw["plant"]["substeps"] == 48
     assert raw["t_max"] == 0.5
 
 
