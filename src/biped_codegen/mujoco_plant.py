@@ -226,6 +226,7 @@ class MujocoPlant:
         self._kp = i_ankle * SWING_FOOT_OMEGA**2
         self._kd = 2.0 * SWING_FOOT_ZETA * i_ankle * SWING_FOOT_OMEGA
         self._heel, self._toe = true.heel, true.toe
+        self._l3 = true.length[2]
         self._fric_ids = [np.array([m.tendon(f"fric_{leg}_{i}").id for i in range(1, 6)])
                           if self._fric_space else np.zeros(0, dtype=int) for leg in LEGS]
         self._state: PlantState | None = None
@@ -469,35 +470,42 @@ class MujocoPlant:
         d.ctrl[:] = ctrl
 
     def _contacts(self) -> None:
-        """Per foot: ground force (Fx, Fz) world, N; contact spheres' depth; slip anchors."""
+        """Per foot: ground force (Fx, Fz) world, N; contact spheres' depth; slip anchors.
+        (Scalar Python: a few contacts, called at every MuJoCo step.)"""
         d = self.mj_data
         n = d.ncon
-        force = np.zeros((2, 2))
-        touching = np.zeros(4, dtype=bool)
+        fx, fz = [0.0, 0.0], [0.0, 0.0]
+        touching = [False] * 4
         if n:
             con = d.contact
-            g1, g2 = con.geom1[:n], con.geom2[:n]
-            sph = np.where(self._sphere[g2] >= 0, self._sphere[g2], self._sphere[g1])
-            sign = np.where(self._sphere[g2] >= 0, 1.0, -1.0)
-            adr = con.efc_address[:n]
-            fr = con.frame[:n].reshape(n, 3, 3)
-            f_c = np.stack([d.efc_force[adr], d.efc_force[adr + 1], d.efc_force[adr + 2]], 1)
-            f_w = sign[:, None] * np.einsum("ki,kij->kj", f_c, fr)
+            g1, g2, adr = con.geom1, con.geom2, con.efc_address
+            frame = con.frame
+            ef = d.efc_force
+            sphere = self._sphere
             for k in range(n):
-                s = int(sph[k])
-                if s < 0 or f_c[k, 0] <= 0.0:
+                s2 = sphere[g2[k]]
+                s, sign = (s2, 1.0) if s2 >= 0 else (sphere[g1[k]], -1.0)
+                a = adr[k]
+                fn = ef[a]
+                if s < 0 or fn <= 0.0:
                     continue
+                f1, f2 = ef[a + 1], ef[a + 2]
+                fr = frame[k]
                 touching[s] = True
-                force[s // 2] += f_w[k, [0, 2]]
-        self._force = force
-        self._touching = touching
-        self._leg_load = force[:, 1] - self._foot_weight
-        z = d.geom_xpos[self._sphere_geom, 2] - SPHERE_RADIUS
-        self._depth = np.maximum(-z, 0.0)
-        xs = d.geom_xpos[self._sphere_geom, 0]
-        self._anchor = np.where(touching, np.where(np.isnan(self._anchor), xs, self._anchor),
-                                np.nan)
-        self._slip = np.where(touching, np.abs(xs - self._anchor), 0.0)
+                foot = s // 2
+                fx[foot] += sign * (fn * fr[0] + f1 * fr[3] + f2 * fr[6])
+                fz[foot] += sign * (fn * fr[2] + f1 * fr[5] + f2 * fr[8])
+        self._force = np.array([[fx[0], fz[0]], [fx[1], fz[1]]])
+        self._touching = touching = np.array(touching)
+        self._leg_load = self._force[:, 1] - self._foot_weight
+        pos = d.geom_xpos[self._sphere_geom]
+        self._depth = np.maximum(SPHERE_RADIUS - pos[:, 2], 0.0)
+        xs = pos[:, 0]
+        anchor = self._anchor
+        new = touching & np.isnan(anchor)
+        anchor[new] = xs[new]
+        anchor[~touching] = np.nan
+        self._slip = np.where(touching, np.abs(xs - anchor), 0.0)
 
     def _events(self) -> None:
         """The phase machine on the contact forces."""
@@ -528,7 +536,7 @@ class MujocoPlant:
     def _diverged(self) -> bool:
         d = self.mj_data
         bad = d.warning[self._mj.mjtWarning.mjWARN_BADQACC].number > 0
-        if not bad and np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel)):
+        if not bad and math.isfinite(float(d.qpos.sum()) + float(d.qvel.sum())):
             return False
         last = self._state
         self.fall = Fall(last.t, "diverged", last_finite_state=last)
@@ -608,9 +616,11 @@ class MujocoPlant:
                 v.max_foot_slip = max(v.max_foot_slip, slip)
                 pitch = abs(math.degrees(self._foot_pitch(q, ft)))
                 v.max_loaded_foot_pitch_deg = max(v.max_loaded_foot_pitch_deg, pitch)
-        pts = self._points()
-        links_z = pts[1, 1:5]
-        v.min_link_height = min(v.min_link_height, float(links_z.min()))
+        hip_z = float(q[_Z])
+        links_z = (float(d.xpos[self._shank_body[b], 2]), hip_z,
+                   hip_z + self._l3 * math.cos(q[_PSI]), float(d.xpos[self._shank_body[o], 2]))
+        low = min(links_z)
+        v.min_link_height = min(v.min_link_height, low)
         if not dsp:
             tip_z = float(d.xpos[self._foot_body[o], 2])
             v.min_swing_tip_height = min(v.min_swing_tip_height, tip_z)
@@ -640,11 +650,11 @@ class MujocoPlant:
         if not cfg.falls:
             return False
         reason = None
-        if pts[1, 2] < cfg.fall_hip_height:
+        if hip_z < cfg.fall_hip_height:
             reason = f"hip below {cfg.fall_hip_height} m"
-        elif abs(self._state.theta[2]) > math.radians(cfg.fall_torso_deg):
+        elif abs(q[_PSI]) > math.radians(cfg.fall_torso_deg):
             reason = f"torso tilted past {cfg.fall_torso_deg} deg"
-        elif links_z.min() < 0.0:
+        elif low < 0.0:
             reason = "a link point touched the ground"
         elif not dsp and d.xpos[self._foot_body[o], 2] < -cfg.fall_scuff_depth:
             reason = f"swing foot more than {cfg.fall_scuff_depth} m below the ground"
