@@ -585,6 +585,8 @@ def bench_controller(quick: bool, model: CompiledModel | None = None) -> dict[st
             sc["controller"] = {**sc.get("controller", {}), **override}
         if t_max:
             sc["t_max"] = t_max
+        if key == "monolithic":  # it trips within 0.3 s (foot 2 cm below ground): time the
+            sc["plant"] = {"fall_scuff_depth": 1.0}  # solves over a longer walk ("fell" says)
         sc["name"] = name
         t0 = time.perf_counter()
         Controller(get_scenario(sc).params, get_scenario(sc).controller,
