@@ -150,5 +150,11 @@ def test_the_controller_takes_dt_from_its_caller():
 
 
 def test_the_plants_old_foot_keys_name_their_new_place():
-    with pytest.raises(ScenarioError, match=r"plant\.foot_front: moved to params\.toe"):
+    with pytest.raises(ScenarioError, match=r"plant\.foot_front: replaced by params\.toe"):
         get_scenario({"plant": {"foot_front": 0.2}})
+
+
+def test_friction_on_absolute_names_its_replacement():
+    with pytest.raises(ScenarioError, match=r"disturbances\[0\]\.on_absolute: replaced by "
+                       r"space = \"generalized\""):
+        get_scenario({"disturbances": [{"type": "JointFriction", "on_absolute": True}]})

@@ -109,7 +109,7 @@ def test_rejects_bad_scalar(key, value):
 def test_the_foot_extents_from_the_ankle():
     """heel 0 (the ankle at the sole's back) is allowed, toe 0 is not; foot_length is gone."""
     assert Params(heel=0.0).heel == 0.0
-    assert (default_params().heel, default_params().toe) == (0.0, 0.2)
+    assert (default_params().heel, default_params().toe) == (0.05, 0.2)
     for key in ("gravity", "toe"):
         with pytest.raises(ParamsError, match=rf"params\.{key}: must be > 0"):
             Params(**{key: 0.0})

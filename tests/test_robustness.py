@@ -38,7 +38,7 @@ def test_case1_disturbances_are_the_papers():
     for name in CASES:
         ctrl = dict(SCENARIOS[name].get("controller", {}))
         if name.startswith("noise"):
-            assert ctrl.pop("measurement_filter") == [0.05, 0.01], name
+            assert ctrl.pop("estimate") == {"measurement_filter": [0.05, 0.01]}, name
         assert ctrl == {}, name
         assert SCENARIOS[name]["disturbances"][:3] == SCENARIOS["slow-disturbance"]["disturbances"]
 

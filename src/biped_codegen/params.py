@@ -94,7 +94,7 @@ class Params:
     inertia: tuple[float, ...] = (0.69, 1.31, 18.99, 1.31, 0.69)
     com_distance: tuple[float, ...] = (0.258, 0.258, 0.391, 0.258, 0.258)
     gravity: float = 9.81
-    heel: float = 0.0
+    heel: float = 0.05
     toe: float = 0.2
 
     def __post_init__(self) -> None:
@@ -127,7 +127,7 @@ class Params:
         )
 
     @classmethod
-    def from_vector(cls, p: Sequence[float] | np.ndarray, heel: float = 0.0,
+    def from_vector(cls, p: Sequence[float] | np.ndarray, heel: float = 0.05,
                     toe: float = 0.2) -> Params:
         """Inverse of :meth:`vector`, with the foot's extents (m)."""
         p = np.asarray(p, dtype=float)

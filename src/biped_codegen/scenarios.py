@@ -44,6 +44,11 @@ SCENARIOS: dict[str, dict[str, Any]] = {
         "controller": {"preset": "literal"},
         "t_max": 6.0,
     },
+    "nominal-delay": {
+        "description": "nominal walk with a 5 ms computation delay: each NMPC torque applies "
+        "5 ms after its measurement (the previous torques held until then)",
+        "plant": {"delay_s": 0.005},
+    },
     "nominal-monolithic": {
         "description": "nominal walk with one NMPC over all five torques (baseline)",
         "controller": {"architecture": "monolithic"},
@@ -52,6 +57,17 @@ SCENARIOS: dict[str, dict[str, Any]] = {
         "description": "case 1: +50 % mass and inertia, CoM displaced 50 %, Coulomb + viscous "
         "friction and 30 N m on every joint; NDO on",
         "disturbances": _CASE1,
+        "observer": {"c": 1000.0},
+    },
+    "slow-disturbance-generalized": {
+        "description": "case 1 read as printed: the constant 30 N m and the friction act on "
+        "every absolute angle theta_i (eq. 1's generalized torques; joint torques 150, 120, "
+        "90, 60, 30 N m) instead of on every joint",
+        "disturbances": [
+            _CASE1[0],
+            {**_CASE1[1], "space": "generalized"},
+            {**_CASE1[2], "space": "generalized"},
+        ],
         "observer": {"c": 1000.0},
     },
     "push": {
@@ -115,15 +131,17 @@ class ScenarioError(ValueError):
 
 
 #: Keys that moved out of a table, with their new place.
-_MOVED = {"plant.foot_front": "params.toe", "plant.foot_back": "params.heel"}
+_MOVED = {"plant.foot_front": "params.toe (the foot belongs to the plant's parameters)",
+          "plant.foot_back": "params.heel (the foot belongs to the plant's parameters)",
+          "on_absolute": "space = \"generalized\" (or \"joint\", the default)"}
 
 
 def _dataclass_from(cls, base, table: Mapping[str, Any], where: str):
     allowed = {f.name for f in fields(cls)}
     for key in table:
-        if f"{where}.{key}" in _MOVED:
-            raise ScenarioError(f"{where}.{key}: moved to {_MOVED[f'{where}.{key}']} (the "
-                                "foot belongs to the plant's parameters)")
+        moved = _MOVED.get(f"{where}.{key}") or _MOVED.get(key)
+        if moved:
+            raise ScenarioError(f"{where}.{key}: replaced by {moved}")
         if key not in allowed:
             names = ", ".join(sorted(allowed))
             raise ScenarioError(f"{where}.{key}: unknown key (allowed: {names})")
@@ -253,6 +271,20 @@ def _progress_line(meas, ctrl: Controller, wall: float) -> str:
             f"{ctrl.stats['solves'] / max(wall, 1e-9):6.0f} solves/s")
 
 
+def _make_plant(sc: Scenario, model):
+    """The plant ``sc.plant.engine`` names (the MuJoCo one needs the ``mujoco`` extra)."""
+    if sc.plant.engine == "hybrid":
+        return Plant(sc.params, sc.disturbances, seed=sc.seed, config=sc.plant, model=model)
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        raise ScenarioError("plant.engine: 'mujoco' needs the mujoco package; install it with "
+                            "pip install '.[mujoco]'") from None
+    from biped_codegen.mujoco_plant import make_plant
+
+    return make_plant(sc.params, sc.disturbances, seed=sc.seed, config=sc.plant, model=model)
+
+
 def run_scenario(
     name_or_config: str | Mapping[str, Any] | Scenario | Path,
     progress: Callable[[str], None] | None = None,
@@ -261,7 +293,7 @@ def run_scenario(
     sc = get_scenario(name_or_config)
     wall0 = time.perf_counter()
     model = load_model()
-    plant = Plant(sc.params, sc.disturbances, seed=sc.seed, config=sc.plant, model=model)
+    plant = _make_plant(sc, model)
     observer = None
     if sc.observer:
         from biped_codegen.observer import Observer

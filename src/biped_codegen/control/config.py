@@ -242,12 +242,14 @@ class Solver(Group):
     """The NLP solver of every NMPC (control/solvers.py)."""
 
     KEY: ClassVar[str] = "controller.solver"
-    method: Literal["gauss-newton", "ipopt", "sqpmethod"] = opt(
-        "gauss-newton", doc="box-constrained Gauss-Newton, or CasADi nlpsol with slacks")
+    method: Literal["gauss-newton", "gauss-newton-python", "ipopt", "sqpmethod"] = opt(
+        "gauss-newton", doc="box-constrained Gauss-Newton (the whole solve in C; "
+        "'gauss-newton-python': the Python loop, the reference), or CasADi nlpsol")
     max_iter: int = opt(12, lo=1, hi=1000)
     tol: float = opt(1e-3, lo=0, lo_open=True, doc="step size at which Gauss-Newton stops, N m")
     compile_nlp: bool = opt(True, doc="Gauss-Newton evaluates compiled C (cached)")
-    options: dict = opt(factory=dict, doc="extra nlpsol options")
+    options: dict = opt(factory=dict, doc="nlpsol options; Gauss-Newton: loop = 'c' | "
+                        "'python'")
 
 
 @dataclass(frozen=True)
