@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup codegen test bench lint clean sim figures push-sweep family montecarlo
+.PHONY: setup codegen test bench lint clean sim figures push-sweep family montecarlo plants
 
 setup: $(STAMP)
 
@@ -51,6 +51,11 @@ montecarlo: codegen
 	$(MC) --base slow-disturbance --out results/montecarlo/slow-disturbance
 	$(MC) --base push --out results/montecarlo/push
 	$(MC) --base noise --out results/montecarlo/noise
+
+# Every named scenario on the hybrid plant (ideal and strict contact) and on MuJoCo, in
+# results/plants/ (plants.json, plants.md: the README's table).
+plants: codegen
+	$(VENV)/bin/biped plants --out results/plants
 
 lint: setup
 	$(VENV)/bin/ruff check .

@@ -200,3 +200,21 @@ def test_figures_quiet_and_library_error(monkeypatch, tmp_path, capsys):
     assert cli.main(["figures", "--out", str(tmp_path / "p"), "--quiet"]) == 1
     err = capsys.readouterr().err
     assert "make codegen" in err and "running" not in err
+
+
+def test_simulate_takes_the_plant_and_dotted_overrides(tmp_path, capsys):
+    import json
+
+    pytest.importorskip("mujoco")
+    out = tmp_path / "mj"
+    rc = cli.main(["simulate", "--scenario", "nominal", "--plant", "mujoco", "--set",
+                   "t_max=0.1", "--set", "plant.contact_check=strict", "--out", str(out),
+                   "--no-plots", "--no-animate", "--quiet"])
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert (s["plant"], s["contact_check"]) == ("mujoco", "strict")
+    assert s["duration_s"] <= 0.1 + 1e-9
+    rc = cli.main(["simulate", "--scenario", "nominal", "--set", "plant.contact_check=loose",
+                   "--out", str(tmp_path / "bad")])
+    assert rc == 2
+    assert "plant.contact_check" in capsys.readouterr().err

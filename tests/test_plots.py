@@ -78,6 +78,16 @@ def test_plot_compare_one_legend_entry_per_run(short_run, tmp_path):
     assert _png_size(out) == (800, 500)
 
 
+def test_compare_names_the_plant_of_a_hybrid_and_a_mujoco_run(tmp_path):
+    pytest.importorskip("mujoco")
+    hybrid = run_scenario({"name": "short", "t_max": 0.2}).save(tmp_path / "hybrid")
+    mujoco = run_scenario({"name": "short", "t_max": 0.2, "plant": {"engine": "mujoco"}})
+    assert mujoco.summary["plant"] == "mujoco"
+    fig = plots.figure_compare([hybrid, mujoco.save(tmp_path / "mujoco")])
+    labels = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+    assert [lab.split(" (")[0] for lab in labels] == ["short on hybrid", "short on mujoco"]
+
+
 def test_animate_writes_a_small_gif(short_run, tmp_path):
     result, arrays = short_run
     out = animation.animate(arrays, result.scenario.params, tmp_path / "run.gif", fps=25)

@@ -81,6 +81,15 @@ def _parser() -> argparse.ArgumentParser:
                        help="a named scenario (see `biped scenarios`)")
     which.add_argument("--config", metavar="FILE.toml", type=Path,
                        help="a TOML scenario file (may start from `base = \"NAME\"`)")
+    sim.add_argument("--plant", metavar="ENGINE", choices=("hybrid", "mujoco"), default=None,
+                     help="the plant: 'hybrid' (the rigid model, default) or 'mujoco' (an "
+                     "independent engine with unilateral contact and real feet; needs "
+                     "pip install '.[mujoco]'); the same as --set plant.engine=ENGINE")
+    sim.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                     dest="overrides", help="a scenario override, repeatable: KEY is a dotted "
+                     "path into the scenario (plant.contact_check=strict, t_max=5, "
+                     "controller.departures.swing_speed_cap=inf); VALUE is read as a TOML "
+                     "value when it parses, else as text")
     sim.add_argument("--out", metavar="DIR", type=Path, default=None,
                      help="output folder (default: results/<scenario name>); replaced "
                      "atomically")
@@ -185,6 +194,23 @@ def _parser() -> argparse.ArgumentParser:
                      help="output folder (default: results/family); family.json is replaced")
     fam.add_argument("--quiet", action="store_true",
                      help="no progress lines on stderr (the table is still printed)")
+
+    pl = sub.add_parser(
+        "plants", formatter_class=_SubFormatter,
+        help="run every named scenario on the hybrid plant (ideal, strict) and on MuJoCo",
+        description="Run each named scenario (or --only ones) on the hybrid plant with ideal "
+        "and with strict contact, and on the MuJoCo plant, in parallel; print the table and "
+        "write plants.json and plants.md (make plants).",
+    )
+    pl.add_argument("--only", metavar="NAME", action="append", default=None,
+                    help="run only this named scenario, repeatable")
+    pl.add_argument("--workers", metavar="N", type=int, default=None,
+                    help="worker processes of the local cluster, >= 1 (default: the number "
+                    "of cores; not used with --scheduler)")
+    _scheduler_arg(pl)
+    pl.add_argument("--out", metavar="DIR", type=Path, default=Path("results/plants"),
+                    help="output folder (default: results/plants)")
+    pl.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
 
     mc = sub.add_parser(
         "montecarlo", formatter_class=_SubFormatter,
@@ -331,12 +357,19 @@ def _cmd_scenarios() -> int:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from biped_codegen.compiled import LibraryError
+    from biped_codegen.overrides import apply_overrides, parse_overrides
     from biped_codegen.scenarios import ScenarioError, get_scenario, run_scenario
 
     source = args.scenario if args.scenario is not None else args.config
     try:
         sc = get_scenario(source)
-    except ScenarioError as exc:
+        sets = parse_overrides(args.overrides)
+        if args.plant is not None:
+            sets["plant.engine"] = args.plant
+        if sets:
+            data = apply_overrides(sc.raw, sets)
+            sc = get_scenario({**data, "name": sc.name})
+    except (ScenarioError, ValueError) as exc:
         _err(f"invalid scenario: {exc}")
         return EXIT_INPUT
     out = args.out if args.out is not None else Path("results") / sc.name
@@ -553,6 +586,22 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_plants(args: argparse.Namespace) -> int:
+    from biped_codegen import plants_report
+
+    progress = _stderr_progress(args.quiet)
+    done = _run_and_save("plants", lambda: plants_report.run(
+        args.only, scheduler=args.scheduler, workers=args.workers, progress=progress),
+        args.out, (ValueError,))
+    if isinstance(done, int):
+        return done
+    result, paths = done
+    print(result.table())
+    print(f"  {len(result.rows)} runs in {result.wall_s:.1f} s; wrote "
+          f"{', '.join(str(p) for p in paths)}")
+    return EXIT_OK
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``biped``; returns the exit code (0 ok, 1 library, 2 bad input)."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -582,6 +631,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _cmd_family(args)
     if args.command == "montecarlo":
         return _cmd_montecarlo(args)
+    if args.command == "plants":
+        return _cmd_plants(args)
     parser.error(f"unknown command {args.command!r}")  # pragma: no cover
     return EXIT_INPUT  # pragma: no cover
 

@@ -263,12 +263,16 @@ def figure_compare(runs: Sequence[RunSpec]) -> Figure:
     vs time (s). ``runs``: saved run folders (labelled by their summary's scenario name) or
     ``(label, log_arrays)`` pairs. One legend entry per run."""
     loaded: list[tuple[str, Mapping[str, np.ndarray]]] = []
-    for run in runs:
-        if isinstance(run, tuple):
+    summaries = [None if isinstance(run, tuple) else load_run(run) for run in runs]
+    plants = {s[0].get("plant", "hybrid") for s in summaries if s is not None}
+    for run, saved in zip(runs, summaries, strict=True):
+        if saved is None:
             loaded.append((str(run[0]), run[1]))
         else:
-            summary, arrays, _ = load_run(run)
+            summary, arrays, _ = saved
             name = str(summary.get("scenario", Path(run).name))
+            if len(plants) > 1:  # a hybrid and a MuJoCo run of one scenario, say
+                name += f" on {summary.get('plant', 'hybrid')}"
             loaded.append((name + (" (fell)" if summary.get("fell") else ""), arrays))
     labels = [label for label, _ in loaded]
     for i, run in enumerate(runs):  # disambiguate equal names by the folder
