@@ -235,3 +235,6 @@ def test_short_closed_loop_gives_measurements_and_a_summary():
                 "max_liftoff_rear_load", "liftoff_refusals", "max_penetration",
                 "max_loaded_foot_pitch_deg"):
         assert key in v
+    assert summary["plant"] == "mujoco"
+    assert summary["max_penetration_m"] == v["max_penetration"]
+    assert summary["max_loaded_foot_pitch_deg"] == v["max_loaded_foot_pitch_deg"]

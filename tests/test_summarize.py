@@ -219,6 +219,8 @@ def test_contact_figures_for_every_plant():
     assert [e["t"] for e in s["contact_violation_episodes"]] == [0.1, 0.2, 0.3]
     assert s["max_foot_slip_m"] == 0.019 and s["max_liftoff_rear_load_n"] == 250.0
     assert s["liftoff_refusals"] == 3
+    assert s["max_penetration_m"] is None  # a hybrid Validity: no soft contact, no foot pitch
+    assert s["max_loaded_foot_pitch_deg"] is None
     assert (s["max_cop_excursion_m"], s["max_friction_ratio"], s["min_vertical_reaction_n"],
             s["min_vertical_reaction_touchdown_interval_n"], s["min_swing_tip_height_m"]) == (
         0.4, 1.2, -5.0, -144.0, -0.0089)

@@ -127,6 +127,9 @@ def _contact_figures(plant) -> dict:
         "max_foot_slip_m": v.max_foot_slip,
         "max_liftoff_rear_load_n": v.max_liftoff_rear_load,
         "liftoff_refusals": v.liftoff_refusals,
+        # MuJoCo's soft contact and real feet (None on the hybrid plant: pinned, flat feet)
+        "max_penetration_m": getattr(v, "max_penetration", None),
+        "max_loaded_foot_pitch_deg": getattr(v, "max_loaded_foot_pitch_deg", None),
     }
 
 
