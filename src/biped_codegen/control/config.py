@@ -262,9 +262,41 @@ class Experimental(Group):
     step_length_memory: int = opt(1, lo=1, hi=20, doc="L of eq. 18 = mean of this many steps")
 
 
+@dataclass(frozen=True)
+class Contact(Group):
+    """Contact a real ground can give, as soft constraints in every NMPC over the horizon
+    (issue 14; off by default). The base foot: Fy >= normal_margin, |Fx| <= mu_plan Fy,
+    -(toe - cop_margin) Fy <= tau1 <= (heel - cop_margin) Fy with tau1 = u1 + the estimate's
+    ankle share; in DSP the rear foot: lam_y >= normal_margin, |lam_x| <= mu_plan lam_y."""
+
+    KEY: ClassVar[str] = "controller.contact"
+    enabled: bool = opt(False, doc="the contact constraints in the NMPCs")
+    mu_plan: float = opt(0.6, lo=0, lo_open=True, hi=10.0,
+                         doc="friction coefficient the NMPCs plan with (below the ground's)")
+    normal_margin: float = opt(20.0, lo=0, doc="minimum normal force of a loaded foot, N")
+    cop_margin: float = opt(0.01, lo=0, hi=0.1, doc="CoP at least this inside the sole, m")
+    scale_torque: float = opt(1.0, lo=0, lo_open=True, doc="soft scale of the CoP rows, N m")
+    interval_ends: bool = opt(True, doc="also at the end of each interval (else its start only)")
+    touchdown_resolve: bool = opt(False, doc="re-solve at the first sensor sample after a "
+                                  "touchdown inside an interval (event-triggered step)")
+    liftoff_unload: bool = opt(False, doc="unload the rear foot before asking lift-off")
+    liftoff_max_load: float = opt(0.5, lo=0, doc="ask lift-off only below this predicted "
+                                  "rear load, N (with liftoff_unload)")
+    unload_target: float = opt(0.0, doc="the rear load the NMPCs aim at while unloading, N")
+    unload_com_ahead: float = opt(0.0, lo=-0.5, hi=0.5, doc="with liftoff_unload: unload "
+                                  "once the CoM is this far past the front ankle, m")
+    max_normal_factor: float = opt(math.inf, lo=1.0, infinite=True, doc="the feet's total "
+                                   "normal force at most this times the weight (inf: off)")
+    dsp_push_off: bool = opt(False, doc="the swing NMPC tracks the CoM speed in DSP too "
+                             "(the rear leg pushes)")
+    unload_scale: float = opt(10.0, lo=0, lo_open=True, doc="soft scale of the rear "
+                              "foot's rows while unloading, N")
+
+
 GROUPS: dict[str, type[Group]] = {
     "paper": Paper, "weights": Weights, "soft": Soft, "departures": Departures,
     "estimate": Estimate, "solver": Solver, "experimental": Experimental,
+    "contact": Contact,
 }
 
 #: Where each key of the flat configuration of earlier versions went (None: removed).
@@ -313,6 +345,7 @@ class ControllerConfig:
     estimate: Estimate = field(default_factory=Estimate)
     solver: Solver = field(default_factory=Solver)
     experimental: Experimental = field(default_factory=Experimental)
+    contact: Contact = field(default_factory=Contact)
 
     def __post_init__(self) -> None:
         _check("controller.architecture", self.architecture,

@@ -26,6 +26,33 @@ from biped_codegen.params import N_PARAMS
 
 N_PRED_SUBSTEPS = 2  # RK4 sub-steps per prediction interval
 
+#: The prediction's options, in ``controller.solver.options`` (defaults: today's graph).
+#: substeps: RK4 sub-steps per interval; dynamics: "external" (casadi.external calls into the
+#: library) or "inline" (the saved CasADi functions, the whole graph expanded to SX with CSE
+#: across the horizon); jacobian: "auto" (CasADi's choice), "forward" or "reverse" mode.
+PREDICTION_OPTIONS: dict[str, object] = {
+    "prediction_substeps": N_PRED_SUBSTEPS,
+    "prediction_dynamics": "external",
+    "prediction_jacobian": "auto",
+}
+_PREDICTION_CHOICES = {"prediction_substeps": (1, 2, 3, 4),
+                       "prediction_dynamics": ("external", "inline"),
+                       "prediction_jacobian": ("auto", "forward", "reverse")}
+
+
+def prediction_options(cfg: ControllerConfig) -> dict[str, object]:
+    """The prediction's options from ``cfg.solver.options`` (the rest of that dict belongs
+    to the solver), checked; defaults from :data:`PREDICTION_OPTIONS`."""
+    out = dict(PREDICTION_OPTIONS)
+    for key, value in cfg.solver.options.items():
+        if key in out:
+            if value not in _PREDICTION_CHOICES[key] or isinstance(value, bool):
+                raise ValueError(f"controller.solver.options.{key}: expected one of "
+                                 f"{', '.join(map(repr, _PREDICTION_CHOICES[key]))}, got "
+                                 f"{value!r}")
+            out[key] = value
+    return out
+
 #: Outputs of the generated ``nmpc_outputs`` (base-relative, m and m/s).
 Y_COM_X, Y_COM_Y, Y_DCOM_X, Y_DCOM_Y, Y_HIP_X, Y_HIP_Y = range(6)
 Y_TIP_X, Y_TIP_Y, Y_DTIP_X, Y_DTIP_Y = range(6, 10)
@@ -36,9 +63,11 @@ class Layout:
     """Offsets of the packed NLP parameter vector."""
 
     horizon: int
+    contact: bool = False  # with controller.contact on: the unload flag
 
     @property
     def fields(self) -> dict[str, int]:
+        extra = {"unload": 1} if self.contact else {}  # 1: unload the rear foot (DSP)
         return {
             "x0": 10,  # measured theta, dtheta
             "plan": 5 * self.horizon,  # torque plan, column k = interval k (N m)
@@ -48,6 +77,7 @@ class Layout:
             "s_offset": 1,  # base_x - initial CoM x, m (x travelled = com_rel + s_offset)
             "step_length": 1,  # L of eq. 18, m
             "u_prev": 5,  # torques applied over the last interval (N m), for the rate term
+            **extra,
         }
 
     @property
@@ -58,7 +88,8 @@ class Layout:
         out = np.zeros(self.size)
         i = 0
         for name, n in self.fields.items():
-            v = np.asarray(values[name], dtype=float)
+            v = np.asarray(values.get(name, 0.0) if name == "unload" else values[name],
+                           dtype=float)
             out[i : i + n] = v.ravel(order="F")
             i += n
         return out
@@ -86,6 +117,8 @@ class Context:
     forces: list[tuple[ca.MX, ca.MX]]  # (base, rear foot) ground forces at interval starts
     toe: float  # the nominal foot's extent in front of the ankle (FL of Fig. 2), m
     heel: float  # ... behind it, m
+    #: the same at the end of each interval, still under u_k (N)
+    forces_end: list[tuple[ca.MX, ca.MX]] = field(default_factory=list)
 
     def u(self, joints: Sequence[int]) -> ca.MX:
         """Applied torques of the given joints (0-based) over the horizon, as one vector."""
@@ -160,23 +193,27 @@ class Problem:
         self.dsp = dsp
         self.cfg = cfg
         n = cfg.paper.horizon
-        self.layout = Layout(n)
+        self.layout = Layout(n, contact=cfg.contact.enabled)
         self.n_u = len(self.own) * n
         U = ca.MX.sym("U", self.n_u)
         P = ca.MX.sym("P", self.layout.size)
         d = self.layout.unpack(P)
         torques = self._torques(U, d["plan"], n)
-        thetas, dthetas, ys, forces = self._predict(model, d, torques, dt)
+        thetas, dthetas, ys, forces, forces_end = self._predict(model, d, torques, dt)
         ctx = Context(cfg, dsp, thetas, dthetas, ys, torques, d, forces, toe=foot[1],
-                      heel=foot[0])
+                      heel=foot[0], forces_end=forces_end)
         t = terms(ctx) + torque_rate(ctx, self.own)
+        if cfg.contact.enabled:
+            from biped_codegen.control import contact
+
+            t = t + contact.terms(ctx)
         r_main = ca.vertcat(*t.r) if t.r else ca.MX(0, 1)
         v = ca.vertcat(*t.v) if t.v else ca.MX(0, 1)
         c = ca.MX(t.c) if not isinstance(t.c, ca.MX) else t.c
         r_all = ca.vertcat(r_main, math.sqrt(cfg.soft.rho) * ca.fmax(v, 0))
         self.objective = ca.Function(f"{name}_f", [U, P], [ca.sumsqr(r_all) + c])
         self.resjac = ca.Function(
-            f"{name}_resjac", [U, P], [r_all, ca.jacobian(r_all, U), c, ca.gradient(c, U)]
+            f"{name}_resjac", [U, P], [r_all, self._jacobian(r_all, U), c, ca.gradient(c, U)]
         )
         self.predict = ca.Function(
             f"{name}_predict", [U, P], [ca.horzcat(*ys), ca.horzcat(*thetas)]
@@ -203,12 +240,16 @@ class Problem:
     def _predict(self, model: CompiledModel, d: dict, torques: ca.MX, dt: float):
         """RK4 over the horizon on the nominal model of the phase plus the estimate: predicted
         theta, dtheta, nmpc_outputs at the end of each interval and the ground forces at its
-        start."""
-        accel = model.external("dsp_dynamics" if self.dsp else "forward_dynamics")
-        outputs = model.external("nmpc_outputs")
-        reaction = model.external("base_reaction")
+        start and at its end (under u_k; unused nodes leave the graph)."""
+        opts = prediction_options(self.cfg)
+        get = model.casadi_function if opts["prediction_dynamics"] == "inline" else \
+            model.external
+        n_sub = int(opts["prediction_substeps"])  # type: ignore[call-overload]
+        accel = get("dsp_dynamics" if self.dsp else "forward_dynamics")
+        outputs = get("nmpc_outputs")
+        reaction = get("base_reaction")
         p = d["p"]
-        hh = dt / N_PRED_SUBSTEPS
+        hh = dt / n_sub
 
         def f(z, u):
             a = accel(z[:5], z[5:], u, p)
@@ -221,11 +262,11 @@ class Problem:
             return reaction(z[:5], z[5:], ddth, lam, p), lam
 
         x = d["x0"]
-        thetas, dthetas, ys, forces = [], [], [], []
+        thetas, dthetas, ys, forces, forces_end = [], [], [], [], []
         for k in range(torques.shape[1]):
             uk = torques[:, k] + d["tau_hat"]
             forces.append(contact(x, uk))  # at the start of interval k, under u_k
-            for _ in range(N_PRED_SUBSTEPS):
+            for _ in range(n_sub):
                 k1 = f(x, uk)
                 k2 = f(x + hh / 2 * k1, uk)
                 k3 = f(x + hh / 2 * k2, uk)
@@ -234,16 +275,28 @@ class Problem:
             thetas.append(x[:5])
             dthetas.append(x[5:])
             ys.append(outputs(x[:5], x[5:], p))
-        return thetas, dthetas, ys, forces
+            forces_end.append(contact(x, uk))
+        return thetas, dthetas, ys, forces, forces_end
+
+    def _jacobian(self, r: ca.MX, U: ca.MX) -> ca.MX:
+        """dr/dU in the mode the prediction options name ("auto": CasADi's choice)."""
+        mode = prediction_options(self.cfg)["prediction_jacobian"]
+        if mode == "auto":
+            return ca.jacobian(r, U)
+        return ca.jacobian(r, U, {"allow_reverse": mode == "reverse",
+                                  "allow_forward": mode == "forward"})
 
     def jit_functions(self) -> list[ca.Function]:
         """The objective and the residual/Jacobian function with dense outputs, for C."""
         U, P = self.symbols[0], self.symbols[1]
         r, J, c, gc = self.resjac(U, P)
-        return [
+        fns = [
             ca.Function(self.objective.name(), [U, P], [self.objective(U, P)], ["U", "P"],
                         ["f"]),
             ca.Function(self.resjac.name(), [U, P],
                         [ca.densify(r), ca.densify(J), ca.densify(c), ca.densify(gc)],
                         ["U", "P"], ["r", "J", "c", "grad_c"]),
         ]
+        if prediction_options(self.cfg)["prediction_dynamics"] == "inline":  # one SX graph
+            fns = [f.expand(f.name(), {"cse": True}) for f in fns]
+        return fns

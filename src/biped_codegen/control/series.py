@@ -68,7 +68,7 @@ class Controller:
         self.observer = observer
         self.dt = float(dt)
         self._p = self.params.vector()
-        self.layout = Layout(self.cfg.paper.horizon)
+        self.layout = Layout(self.cfg.paper.horizon, contact=self.cfg.contact.enabled)
         spec = SERIES if self.cfg.architecture == "series" else MONOLITHIC
         foot = (self.params.heel, self.params.toe)
         self.problems = {
@@ -109,6 +109,7 @@ class Controller:
         self.lift_off = False
         self._observer_started = False
         self.stats = {"solves": 0, "failures": 0, "max_iter": 0, "inner_clipped": 0,
+                      "touchdown_resolves": 0,
                       "times": {name: [] for name in self.order}, "step_times": []}
         self.tau_hat = np.zeros(5)  # the estimate the NMPCs plan with, joint torques (N m)
         self.u_prev = np.zeros(5)  # the torques applied last, for the rate term (N m)
@@ -141,8 +142,11 @@ class Controller:
         self.on_touchdown(meas, theta, phase)
         self.update_estimate(meas, samples)
         dsp = phase is Phase.DSP
-        u = self.solve_series(meas, theta, dtheta, dsp)
-        self.lift_off = self.decide_lift_off(meas, theta, dsp)
+        want = self.decide_lift_off(meas, theta, dsp)
+        unload = want and self.cfg.contact.enabled and self.cfg.contact.liftoff_unload
+        u = self.solve_series(meas, theta, dtheta, dsp, unload=unload)
+        self.lift_off = want and (not unload or self.rear_load(theta, dtheta, u)
+                                  <= self.cfg.contact.liftoff_max_load)
         self.plan[:, :-1] = self.plan[:, 1:].copy()  # warm start of the next interval
         self._u_plan, self._tau_ref, self._inner_steps = u.copy(), self.tau_hat.copy(), meas.steps
         self.stats["step_times"].append(time.perf_counter() - t_start)
@@ -214,13 +218,15 @@ class Controller:
             self.tau_hat = tau_new
 
     def solve_series(self, meas: Measurement, theta: np.ndarray, dtheta: np.ndarray,
-                     dsp: bool) -> np.ndarray:
+                     dsp: bool, unload: bool = False) -> np.ndarray:
         """Solve the NMPCs in order, each with the latest torques of the others; a failed
-        solve keeps its clipped warm start. Returns the first interval's torques (N m)."""
+        solve keeps its clipped warm start. ``unload``: the DSP NMPCs unload the rear foot
+        (controller.contact.liftoff_unload). Returns the first interval's torques (N m)."""
         rear_rel = (meas.rear_x - meas.base_x) if (dsp and meas.rear_x is not None) else 0.0
         data = dict(x0=np.concatenate((theta, dtheta)), p=self._p, tau_hat=self.tau_hat,
                     rear_rel=rear_rel, s_offset=meas.base_x - self._com0,
-                    step_length=self.step_length, u_prev=self.u_prev)
+                    step_length=self.step_length, u_prev=self.u_prev,
+                    unload=float(unload))
         n = self.cfg.paper.horizon
         for name in self.order:
             prob = self.problems[(name, dsp)]
@@ -248,26 +254,61 @@ class Controller:
         if not dsp or dep.liftoff_rule != "com-past-ankle":
             return False
         com_rel = self.model.points(theta, self._p)["com"][0]
-        return bool(com_rel >= 0.0) and (self.alpha(meas) >= 0.5 or dep.set_down_weight <= 0)
+        c = self.cfg.contact
+        ahead = c.unload_com_ahead if (c.enabled and c.liftoff_unload) else 0.0
+        return bool(com_rel >= ahead) and (self.alpha(meas) >= 0.5 or dep.set_down_weight <= 0)
+
+    def rear_load(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray) -> float:
+        """The rear foot's vertical reaction in DSP (N) that the nominal model predicts at
+        (theta, dtheta) under u + the estimate (N m)."""
+        _, lam = self.model.dsp_dynamics(theta, dtheta, u + self.tau_hat, self._p)
+        return float(np.asarray(lam).ravel()[1])
 
     @property
     def inner(self):
         """The 1 kHz inner loop for ``Plant.step(..., inner=)``, or None (observer_loop =
-        "control", or no observer)."""
-        if self.observer is None or self.cfg.estimate.observer_loop != "sample":
+        "control", or no observer, and no re-solve at a touchdown)."""
+        resolve = self.cfg.contact.enabled and self.cfg.contact.touchdown_resolve
+        if (self.observer is None or self.cfg.estimate.observer_loop != "sample") \
+                and not resolve:
             return None
         return self._inner_step
 
+    def _resolve_at_touchdown(self, sample: Samples) -> None:
+        """An event-triggered control step at the first sample after a touchdown inside an
+        interval: relabel (``on_touchdown``) and solve the DSP NMPCs from that sample; its
+        first torques are held to the interval's end."""
+        theta = np.asarray(sample.theta[-1], dtype=float)
+        dtheta = np.asarray(sample.dtheta[-1], dtype=float)
+        rear_rel = float(self.model.points(theta, self._p)["swing_tip"][0])  # old base, < 0
+        base_x = float(self._base_x) - rear_rel
+        meas = Measurement(float(sample.t[-1]), theta, dtheta, Phase.DSP, base_x,
+                           float(self._base_x), sample, int(sample.steps[-1]))
+        self.on_touchdown(meas, theta, Phase.DSP)
+        u = self.solve_series(meas, theta, dtheta, dsp=True)
+        self.stats["touchdown_resolves"] += 1
+        self._u_plan, self._tau_ref, self._inner_steps = u.copy(), self.tau_hat.copy(), \
+            meas.steps
+
     def _inner_step(self, sample) -> np.ndarray:
-        """u = u_plan - R^-T (T_hat(t) - T_hat at the plan), within the actuator limits."""
+        """u = u_plan - R^-T (T_hat(t) - T_hat at the plan), within the actuator limits;
+        with contact.touchdown_resolve a touchdown inside the interval re-solves."""
         if self.mfilter is not None:
             sample = self.mfilter.update(sample)
             self._filtered = (sample.theta[-1].copy(), sample.dtheta[-1].copy())
-        t_hat = self.observer.update(sample)
+        if self.observer is not None and self.cfg.estimate.observer_loop == "sample":
+            t_hat = self.observer.update(sample)
+        else:
+            t_hat = R.T @ self.tau_hat  # no inner-loop estimate: no correction
         if int(sample.steps[-1]) != self._inner_steps:  # touchdown inside the interval
-            self._u_plan = relabel_held(self._u_plan)
-            self._tau_ref = _relabel_joint_torque(self._tau_ref)
-            self._inner_steps = int(sample.steps[-1])
+            resolve = self.cfg.contact.enabled and self.cfg.contact.touchdown_resolve
+            if resolve and Phase.parse(int(sample.phase[-1])) is Phase.DSP \
+                    and self._steps is not None and int(sample.steps[-1]) == self._steps + 1:
+                self._resolve_at_touchdown(sample)
+            else:
+                self._u_plan = relabel_held(self._u_plan)
+                self._tau_ref = _relabel_joint_torque(self._tau_ref)
+                self._inner_steps = int(sample.steps[-1])
         u = self._u_plan - (np.linalg.solve(R.T, t_hat) - self._tau_ref)
         lo, hi = self.cfg.paper.limits.torque
         clipped = np.clip(u, lo, hi)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from biped_codegen.control import nlp
+from biped_codegen.control import nlp, stance
 from biped_codegen.control.nlp import Context, Terms, joint_angles_mx, soft_range
 from biped_codegen.control.support import alpha, sigmoid, w2_swing
 from biped_codegen.params import P_GRAVITY
@@ -143,6 +143,8 @@ def terms(ctx: Context) -> Terms:
     for k in range(len(ctx.theta)):
         total = total + joint_ranges(ctx, k)
         if ctx.dsp:
+            if ctx.cfg.contact.enabled and ctx.cfg.contact.dsp_push_off:
+                total = total + stance.speed_tracking(ctx, k)
             continue
         f = foot(ctx, k)
         for term in SSP_TERMS:

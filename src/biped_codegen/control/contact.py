@@ -1,0 +1,110 @@
+"""Contact a real ground can give, as soft constraints of every NMPC (issue 14).
+
+The terms, per prediction step k, at the ground forces of the start of interval k under u_k
+(and, with ``contact.interval_ends``, of its end under the same u_k):
+
+* :func:`normal_force`: the base foot's Fy >= ``normal_margin`` (N);
+* :func:`friction_cone`: |Fx| <= ``mu_plan`` Fy;
+* :func:`cop_on_sole`: -(toe - m) Fy <= tau1 <= (heel - m) Fy, m = ``cop_margin``, tau1 =
+  u1 + tau_hat_1 (the planned ankle torque plus the estimate's ankle share, N m), i.e. the
+  CoP -tau1/Fy on [-heel + m, toe - m];
+* :func:`rear_foot` (DSP): lam_y >= ``normal_margin`` and |lam_x| <= ``mu_plan`` lam_y; while
+  the controller unloads the rear foot for lift-off (the ``unload`` flag) lam_y is pulled to
+  ``unload_target`` instead (the friction rows follow, |lam_x| <= mu lam_y).
+
+The swing and torso NMPCs keep the base foot's rows too: their torques change its reaction.
+The forces are the nominal model's (``base_reaction``: (Fx, Fy), Fy positive up; lam: the
+force on the rear foot) with the estimate added to the torques, as in the prediction.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+
+import casadi as ca
+
+from biped_codegen.control.nlp import Context, Terms
+from biped_codegen.params import P_GRAVITY, param_index
+
+#: The five link masses in the parameter vector.
+P_MASSES = slice(param_index("m1"), param_index("m5") + 1)
+
+
+def _forces(ctx: Context, k: int) -> Iterator[tuple[ca.MX, ca.MX]]:
+    """(base, rear) forces of interval k where they are checked: its start, and its end."""
+    yield ctx.forces[k]
+    if ctx.cfg.contact.interval_ends and ctx.forces_end:
+        yield ctx.forces_end[k]
+
+
+def normal_force(ctx: Context, k: int) -> Terms:
+    """The base foot's normal force at least ``normal_margin`` (soft, N); with a finite
+    ``max_normal_factor`` the feet's total normal force at most that times the weight (no
+    CoP budget bought by vertical acceleration)."""
+    c, s = ctx.cfg.contact, ctx.cfg.soft.scale_force
+    v = [(c.normal_margin - f[1]) / s for f, _ in _forces(ctx, k)]
+    if math.isfinite(c.max_normal_factor):
+        p = ctx.data["p"]
+        weight = ca.sum1(p[P_MASSES]) * p[P_GRAVITY]
+        rear = 1.0 if ctx.dsp else 0.0
+        v += [(f[1] + rear * lam[1] - c.max_normal_factor * weight) / s
+              for f, lam in _forces(ctx, k)]
+    return Terms(v=v)
+
+
+def friction_cone(ctx: Context, k: int) -> Terms:
+    """|Fx| <= mu_plan Fy at the base foot (soft, N)."""
+    c, s = ctx.cfg.contact, ctx.cfg.soft.scale_force
+    v = []
+    for f, _ in _forces(ctx, k):
+        v += [(f[0] - c.mu_plan * f[1]) / s, (-f[0] - c.mu_plan * f[1]) / s]
+    return Terms(v=v)
+
+
+def ankle_torque(ctx: Context, k: int) -> ca.MX:
+    """tau1 over interval k: the planned u1 plus the estimate's ankle share (N m)."""
+    return ctx.torques[0, k] + ctx.data["tau_hat"][0]
+
+
+def cop_on_sole(ctx: Context, k: int) -> Terms:
+    """-(toe - m) Fy <= tau1 <= (heel - m) Fy (soft, N m): the CoP m inside the sole."""
+    c = ctx.cfg.contact
+    tau1 = ankle_torque(ctx, k)
+    heel, toe = ctx.heel - c.cop_margin, ctx.toe - c.cop_margin
+    v = []
+    for f, _ in _forces(ctx, k):
+        v += [(tau1 - heel * f[1]) / c.scale_torque, (-toe * f[1] - tau1) / c.scale_torque]
+    return Terms(v=v)
+
+
+def rear_foot(ctx: Context, k: int) -> Terms:
+    """DSP: the rear foot's lam_y >= normal_margin and |lam_x| <= mu_plan lam_y (soft, N);
+    while unloading (flag ``unload``) lam_y within [0, unload_target] instead. Nothing in
+    SSP."""
+    if not ctx.dsp:
+        return Terms()
+    c = ctx.cfg.contact
+    unload = ctx.data["unload"] if "unload" in ctx.data else 0.0
+    lower = (1.0 - unload) * c.normal_margin
+    s = (1.0 - unload) * ctx.cfg.soft.scale_force + unload * c.unload_scale
+    v = []
+    for _, lam in _forces(ctx, k):
+        v += [(lower - lam[1]) / s, unload * (lam[1] - c.unload_target) / s,
+              (lam[0] - c.mu_plan * lam[1]) / s, (-lam[0] - c.mu_plan * lam[1]) / s]
+    return Terms(v=v)
+
+
+PER_STEP = (normal_force, friction_cone, cop_on_sole, rear_foot)
+
+
+def terms(ctx: Context) -> Terms:
+    """The contact rows of one NMPC, each prediction step's terms in order (nothing when
+    ``controller.contact.enabled`` is off)."""
+    total = Terms()
+    if not ctx.cfg.contact.enabled:
+        return total
+    for k in range(len(ctx.theta)):
+        for term in PER_STEP:
+            total = total + term(ctx, k)
+    return total

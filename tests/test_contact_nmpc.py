@@ -1,0 +1,185 @@
+"""Contact constraints in the NMPCs (controller.contact, issue 14): each row on its own keeps
+the first planned interval inside what the ground gives where the unconstrained plan is not;
+the settings are off by default and leave the default problems as they were."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from biped_codegen.compiled import load_model
+from biped_codegen.control import Controller, ControllerConfig, contact, stance
+from biped_codegen.control.config import ConfigError
+from biped_codegen.control.nlp import Context, Layout, Problem
+from biped_codegen.control.solvers import make_solver
+from biped_codegen.params import default_params
+from biped_codegen.poses import start_pose
+from biped_codegen.types import Measurement, Phase, Samples
+
+P = default_params()
+PY = {"solver": {"method": "gauss-newton-python", "compile_nlp": False}}
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model()
+
+
+def _first_interval(model, cfg_dict: dict, rows=None, tau_hat=None, unload=0.0,
+                    monkeypatch=None) -> dict:
+    """Solve the stance NMPC (DSP, joints 1-2, the others' torques 0) once from the start
+    pose at rest; the ground forces of the first planned interval at its start (N, N m)."""
+    tau_hat = np.zeros(5) if tau_hat is None else tau_hat
+    if rows is not None:
+        monkeypatch.setattr(contact, "PER_STEP", rows)
+    cfg = ControllerConfig.from_dict({**PY, **cfg_dict})
+    prob = Problem("t", (0, 1), True, stance.terms, cfg, model, 0.02, (P.heel, P.toe))
+    solver = make_solver(prob, cfg.solver, cfg.soft.rho, None)
+    theta, p = start_pose(P), P.vector()
+    pv = prob.layout.pack(x0=np.concatenate((theta, np.zeros(5))), plan=np.zeros((5, 3)),
+                          p=p, tau_hat=tau_hat, rear_rel=-0.1, s_offset=0.0,
+                          step_length=0.1, u_prev=np.zeros(5), unload=unload)
+    U, info = solver.solve(np.zeros(prob.n_u), pv)
+    assert not info.failed
+    u = np.zeros(5)
+    u[:2] = U[:2]
+    acc, lam = model.dsp_dynamics(theta, np.zeros(5), u + tau_hat, p)
+    f = model.base_reaction(theta, np.zeros(5), acc, p, lam)
+    return {"f": np.asarray(f).ravel(), "lam": np.asarray(lam).ravel(),
+            "tau1": float(u[0] + tau_hat[0])}
+
+
+ON = {"contact": {"enabled": True}}
+MU = ControllerConfig().contact.mu_plan
+
+
+def test_off_by_default_and_the_problem_unchanged(model):
+    cfg = ControllerConfig()
+    assert not cfg.contact.enabled
+    assert Layout(3).size == Layout(3, contact=cfg.contact.enabled).size
+    off = Problem("a", (0, 1), True, stance.terms, cfg, model, 0.02, (P.heel, P.toe))
+    on = Problem("b", (0, 1), True, stance.terms, ControllerConfig.from_dict(ON), model, 0.02,
+                 (P.heel, P.toe))
+    assert off.symbols[4].shape[0] < on.symbols[4].shape[0]  # the contact rows only when on
+    assert Controller(P, ControllerConfig.from_dict(PY)).inner is None  # no inner loop added
+
+
+def test_settings_are_validated():
+    with pytest.raises(ConfigError, match="controller.contact.mu_plan"):
+        ControllerConfig.from_dict({"contact": {"mu_plan": 0.0}})
+    with pytest.raises(ConfigError, match="controller.contact.cop_margin"):
+        ControllerConfig.from_dict({"contact": {"cop_margin": -0.01}})
+    assert ControllerConfig().to_dict()["contact"]["mu_plan"] == MU < 0.8
+
+
+def test_friction_cone_keeps_the_base_force_inside(model, monkeypatch):
+    """At the start the unconstrained first interval needs |Fx|/Fy > 1 at the base foot; the
+    friction rows alone bring it inside mu_plan."""
+    free = _first_interval(model, {})
+    assert abs(free["f"][0]) / free["f"][1] > 1.0
+    cone = _first_interval(model, ON, (contact.friction_cone,), monkeypatch=monkeypatch)
+    assert abs(cone["f"][0]) / cone["f"][1] <= MU + 0.01
+
+
+def test_cop_on_sole_limits_the_ankle_torque(model, monkeypatch):
+    """The unconstrained plan puts the CoP 0.6 m behind the ankle (tau1/Fy ~ 0.64 against a
+    0.05 m heel); the CoP rows keep -(toe - m) Fy <= tau1 <= (heel - m) Fy, also with an
+    estimate that adds 30 N m at the ankle."""
+    c = ControllerConfig().contact
+    free = _first_interval(model, {})
+    assert free["tau1"] > P.heel * free["f"][1]
+    for tau_hat in (np.zeros(5), np.full(5, 30.0)):
+        r = _first_interval(model, ON, (contact.cop_on_sole,), tau_hat=tau_hat,
+                            monkeypatch=monkeypatch)
+        fy = r["f"][1]
+        assert -(P.toe - c.cop_margin) * fy - 0.3 <= r["tau1"] <= (P.heel - c.cop_margin) * fy \
+            + 0.3
+
+
+def test_normal_force_margin(model, monkeypatch):
+    """An estimate of +200 N m at the other hip (it pushes the rear leg down) makes the base
+    foot pull (Fy < 0) in the unconstrained plan (the departure min_normal_force off); the
+    normal rows alone hold Fy >= the margin."""
+    base = {"departures": {"min_normal_force": float("-inf")}}
+    tau = np.array([0.0, 0.0, 0.0, 200.0, 0.0])
+    free = _first_interval(model, base, tau_hat=tau)
+    assert free["f"][1] < 0.0
+    r = _first_interval(model, {**base, **ON}, (contact.normal_force,), tau_hat=tau,
+                        monkeypatch=monkeypatch)
+    assert r["f"][1] >= ControllerConfig().contact.normal_margin - 1.0
+
+
+def test_rear_foot_load_and_cone(model, monkeypatch):
+    """With the CoP rows and case 1's 30 N m the plan unloads the rear foot to ~4 N; the rear
+    rows keep lam_y >= the margin (the stance NMPC's two torques cannot also keep the rear
+    foot's cone there: its rows' signs are pinned in test_rows_sign_conventions)."""
+    tau = np.full(5, 30.0)
+    cop = _first_interval(model, ON, (contact.cop_on_sole,), tau_hat=tau,
+                          monkeypatch=monkeypatch)
+    margin = ControllerConfig().contact.normal_margin
+    assert cop["lam"][1] < margin
+    both = _first_interval(model, ON, (contact.cop_on_sole, contact.rear_foot), tau_hat=tau,
+                           monkeypatch=monkeypatch)
+    assert both["lam"][1] >= margin - 1.0
+
+
+def test_unload_flag_pulls_the_rear_load_to_the_target(model, monkeypatch):
+    r = _first_interval(model, ON, (contact.rear_foot,), unload=1.0, monkeypatch=monkeypatch)
+    free = _first_interval(model, ON, (contact.rear_foot,), unload=0.0, monkeypatch=monkeypatch)
+    assert free["lam"][1] > 50.0 and abs(r["lam"][1]) < 2.0
+
+
+def _ctx(fx, fy, lam=(0.0, 0.0), u1=0.0, tau1_hat=0.0, dsp=False, **contact_cfg) -> Context:
+    """A one-step context with numbers for the forces and torques."""
+    cfg = ControllerConfig.from_dict({"contact": {"enabled": True, "interval_ends": False,
+                                                  **contact_cfg}})
+    torques = ca.DM.zeros(5, 1)
+    torques[0] = u1
+    tau_hat = ca.DM.zeros(5, 1)
+    tau_hat[0] = tau1_hat
+    return Context(cfg, dsp, [ca.DM.zeros(5, 1)], [ca.DM.zeros(5, 1)], [ca.DM.zeros(10, 1)],
+                   torques, {"tau_hat": tau_hat, "unload": 0.0, "p": ca.DM(P.vector())},
+                   [(ca.DM([fx, fy]), ca.DM(list(lam)))], toe=P.toe, heel=P.heel)
+
+
+def _worst(terms) -> float:
+    return max(float(v) for v in terms.v)
+
+
+def test_rows_sign_conventions():
+    """Each row is <= 0 exactly when its constraint holds (Fy up, CoP = -tau1/Fy, tau1 > 0
+    toward the heel)."""
+    m = ControllerConfig().contact.cop_margin
+    assert _worst(contact.normal_force(_ctx(0.0, 25.0), 0)) <= 0 < _worst(
+        contact.normal_force(_ctx(0.0, 15.0), 0))
+    assert _worst(contact.friction_cone(_ctx(-0.59 * 100, 100.0), 0)) <= 0 < _worst(
+        contact.friction_cone(_ctx(-0.61 * 100, 100.0), 0))
+    fy = 400.0
+    heel_ok = (P.heel - m) * fy - 1.0
+    assert _worst(contact.cop_on_sole(_ctx(0.0, fy, u1=heel_ok - 30.0, tau1_hat=30.0), 0)) <= 0
+    assert _worst(contact.cop_on_sole(_ctx(0.0, fy, u1=heel_ok + 2.0), 0)) > 0
+    assert _worst(contact.cop_on_sole(_ctx(0.0, fy, u1=-(P.toe - m) * fy + 1.0), 0)) <= 0
+    assert _worst(contact.cop_on_sole(_ctx(0.0, fy, u1=-(P.toe - m) * fy - 2.0), 0)) > 0
+    assert contact.rear_foot(_ctx(0.0, fy, lam=(0.0, 5.0)), 0).v == []  # SSP: no rear foot
+    assert _worst(contact.rear_foot(_ctx(0.0, fy, lam=(10.0, 30.0), dsp=True), 0)) <= 0
+    assert _worst(contact.rear_foot(_ctx(0.0, fy, lam=(20.0, 30.0), dsp=True), 0)) > 0
+    assert _worst(contact.rear_foot(_ctx(0.0, fy, lam=(1.0, 10.0), dsp=True), 0)) > 0
+
+
+def test_lift_off_waits_for_an_unloaded_rear_foot(monkeypatch):
+    """With liftoff_unload the controller asks lift-off only when the rear load its torques
+    give (nominal model) is below liftoff_max_load; without it, as soon as the rule says."""
+    theta = start_pose(P)
+    ahead = theta + np.array([0.35, 0.35, 0.0, 0.35, 0.35])  # the CoM past the front ankle
+    for unload, expect in ((False, True), (True, False)):
+        cfg = ControllerConfig.from_dict({**PY, "contact": {"enabled": True,
+                                                            "liftoff_unload": unload}})
+        ctrl = Controller(P, cfg)
+        monkeypatch.setattr(ctrl, "rear_load", lambda *a: 100.0)  # a loaded rear foot
+        ctrl.reset()
+        empty = Samples(np.zeros(0), np.zeros((0, 5)), np.zeros((0, 5)), np.zeros((0, 5)),
+                        np.zeros(0), np.zeros(0))
+        ctrl.step(Measurement(0.0, theta, np.zeros(5), Phase.DSP, 0.0, -0.1, empty, 0))
+        ctrl.step(Measurement(0.02, ahead, np.zeros(5), Phase.DSP, 0.0, -0.1, empty, 0))
+        assert ctrl.lift_off is expect
