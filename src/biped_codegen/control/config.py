@@ -282,7 +282,8 @@ class Contact(Group):
     liftoff_unload: bool = opt(False, doc="unload the rear foot before asking lift-off")
     liftoff_max_load: float = opt(0.5, lo=0, doc="ask lift-off only below this predicted "
                                   "rear load, N (with liftoff_unload)")
-    unload_target: float = opt(0.0, doc="the rear load the NMPCs aim at while unloading, N")
+    unload_target: float = opt(0.0, lo=0, hi=100.0,
+                               doc="the rear load the NMPCs aim at while unloading, N")
     unload_com_ahead: float = opt(0.0, lo=-0.5, hi=0.5, doc="with liftoff_unload: unload "
                                   "once the CoM is this far past the front ankle, m")
     max_normal_factor: float = opt(math.inf, lo=1.0, infinite=True, doc="the feet's total "

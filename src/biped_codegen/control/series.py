@@ -107,6 +107,7 @@ class Controller:
         self._step_history: deque[float] = deque(
             maxlen=self.cfg.experimental.step_length_memory)
         self.lift_off = False
+        self._unload = False  # this step's NMPCs unload the rear foot (DSP)
         self._observer_started = False
         self.stats = {"solves": 0, "failures": 0, "max_iter": 0, "inner_clipped": 0,
                       "touchdown_resolves": 0,
@@ -144,7 +145,9 @@ class Controller:
         dsp = phase is Phase.DSP
         want = self.decide_lift_off(meas, theta, dsp)
         unload = want and self.cfg.contact.enabled and self.cfg.contact.liftoff_unload
-        u = self.solve_series(meas, theta, dtheta, dsp, unload=unload)
+        self._unload = unload  # read by solve_series (its signature stays the verb's)
+        u = self.solve_series(meas, theta, dtheta, dsp)
+        self._unload = False
         self.lift_off = want and (not unload or self.rear_load(theta, dtheta, u)
                                   <= self.cfg.contact.liftoff_max_load)
         self.plan[:, :-1] = self.plan[:, 1:].copy()  # warm start of the next interval
@@ -218,15 +221,16 @@ class Controller:
             self.tau_hat = tau_new
 
     def solve_series(self, meas: Measurement, theta: np.ndarray, dtheta: np.ndarray,
-                     dsp: bool, unload: bool = False) -> np.ndarray:
+                     dsp: bool) -> np.ndarray:
         """Solve the NMPCs in order, each with the latest torques of the others; a failed
-        solve keeps its clipped warm start. ``unload``: the DSP NMPCs unload the rear foot
-        (controller.contact.liftoff_unload). Returns the first interval's torques (N m)."""
+        solve keeps its clipped warm start. With ``_unload`` set (by ``step``) the DSP NMPCs
+        unload the rear foot (controller.contact.liftoff_unload). Returns the first
+        interval's torques (N m)."""
         rear_rel = (meas.rear_x - meas.base_x) if (dsp and meas.rear_x is not None) else 0.0
         data = dict(x0=np.concatenate((theta, dtheta)), p=self._p, tau_hat=self.tau_hat,
                     rear_rel=rear_rel, s_offset=meas.base_x - self._com0,
                     step_length=self.step_length, u_prev=self.u_prev,
-                    unload=float(unload))
+                    unload=float(self._unload))
         n = self.cfg.paper.horizon
         for name in self.order:
             prob = self.problems[(name, dsp)]
