@@ -48,6 +48,12 @@ SOURCES = (
     "codegen/runtime.c",
 )
 
+#: Functions also saved as CasADi (``Function.save``) beside the library, for NMPCs that inline
+#: the dynamics in their expression graph (no sympy at run time; control/nlp.py).
+SAVED_FUNCTIONS = ("forward_dynamics", "dsp_dynamics", "base_reaction", "nmpc_outputs")
+#: Their folder under generated/.
+SAVED_DIR = "casadi"
+
 #: Optimisation level per C file (all small enough for -O3 within seconds).
 OPT_LEVEL = {
     "dynamics": "-O3",
@@ -98,6 +104,13 @@ def up_to_date(manifest: dict | None, src_hash: str, tools: dict[str, str]) -> b
     lib = GENERATED / manifest.get("library", LIBRARY_NAME)
     if not (lib.exists() and file_sha256(lib) == manifest.get("library_sha256")):
         return False
+    saved = manifest.get("casadi_functions")
+    if saved is None or set(saved) != set(SAVED_FUNCTIONS):
+        return False
+    for entry in saved.values():  # rebuilt when deleted or changed
+        path = GENERATED / entry["file"]
+        if not (path.exists() and file_sha256(path) == entry["sha256"]):
+            return False
     ext = manifest.get("extension")
     if ext is not None:  # rebuilt when deleted or changed
         path = GENERATED / ext["file"]
@@ -127,6 +140,28 @@ def _compile(c_file: Path, obj: Path, opt: str) -> tuple[str, float]:
     if res.returncode != 0:
         raise SystemExit(f"codegen: compiling {c_file.name} failed:\n{' '.join(cmd)}\n{res.stderr}")
     return c_file.name, time.perf_counter() - t0
+
+
+def _save_functions(groups: dict) -> dict[str, dict[str, str]]:
+    """``Function.save`` of SAVED_FUNCTIONS into generated/casadi/ (rewritten only when the
+    bytes change); returns their manifest entries {name: {file, sha256}}."""
+    folder = GENERATED / SAVED_DIR
+    folder.mkdir(exist_ok=True)
+    by_name = {f.name(): f for fns in groups.values() for f in fns}
+    out = {}
+    for name in SAVED_FUNCTIONS:
+        path = folder / f"{name}.casadi"
+        tmp = path.with_name(path.name + ".tmp")
+        by_name[name].save(str(tmp))
+        if path.exists() and path.read_bytes() == tmp.read_bytes():
+            tmp.unlink()
+        else:
+            os.replace(tmp, path)
+        out[name] = {"file": f"{SAVED_DIR}/{path.name}", "sha256": file_sha256(path)}
+    for old in folder.glob("*.casadi"):  # functions no longer saved
+        if old.stem not in SAVED_FUNCTIONS:
+            old.unlink()
+    return out
 
 
 def _build_extension(c_file: Path, functions: dict, work: dict, src_hash: str,
@@ -227,6 +262,10 @@ def build(force: bool = False, jobs: int | None = None) -> int:
     stages[f"compile ({len(todo)} of {len(c_files)} files) + link"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
+    saved = _save_functions(groups)
+    stages["save CasADi functions"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
     ext_info = _build_extension(ext_c, functions, work, src_hash, lib)
     stages["CPython extension"] = time.perf_counter() - t0
 
@@ -244,6 +283,7 @@ def build(force: bool = False, jobs: int | None = None) -> int:
         "c_bytes": {name: path.stat().st_size for name, path in c_files.items()},
         "functions": functions,
         "extension": ext_info,
+        "casadi_functions": saved,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
     tmp = GENERATED / (MANIFEST_NAME + ".tmp")

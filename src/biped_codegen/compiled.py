@@ -298,6 +298,7 @@ class CompiledModel:
         for name, f in self.functions.items():
             f.ext = getattr(self.extension, name, None)
         self._fd_ext = getattr(self.extension, "forward_dynamics", _none)
+        self._saved: dict[str, Any] = {}  # casadi_function's cache
 
     def fn(self, name: str) -> CFunction:
         """The raw wrapper of a generated function (inputs in the manifest's order)."""
@@ -312,6 +313,26 @@ class CompiledModel:
         import casadi
 
         return casadi.external(name, str(self.library_path))
+
+    def casadi_function(self, name: str) -> Any:
+        """The CasADi (SX) function codegen saved beside the library (``Function.save``), for
+        inlining in an NLP's expression graph; loaded once per model, checked against the
+        manifest's sha256. Raises :class:`LibraryError` when not saved (run `make codegen`)."""
+        import casadi
+
+        if name in self._saved:
+            return self._saved[name]
+        entry = (self.manifest.get("casadi_functions") or {}).get(name)
+        if entry is None:
+            raise LibraryError(f"no saved CasADi function {name!r} in the manifest: run "
+                               "`make codegen`")
+        path = self.folder / entry["file"]
+        if not path.is_file() or file_sha256(path) != entry["sha256"]:
+            raise LibraryError(f"{path} is missing or does not match its manifest: run "
+                               "`make codegen`")
+        f = casadi.Function.load(str(path))
+        self._saved[name] = f
+        return f
 
     # -- the public model API (SI units, radians) -------------------------------------------
     def D(self, theta, p) -> np.ndarray:  # noqa: N802 - the paper's name
