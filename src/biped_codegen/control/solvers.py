@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from biped_codegen.control.config import Solver
-from biped_codegen.control.nlp import Problem
+from biped_codegen.control.nlp import PREDICTION_OPTIONS, Problem
 
 #: Levenberg regularisation of the Gauss-Newton Hessian, relative to its mean diagonal.
 HESSIAN_REGULARISATION = 1e-9
@@ -48,6 +48,9 @@ IPOPT_MU_INIT = 1e-3
 SQP_TOL_DU = 1e-4
 SQP_MAX_ITER_LS = 30
 SQP_MAX_ITER = 100
+#: ``controller.solver.options.hessian`` of nlpsol: the Gauss-Newton J^T J (default) or the
+#: exact Hessian of the Lagrangian (CasADi's second derivatives through the dynamics).
+NLPSOL_HESSIANS = ("gauss-newton", "exact")
 
 
 @dataclass
@@ -230,7 +233,14 @@ class NlpSol:
         ipopt = settings.method == "ipopt"
         hess = ca.Function("hess_lag", [U, Pm, lam_f, lam_g], [ca.triu(H) if ipopt else H],
                            ["x", "p", "lam_f", "lam_g"], ["hess"])
-        opts: dict = {"print_time": False, "hess_lag": hess}
+        extra = {k: v for k, v in settings.options.items() if k not in PREDICTION_OPTIONS}
+        hessian = extra.pop("hessian", "gauss-newton")
+        if hessian not in NLPSOL_HESSIANS:
+            raise ValueError(f"controller.solver.options.hessian: expected one of "
+                             f"{', '.join(map(repr, NLPSOL_HESSIANS))}, got {hessian!r}")
+        opts: dict = {"print_time": False}
+        if hessian == "gauss-newton":
+            opts["hess_lag"] = hess
         if ipopt:
             opts["ipopt"] = {"print_level": 0, "sb": "yes", "max_iter": IPOPT_MAX_ITER,
                              "tol": IPOPT_TOL, "acceptable_tol": IPOPT_ACCEPTABLE_TOL,
@@ -245,7 +255,8 @@ class NlpSol:
                                            "error_on_fail": False},
                          "max_iter": max(settings.max_iter, SQP_MAX_ITER),
                          "error_on_fail": False})
-        opts.update(settings.options)
+        for key, value in extra.items():  # nested dicts (e.g. "ipopt") merge into ours
+            opts[key] = {**opts[key], **value} if isinstance(opts.get(key), dict) else value
         self._nlp = ca.nlpsol(f"{problem.name}_nlp", settings.method,
                               {"x": U, "p": Pm, "f": f}, opts)
         self._objective = problem.objective
@@ -282,9 +293,10 @@ def gn_loop(settings: Solver) -> str:
     reference), from ``options = {"loop": ...}`` (or ``method = "gauss-newton-python"``)."""
     if settings.method == "gauss-newton-python":
         return "python"
-    extra = set(settings.options) - {"loop"}
+    extra = set(settings.options) - {"loop", *PREDICTION_OPTIONS}
     if extra:
-        raise ValueError(f"controller.solver.options: Gauss-Newton takes only 'loop', got "
+        raise ValueError(f"controller.solver.options: Gauss-Newton takes only 'loop' and the "
+                         f"prediction's {', '.join(PREDICTION_OPTIONS)}, got "
                          f"{', '.join(sorted(extra))}")
     loop = settings.options.get("loop", "c")
     if loop not in GN_LOOPS:
