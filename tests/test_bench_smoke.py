@@ -45,9 +45,25 @@ def test_bench_quick_writes_results_and_keeps_other_sections(tmp_path, capsys):
         assert {"median", "p99"} <= set(plant[key])
     assert plant["substeps_per_run"] == round(plant["sim_seconds"] / plant["substep_s"])
     assert "codegen" in data and "skipped" in data["codegen"]
+    checks = plant["contact_checks"]  # the hybrid plant replaying the nominal, ideal / strict
+    for mode in ("ideal", "strict"):
+        assert checks[mode]["sim_over_wall"]["median"] > 0
+    assert "sim_over_wall" in plant["mujoco"] or "skipped" in plant["mujoco"]
 
     table = capsys.readouterr().out
     assert "forward_dynamics" in table and "simulated / wall" in table
+
+
+def test_bench_prediction_quick(tmp_path, capsys):
+    out = tmp_path / "results.json"
+    assert bench.main(["--quick", "--sections", "prediction", "--out", str(out)]) == 0
+    pr = json.loads(out.read_text())["prediction"]
+    default, one = pr["variants"]["rk4x2_external_auto"], pr["variants"]["rk4x1_external_auto"]
+    assert default["options"] == {} and default["vs_default"]["max_abs_dU_nm"] == 0.0
+    assert {"median", "p99"} <= set(default["resjac_us"]) and default["solve_us"]["median"] > 0
+    # one RK4 sub-step integrates less accurately than two (the same plan, the same plant)
+    assert one["max_dtheta_vs_model_rad"] > default["max_dtheta_vs_model_rad"] > 0
+    assert "prediction: cost against accuracy" in capsys.readouterr().out
 
 
 def test_readme_table_from_the_results(tmp_path, capsys):

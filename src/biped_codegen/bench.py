@@ -43,7 +43,7 @@ from biped_codegen.params import Params, default_params
 from biped_codegen.progress import bar
 
 DEFAULT_OUT = ROOT / "bench" / "results.json"
-SECTIONS = ("model", "plant", "controller", "codegen")
+SECTIONS = ("model", "plant", "controller", "prediction", "codegen")
 
 #: The targets printed beside the figures (us = microseconds).
 TARGETS: dict[str, tuple[str, float]] = {
@@ -468,7 +468,13 @@ def bench_plant(model: CompiledModel, cfg: Settings) -> dict[str, Any]:
     wall = stats(walls)
     sim_over_wall = cfg.plant_seconds / wall["median"]
     wall_per_5s = wall["median"] * 5.0 / cfg.plant_seconds
+    _progress("plant: MuJoCo alone under the same PD ...")
+    mujoco_result = bench_mujoco(model, cfg)
+    _progress("plant: the nominal walk replayed, contact_check ideal and strict ...")
+    checks = bench_contact_checks(model, cfg)
     return {
+        "mujoco": mujoco_result,
+        "contact_checks": checks,
         "sim_seconds": cfg.plant_seconds,
         "runs": cfg.plant_reps,
         "control_interval_s": config.dt,
@@ -494,6 +500,379 @@ def bench_plant(model: CompiledModel, cfg: Settings) -> dict[str, Any]:
             "plant_wall_s_per_5s": _meets("plant_wall_s_per_5s", wall_per_5s),
         },
     }
+
+
+# -- prediction section ----------------------------------------------------------------------
+
+#: The prediction's variants (controller.solver.options; {} = today's default).
+PREDICTION_VARIANTS: dict[str, dict[str, Any]] = {
+    "rk4x2_external_auto": {},
+    "rk4x1_external_auto": {"prediction_substeps": 1},
+    "rk4x2_external_forward": {"prediction_jacobian": "forward"},
+    "rk4x2_external_reverse": {"prediction_jacobian": "reverse"},
+    "rk4x2_inline_auto": {"prediction_dynamics": "inline"},
+}
+#: The walks the problems and horizons are recorded from, and their length (s).
+PREDICTION_RECORD = (("nominal", 6.0), ("slow-disturbance", 6.0))
+#: Reference integration of one interval: RK4 sub-steps (the plant's).
+_TRUTH_SUBSTEPS = 60
+#: The integrators' friction vector without friction (disturbances.combined_friction).
+_NO_FRICTION = np.array([0.0, 0.0, 1.0, 0.0])
+
+
+@dataclass
+class _Recorded:
+    """What one control step of a recorded walk leaves: the plant's state before it, the
+    packed data of the prediction (the full plan after the three solves), each NMPC's
+    (key, U0, P), and the disturbance estimate (N m)."""
+
+    scenario: str
+    state: Any
+    dsp: bool
+    P: np.ndarray
+    tau_hat: np.ndarray
+    solves: list[tuple[tuple[str, bool], np.ndarray, np.ndarray]]
+
+
+def _controller_config(base: Any, options: dict[str, Any]) -> Any:
+    """``base`` (a ControllerConfig) with ``options`` merged into solver.options."""
+    from dataclasses import replace
+
+    return replace(base, solver=replace(base.solver, options={**base.solver.options,
+                                                              **options}))
+
+
+def record_walk(name: str, t_max: float, model: CompiledModel) -> tuple[list[_Recorded], Any]:
+    """Run scenario ``name`` (default controller) for ``t_max`` s and record every control
+    step; returns (the records, the plant)."""
+    from biped_codegen.control.series import Controller
+    from biped_codegen.poses import start_pose
+    from biped_codegen.scenarios import SCENARIOS, _make_plant, get_scenario
+    from biped_codegen.types import Phase
+
+    sc = get_scenario(dict(SCENARIOS[name], name=name, t_max=t_max))
+    plant = _make_plant(sc, model)
+    observer = None
+    if sc.observer and sc.observer.get("on", True):
+        from biped_codegen.observer import Observer
+
+        observer = Observer(sc.params, **{k: v for k, v in sc.observer.items() if k != "on"})
+    ctrl = Controller(sc.params, sc.controller, model=model, observer=observer, dt=sc.plant.dt)
+    step_solves: list = []
+    for key, solver in ctrl.solvers.items():
+        def wrapped(U0, P, _solve=solver.solve, _key=key):
+            step_solves.append((_key, np.array(U0, dtype=float), np.array(P, dtype=float)))
+            return _solve(U0, P)
+        solver.solve = wrapped  # type: ignore[method-assign]
+    theta0 = start_pose(sc.params)
+    meas = plant.reset(theta0, np.zeros(5), Phase.DSP)
+    ctrl.reset(start=(theta0, np.zeros(5)))
+    plan_at = ctrl.layout.fields
+    i_plan = list(plan_at).index("plan")
+    off = sum(list(plan_at.values())[:i_plan])
+    out: list[_Recorded] = []
+    for _ in range(int(round(t_max / sc.plant.dt))):
+        state = plant.state
+        step_solves.clear()
+        u = ctrl.step(meas)
+        plan = np.column_stack((u, ctrl.plan[:, :-1]))  # before the shift of ctrl.step
+        P = step_solves[-1][2].copy()
+        P[off : off + plan.size] = plan.ravel(order="F")
+        out.append(_Recorded(name, state, Phase.parse(meas.phase) is Phase.DSP, P,
+                             ctrl.tau_hat.copy(), list(step_solves)))
+        meas = plant.step(u, lift_off=ctrl.lift_off, inner=ctrl.inner)
+        if plant.fall is not None:
+            break
+    return out, plant
+
+
+def _integrate(model: CompiledModel, state: Any, dsp: bool, torques: np.ndarray,
+               p: np.ndarray, fric: np.ndarray, stab: float, dt: float) -> np.ndarray:
+    """theta (5, N) at the end of each interval: RK4 at the plant's sub-step, torques held
+    per interval (N m, (5, N)), without events; DSP with the rear foot where it is."""
+    steps = model.fn("dsp_steps" if dsp else "ssp_steps")
+    n_sub = model.n_substeps
+    hs = np.full((1, n_sub), dt / _TRUTH_SUBSTEPS)
+    hs[0, _TRUTH_SUBSTEPS:] = 0.0
+    x = np.concatenate((state.theta, state.dtheta))
+    contact = np.array([(state.rear_x or 0.0) - state.base_x, 0.0])
+    out = []
+    for k in range(torques.shape[1]):
+        if dsp:
+            X = steps(x, torques[:, k], p, fric, contact, [stab], hs)[0]
+        else:
+            X = steps(x, torques[:, k], p, fric, hs)[0]
+        x = X[:, _TRUTH_SUBSTEPS - 1]
+        out.append(x[:5])
+    return np.column_stack(out)
+
+
+def bench_prediction(model: CompiledModel, cfg: Settings) -> dict[str, Any]:
+    """The prediction's cost against its accuracy, per variant (PREDICTION_VARIANTS): us per
+    compiled residual+Jacobian evaluation and per C Gauss-Newton solve on problems recorded
+    from a nominal and a slow-disturbance walk; max |dtheta| (rad) over the horizon between
+    the prediction and the true plant under the same torques (the plan of that step, held,
+    plus the plant's disturbances; no events), and between the prediction and its own model
+    integrated finely (the integration error alone); with the full run, the nominal walk's
+    distance and steps with each variant."""
+    from biped_codegen.control import jit
+    from biped_codegen.control.config import ControllerConfig
+    from biped_codegen.control.nlp import Problem
+    from biped_codegen.control.series import SERIES, Controller
+    from biped_codegen.scenarios import SCENARIOS, run_scenario
+
+    variants = dict(PREDICTION_VARIANTS)
+    costed = list(variants) if not cfg.quick else ["rk4x2_external_auto"]
+    if cfg.quick:
+        variants = {k: variants[k] for k in ("rk4x2_external_auto", "rk4x1_external_auto")}
+    records: list[_Recorded] = []
+    plants: dict[str, Any] = {}
+    for name, t_max in PREDICTION_RECORD:
+        t_max = 1.0 if cfg.quick else t_max
+        _progress(f"prediction: recording {name} ({t_max:g} s) ...")
+        recs, plants[name] = record_walk(name, t_max, model)
+        records += recs
+    horizon = ControllerConfig().paper.horizon
+    # Horizons inside one phase and one stance (no event within the next N intervals).
+    usable = []
+    by_walk: dict[str, list[int]] = {}
+    for i, r in enumerate(records):
+        by_walk.setdefault(r.scenario, []).append(i)
+    for idx in by_walk.values():
+        for j, i in enumerate(idx[: len(idx) - horizon]):
+            s0 = records[i].state
+            if all(records[idx[j + k]].state.phase == s0.phase
+                   and records[idx[j + k]].state.steps == s0.steps for k in range(1, horizon + 1)):
+                usable.append(i)
+    stride = max(len(usable) // (40 if cfg.quick else 400), 1)
+    sample = usable[::stride]
+    dt = 0.02
+    truths, refs = [], []
+    for i in sample:
+        r = records[i]
+        plant = plants[r.scenario]
+        plan = r.P[10 : 10 + 5 * horizon].reshape(5, horizon, order="F")
+        truths.append(_integrate(model, r.state, r.dsp, plan + plant.tau_ext[:, None],
+                                 plant.p_true, plant.fric, plant.config.baumgarte, dt))
+        refs.append(_integrate(model, r.state, r.dsp, plan + r.tau_hat[:, None], plant.p_nom,
+                               _NO_FRICTION, 0.0, dt))
+    result: dict[str, Any] = {"horizon": horizon, "samples": len(sample),
+                              "usable_horizons": len(usable), "recorded_steps": len(records),
+                              "variants": {}}
+    controllers: dict[str, Any] = {}
+    for key, options in variants.items():
+        ccfg = _controller_config(ControllerConfig(), options)
+        t0 = time.perf_counter()
+        if key in costed:
+            _progress(f"prediction: {key}: the six NMPCs (compiled when not cached) ...")
+            ctrl = Controller(model=model, config=ccfg)
+            controllers[key] = ctrl
+            build = {"seconds": time.perf_counter() - t0, "built": list(jit.LAST_BUILD["built"])}
+            problems = ctrl.problems
+        else:  # accuracy only: the problems, not compiled
+            params = default_params()
+            problems = {(n, dsp): Problem(f"{n}_{'dsp' if dsp else 'ssp'}", j, dsp, f, ccfg,
+                                          model, dt, (params.heel, params.toe))
+                        for n, j, f in SERIES for dsp in (False, True)}
+            build = None
+        err_plant, err_model, lens = [], [], []
+        for i, truth, ref in zip(sample, truths, refs, strict=True):
+            r = records[i]
+            prob = problems[("stance", r.dsp)]
+            U = r.P[10 : 10 + 5 * horizon].reshape(5, horizon, order="F")[list(prob.own), :]
+            _, th = prob.predict(U.ravel(order="F"), r.P)
+            th = np.asarray(th)
+            err_plant.append(float(np.max(np.abs(th - truth))))
+            err_model.append(float(np.max(np.abs(th - ref))))
+            lens.append(r.scenario)
+        ep, em = np.array(err_plant), np.array(err_model)
+        nominal = np.array([s == "nominal" for s in lens])
+        entry: dict[str, Any] = {
+            "options": options,
+            "max_dtheta_vs_plant_rad": {
+                "nominal": float(ep[nominal].max()) if nominal.any() else None,
+                "slow-disturbance": float(ep[~nominal].max()) if (~nominal).any() else None,
+                "median_nominal": float(np.median(ep[nominal])) if nominal.any() else None},
+            "max_dtheta_vs_model_rad": float(em.max()),
+            "median_dtheta_vs_model_rad": float(np.median(em)),
+            "build": build,
+        }
+        if key in controllers:
+            entry["instructions"] = {
+                f"{n}_{'dsp' if d else 'ssp'}": controllers[key].problems[(n, d)].jit_functions()[1]
+                .n_instructions() for n, d in controllers[key].problems}
+        result["variants"][key] = entry
+    # Costs, interleaved round by round over recorded problems.
+    solves = [s for i in range(0, len(records), max(len(records) // 300, 1))
+              for s in records[i].solves]
+    rounds = 200 if cfg.quick else 3000
+    contenders: dict[str, tuple[Callable[[int], None], int]] = {}
+    fns: dict[str, Any] = {}
+    for key in costed:
+        ctrl = controllers[key]
+        nlps = {k: s.nlp for k, s in ctrl.solvers.items()}
+
+        def run_resjac(r: int, nlps=nlps, ctrl=ctrl) -> None:
+            k, U0, P = solves[r % len(solves)]
+            prob = ctrl.problems[k]
+            nlps[k].functions[prob.resjac.name()](U0, P, check=False)
+
+        def run_solve(r: int, ctrl=ctrl) -> None:
+            k, U0, P = solves[r % len(solves)]
+            ctrl.solvers[k].solve(U0, P)
+
+        contenders[f"{key}/resjac"] = (run_resjac, 1)
+        contenders[f"{key}/solve"] = (run_solve, 1)
+        fns[key] = ctrl
+    _progress(f"prediction: costs, {rounds} rounds x {len(contenders)} contenders over "
+              f"{len(solves)} recorded problems ...")
+    timing = interleaved(contenders, rounds)
+    ref_key = "rk4x2_external_auto"
+    ref_sol = [controllers[ref_key].solvers[k].solve(U0, P) for k, U0, P in solves]
+    for key in costed:
+        entry = result["variants"][key]
+        entry["resjac_us"] = stats(timing[f"{key}/resjac"])
+        entry["solve_us"] = stats(timing[f"{key}/solve"])
+        sol = [controllers[key].solvers[k].solve(U0, P) for k, U0, P in solves]
+        du = [float(np.max(np.abs(a[0] - b[0]))) for a, b in zip(sol, ref_sol, strict=True)]
+        same_it = [a[1].iterations == b[1].iterations for a, b in zip(sol, ref_sol, strict=True)]
+        entry["vs_default"] = {"max_abs_dU_nm": max(du), "same_iterations": float(np.mean(same_it)),
+                               "mean_iterations": float(np.mean([s[1].iterations for s in sol]))}
+        if key != ref_key:
+            entry["resjac_over_default"] = (entry["resjac_us"]["median"]
+                                            / result["variants"][ref_key]["resjac_us"]["median"])
+            entry["solve_over_default"] = (entry["solve_us"]["median"]
+                                           / result["variants"][ref_key]["solve_us"]["median"])
+    result["problems_timed"] = len(solves)
+    if not cfg.quick:  # behaviour: the nominal walk with each variant
+        for key in costed:
+            options = variants[key]
+            _progress(f"prediction: nominal walk with {key} ...")
+            sc = dict(SCENARIOS["nominal"], name="nominal")
+            if options:
+                sc["controller"] = {"solver": {"options": options}}
+            s = run_scenario(sc).summary
+            result["variants"][key]["nominal_walk"] = {
+                "distance_m": s["distance_m"], "steps": s["steps"], "fell": s["fell"],
+                "step_lengths_m": s.get("step_lengths_m"),
+                "control_step_ms": s["control_step_ms"]}
+        d0 = result["variants"][ref_key]["nominal_walk"]
+        for key in costed:
+            w = result["variants"][key]["nominal_walk"]
+            w["identical_to_default"] = (w["distance_m"] == d0["distance_m"]
+                                         and w["steps"] == d0["steps"])
+    return result
+
+
+def _pd_run(plant: Any, seconds: float, theta0: np.ndarray, dt: float) -> tuple[float, float]:
+    """(wall s, max joint deviation rad) of ``seconds`` of ``plant`` alone from ``theta0`` in
+    SSP under the bench's joint PD law."""
+    phi0 = R @ theta0
+    meas = plant.reset(theta0, np.zeros(5), phase="SSP")
+    clip = np.clip
+    gc.collect()
+    t0 = time.perf_counter()
+    for _ in range(round(seconds / dt)):
+        e = R @ meas.theta - phi0
+        meas = plant.step(clip(-PD_KP * e - PD_KD * (R @ meas.dtheta), -PD_CLIP, PD_CLIP))
+    wall = time.perf_counter() - t0
+    return wall, float(np.max(np.abs(R @ meas.theta - phi0)))
+
+
+def bench_mujoco(model: CompiledModel, cfg: Settings) -> dict[str, Any]:
+    """Real-time factor of the MuJoCo plant alone (``mujoco_plant.MujocoPlant``) under the
+    hybrid plant's PD bench (contact always on, falls off); skipped without mujoco."""
+    try:
+        import mujoco
+    except ImportError:
+        return {"skipped": "mujoco is not installed (pip install '.[mujoco]')"}
+    from biped_codegen.mujoco_plant import make_plant
+    from biped_codegen.plant import PlantConfig
+    from biped_codegen.poses import start_pose
+
+    config = PlantConfig(engine="mujoco", falls=False)
+    plant = make_plant(config=config, model=model)
+    reps = max(cfg.plant_reps // 4, 1)
+    walls, dev = [], 0.0
+    for rep in range(reps):
+        wall, d = _pd_run(plant, cfg.plant_seconds, start_pose(), config.dt)
+        walls.append(wall)
+        dev = max(dev, d)
+        _progress("plant: mujoco " + bar(rep + 1, reps, f"{cfg.plant_seconds:g} s simulated "
+                                         f"in {wall:.3f} s wall"))
+    wall_s = stats(walls)
+    return {"mujoco_version": mujoco.__version__, "timestep_s": config.mujoco_timestep,
+            "sim_seconds": cfg.plant_seconds, "runs": reps, "wall_s": wall_s,
+            "sim_over_wall": {"median": cfg.plant_seconds / wall_s["median"],
+                              "p99": cfg.plant_seconds / wall_s["p99"]},
+            "max_joint_deviation_deg": math.degrees(dev)}
+
+
+#: The permissive ground of the strict-check timing: the checks run at every sub-step and pass.
+STRICT_BENCH_MU, STRICT_BENCH_FOOT_M = 1000.0, 1.0
+
+
+def bench_contact_checks(model: CompiledModel, cfg: Settings) -> dict[str, Any]:
+    """Real-time factor of the hybrid plant replaying the nominal walk's torques and lift-off
+    requests (recorded once in closed loop), contacts and falls on, with contact_check
+    "ideal" and "strict". Strict's first violation ends a run (the nominal's first sub-step
+    slips), so the strict run stands on a permissive ground (mu STRICT_BENCH_MU, a foot
+    STRICT_BENCH_FOOT_M each way): the same checks, evaluated and passed."""
+    from dataclasses import replace
+
+    from biped_codegen.control.series import Controller
+    from biped_codegen.plant import Plant, PlantConfig
+    from biped_codegen.poses import start_pose
+    from biped_codegen.types import Phase
+
+    params = default_params()
+    theta0 = start_pose(params)
+    plant = Plant(params, config=PlantConfig(), model=model)
+    ctrl = Controller(params, model=model)
+    meas = plant.reset(theta0, np.zeros(5), Phase.DSP)
+    ctrl.reset(start=(theta0, np.zeros(5)))
+    seconds = 1.0 if cfg.quick else 5.0
+    commands = []
+    for _ in range(round(seconds / plant.config.dt)):
+        u = ctrl.step(meas)
+        commands.append((u, ctrl.lift_off))
+        meas = plant.step(u, lift_off=ctrl.lift_off)
+        if plant.fall is not None:
+            break
+    runs = {"ideal": (params, PlantConfig(contact_check="ideal")),
+            "strict": (replace(params, heel=STRICT_BENCH_FOOT_M, toe=STRICT_BENCH_FOOT_M),
+                       PlantConfig(contact_check="strict", mu=STRICT_BENCH_MU))}
+    reps = 3 if cfg.quick else 10
+    out: dict[str, Any] = {"replayed_s": len(commands) * plant.config.dt, "runs": reps,
+                           "strict_ground": {"mu": STRICT_BENCH_MU,
+                                             "heel_toe_m": STRICT_BENCH_FOOT_M}}
+    walls: dict[str, list[float]] = {k: [] for k in runs}
+    ended: dict[str, Any] = {}
+    for rep in range(reps):
+        for mode in (list(runs) if rep % 2 == 0 else list(runs)[::-1]):
+            prm, pcfg = runs[mode]
+            pl = Plant(prm, config=pcfg, model=model)
+            pl.reset(theta0, np.zeros(5), Phase.DSP)
+            gc.collect()
+            t0 = time.perf_counter()
+            for u, lift in commands:
+                pl.step(u, lift_off=lift)
+                if pl.fall is not None:
+                    break
+            walls[mode].append(time.perf_counter() - t0)
+            ended[mode] = {"simulated_s": pl.state.t,
+                           "fall": None if pl.fall is None else pl.fall.reason,
+                           "contact_violations": dict(pl.validity.contact_violations)}
+    for mode in runs:
+        w = stats(walls[mode])
+        sim = ended[mode]["simulated_s"]
+        out[mode] = {**ended[mode], "wall_s": w,
+                     "sim_over_wall": {"median": sim / w["median"], "p99": sim / w["p99"]}}
+    out["strict_over_ideal_wall"] = (out["strict"]["wall_s"]["median"]
+                                     / out["ideal"]["wall_s"]["median"])
+    out["meets"] = {"plant_sim_over_wall_strict": _meets(
+        "plant_sim_over_wall", out["strict"]["sim_over_wall"]["median"])}
+    return out
 
 
 # -- codegen section -------------------------------------------------------------------------
@@ -763,6 +1142,21 @@ def format_table(results: dict[str, Any]) -> str:
         fig("plant", "per RK4 sub-step, whole plant", pl["us_per_substep"], "us")
         fig("plant", "per sub-step, compiled ssp_steps alone", pl["compiled_us_per_substep"],
             "us")
+        mj = pl.get("mujoco", {})
+        if "sim_over_wall" in mj:
+            fig("plant", f"MuJoCo {mj['mujoco_version']} alone, same PD, simulated / wall",
+                mj["sim_over_wall"], "x", fmt="{:.1f}")
+        elif mj:
+            rows.append(("plant", f"MuJoCo: {mj.get('skipped')}", "", "", "", ""))
+        cc = pl.get("contact_checks", {})
+        for mode in ("ideal", "strict"):
+            if mode in cc:
+                r = cc[mode]
+                what = f"ends {r['simulated_s']:.2f} s" if r["fall"] else "whole walk"
+                key = "plant_sim_over_wall" if mode == "strict" else None
+                fig("plant", f"nominal replayed, contact_check {mode} ({what}), sim / wall",
+                    r["sim_over_wall"], "x", key, cc["meets"]["plant_sim_over_wall_strict"]
+                    if key else None, fmt="{:.1f}")
     elif pl:
         rows.append(("plant", f"error: {pl.get('error')}", "", "", "", ""))
     ct = results.get("controller")
@@ -833,7 +1227,37 @@ def format_table(results: dict[str, Any]) -> str:
             f"{100 * pl['python_share']:.0f} %")
     if cg and cg.get("returncode") and cg.get("stderr_tail"):
         lines.append(f"codegen failed: {cg['stderr_tail'][-1]}")
+    if results.get("prediction", {}).get("variants"):
+        lines += ["", *prediction_table(results["prediction"])]
     return "\n".join(lines)
+
+
+def prediction_table(pr: dict[str, Any]) -> list[str]:
+    """The prediction's cost against its accuracy, one row per variant."""
+    head = ("variant", "resjac us", "p99", "solve us", "p99", "|dth| plant nom", "slow-dist",
+            "vs model", "nominal walk", "build s")
+    rows = []
+    for key, v in pr["variants"].items():
+        def med(name: str, v=v) -> tuple[str, str]:
+            s = v.get(name)
+            return (f"{s['median']:.1f}", f"{s['p99']:.0f}") if s else ("-", "-")
+        walk = v.get("nominal_walk")
+        walk_text = "-" if not walk else (
+            f"{walk['distance_m']:.6f} m, {walk['steps']} steps"
+            + (" (same)" if walk.get("identical_to_default") else " (differs)"))
+        build = v.get("build")
+        acc = v["max_dtheta_vs_plant_rad"]
+        rows.append((key, *med("resjac_us"), *med("solve_us"),
+                     f"{acc['nominal']:.2e}" if acc["nominal"] is not None else "-",
+                     f"{acc['slow-disturbance']:.3g}" if acc["slow-disturbance"] is not None
+                     else "-", f"{v['max_dtheta_vs_model_rad']:.2e}", walk_text,
+                     f"{build['seconds']:.1f}" if build else "-"))
+    widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
+    fmt = "  ".join(f"{{:{'<' if i in (0, 8) else '>'}{w}}}" for i, w in enumerate(widths))
+    return [f"prediction: cost against accuracy (max |dtheta| over the {pr['horizon']}-interval "
+            f"horizon, rad; {pr['samples']} horizons; {pr['problems_timed']} problems timed)",
+            fmt.format(*head), "  ".join("-" * w for w in widths),
+            *(fmt.format(*r).rstrip() for r in rows)]
 
 
 def readme_table(results: dict[str, Any]) -> str:
@@ -879,9 +1303,9 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true",
                     help="few repetitions (1000-state batch, 1 s of plant), for smoke tests")
-    ap.add_argument("--sections", default="model,plant,controller",
-                    help="comma-separated subset of model,plant,controller,codegen "
-                    "(default model,plant,controller)")
+    ap.add_argument("--sections", default="model,plant,controller,prediction",
+                    help="comma-separated subset of model,plant,controller,prediction,codegen "
+                    "(default model,plant,controller,prediction)")
     ap.add_argument("--with-codegen", action="store_true",
                     help="also time `python -m codegen --force` (rewrites the library)")
     ap.add_argument("--readme-table", action="store_true",
@@ -912,12 +1336,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     results: dict[str, Any] = {"machine": machine_info()}
     status = 0
     model: CompiledModel | None = None
-    if {"model", "plant", "controller"} & set(args.sections):
+    if {"model", "plant", "controller", "prediction"} & set(args.sections):
         try:
             model = load_model()
         except LibraryError as exc:
             _progress(f"cannot load the compiled model: {exc}")
-            for sec in ("model", "plant", "controller"):
+            for sec in ("model", "plant", "controller", "prediction"):
                 if sec in args.sections:
                     results[sec] = {"error": str(exc)}
             status = 1
@@ -932,6 +1356,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         t0 = time.perf_counter()
         results["controller"] = bench_controller(cfg.quick, model)
         results["controller"]["section_wall_s"] = time.perf_counter() - t0
+    if "prediction" in args.sections and model is not None:
+        t0 = time.perf_counter()
+        results["prediction"] = bench_prediction(model, cfg)
+        results["prediction"]["quick"] = cfg.quick
+        results["prediction"]["section_wall_s"] = time.perf_counter() - t0
     if "codegen" in args.sections:
         results["codegen"] = bench_codegen()
         if results["codegen"]["returncode"] != 0:
