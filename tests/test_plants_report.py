@@ -24,14 +24,14 @@ def test_one_job_per_scenario_and_plant_keeping_the_scenarios_own_plant_table():
 
 def test_table_and_files(tmp_path):
     rows = [
-        {"scenario": "nominal", "plant": "hybrid, ideal", "error": None, "fell": False,
+        {"scenario": "nominal", "setting": "hybrid, ideal", "error": None, "fell": False,
          "ended_at_rest": True, "end_reason": "rest", "distance_m": 1.2, "steps": 6,
          "contact_violations": {"slip": 2, "cop": 10}, "max_friction_ratio": 1.23,
          "max_cop_excursion_m": 0.9, "min_swing_tip_height_m": -0.0089, "max_foot_slip_m": 0.0},
-        {"scenario": "nominal", "plant": "mujoco", "error": None, "fell": True,
+        {"scenario": "nominal", "setting": "mujoco", "error": None, "fell": True,
          "fall_time_s": 0.68, "fall_reason": "hip below 0.5 m", "distance_m": 0.03, "steps": 0,
          "contact_violations": {}, "max_friction_ratio": None},
-        {"scenario": "push", "plant": "mujoco", "error": "RuntimeError: boom"},
+        {"scenario": "push", "setting": "mujoco", "error": "RuntimeError: boom"},
     ]
     text = plants_report.table(rows)
     lines = text.splitlines()
@@ -39,6 +39,9 @@ def test_table_and_files(tmp_path):
     assert "| walks, at rest | 1.200 | 6 | 0/2/10/0/0 | 1.23 | 0.900 | -8.9 | 0.0 |" in lines[2]
     assert "falls at 0.680 s: hip below 0.5 m" in lines[3] and "| — |" in lines[3]
     assert "error: RuntimeError: boom" in lines[4]
+    strict = dict(rows[1], fall_time_s=1 / 3000, fall_reason="slip (|Fx| = 222 N)")
+    line = plants_report.table([strict]).splitlines()[2]
+    assert "falls at 0.33 ms: slip (∣Fx∣ = 222 N)" in line and line.count("|") == 11
     paths = plants_report.save(rows, tmp_path / "out")
     assert json.loads(paths[0].read_text())[0]["distance_m"] == 1.2
     assert paths[1].read_text() == text

@@ -70,8 +70,8 @@ def run(names: Sequence[str] | None = None, scheduler: str | None = None,
     for i, outcome in enumerate(batch.outcomes):
         name, (label, _) = names[i // len(PLANTS)], PLANTS[i % len(PLANTS)]
         s = outcome.value or {}
-        rows.append({"scenario": name, "plant": label, "error": outcome.error,
-                     **{k: s.get(k) for k in KEYS}})
+        rows.append({**{k: s.get(k) for k in KEYS}, "scenario": name, "setting": label,
+                     "error": outcome.error})
     return PlantsReport(rows, batch.wall_s)
 
 
@@ -79,7 +79,9 @@ def _outcome(r: dict[str, Any]) -> str:
     if r["error"]:
         return f"error: {r['error'][:60]}"
     if r["fell"]:
-        return f"falls at {r['fall_time_s']:.3f} s: {r['fall_reason']}"
+        t = r["fall_time_s"]
+        when = f"{t * 1e3:.2f} ms" if t < 0.1 else f"{t:.3f} s"
+        return f"falls at {when}: {str(r['fall_reason']).replace('|', '∣')}"
     return "walks, at rest" if r["ended_at_rest"] else f"no fall ({r['end_reason']})"
 
 
@@ -99,7 +101,7 @@ def table(rows: Sequence[dict[str, Any]]) -> str:
         def f(key: str, scale: float = 1.0, fmt: str = ".3f", r: dict = r) -> str:
             v = r.get(key)
             return "—" if v is None else format(v * scale, fmt)
-        lines.append(f"| `{r['scenario']}` | {r['plant']} | {_outcome(r)} | {f('distance_m')} "
+        lines.append(f"| `{r['scenario']}` | {r['setting']} | {_outcome(r)} | {f('distance_m')} "
                      f"| {r.get('steps') if r.get('steps') is not None else '—'} | "
                      f"{_episodes(r)} | {f('max_friction_ratio', fmt='.2f')} | "
                      f"{f('max_cop_excursion_m')} | {f('min_swing_tip_height_m', 1e3, '.1f')} "
