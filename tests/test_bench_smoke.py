@@ -70,13 +70,15 @@ def test_readme_table_from_the_results(tmp_path, capsys):
     out = tmp_path / "results.json"
     out.write_text(json.dumps({"controller": {
         "default": {"scenario": "nominal", "t_max_s": None, "solver_failures": 0, "solves": 9,
-                    "fell": False, "control_step_ms": {"median": 0.9, "p99": 2.0},
+                    "fell": False, "distance_m": 1.2, "control_step_ms": {"median": 0.9,
+                                                                          "p99": 2.0},
                     "walk_wall_s": 1.5},
-        "ratios": {}, "nlp_cold_build_s": 17.0}}))
+        "ratios": {"realtime_factor_default_median": 22.2}, "nlp_cold_build_s": 17.0}}))
     assert bench.main(["--readme-table", "--out", str(out)]) == 0
     table = capsys.readouterr().out
-    assert "| control step, default (nominal; failed 0 of 9, fell False) | 0.9 ms | 2 ms |" \
-        in table and "cold build | 17.0 s" in table
+    assert ("| control step, default (C Gauss–Newton, series) (`nominal`: 0 of 9 solves failed; "
+            "walks 1.20 m) | 0.9 ms | 2 ms | 22× real time |") in table
+    assert "cold build (six problems) | 17.0 s" in table
 
 
 def test_bench_rejects_unknown_section(tmp_path, capsys):

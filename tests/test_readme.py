@@ -109,3 +109,18 @@ def test_public_api_plant_and_controller_example_runs(api_blocks, tmp_path):
     for name in ("log.npz", "log.csv"):
         assert (tmp_path / "out" / name).is_file(), name
     assert wall < 60.0, f"the plant and controller example took {wall:.1f} s"
+
+
+def test_the_benchmark_tables_are_generated_from_bench_results():
+    """The README's benchmark block is exactly `python -m biped_codegen.bench --readme-table`
+    of the committed bench/results.json, so the two cannot disagree."""
+    import json
+
+    from biped_codegen.bench import readme_table
+
+    text = README.read_text()
+    match = re.search(r"^<!-- bench-table:.*?-->\n(.*?)\n<!-- /bench-table -->", text,
+                      re.M | re.S)
+    assert match, "README.md has no bench-table block"
+    results = json.loads((ROOT / "bench" / "results.json").read_text())
+    assert match.group(1) == readme_table(results)

@@ -1260,39 +1260,98 @@ def prediction_table(pr: dict[str, Any]) -> list[str]:
             *(fmt.format(*r).rstrip() for r in rows)]
 
 
-def readme_table(results: dict[str, Any]) -> str:
-    """The README's benchmark table (markdown), every figure from ``results`` (one run)."""
-    m, ct = results.get("model", {}), results.get("controller", {})
-    rows = ["| figure | median | p99 |", "|---|---|---|"]
+#: What the README's rows call each controller run.
+_RUN_NAMES = {
+    "default": "control step, default (C Gauss–Newton, series)",
+    "python_gn": "control step, the Python Gauss–Newton loop (the reference)",
+    "ipopt": "control step, IPOPT",
+    "sqp": "control step, sqpmethod",
+    "monolithic": "control step, monolithic NMPC (timed with the scuff check off)",
+}
 
-    def row(name: str, med: str, p99: str = "") -> None:
-        rows.append(f"| {name} | {med} | {p99} |")
+#: The prediction variants of the README's second table, in order.
+_PREDICTIONS = {
+    "rk4x2_external_auto": "RK4 × 2 sub-steps, `casadi.external`, forward Jacobian (default)",
+    "rk4x1_external_auto": "RK4 × 1 sub-step",
+    "rk4x2_inline_auto": "dynamics inlined in the NMPC graph (CSE)",
+    "rk4x2_external_reverse": "reverse-mode Jacobian",
+}
+
+
+def readme_table(results: dict[str, Any]) -> str:
+    """The README's benchmark tables (markdown), every figure from ``results`` (one run): the
+    README holds exactly this text between its bench-table markers (tests/test_readme.py)."""
+    m, ct, pl = (results.get(k, {}) for k in ("model", "controller", "plant"))
+    rows = ["| figure | median | p99 | ratio, same run |", "|---|---|---|---|"]
+
+    def row(name: str, med: str, p99: str = "", ratio: str = "") -> None:
+        rows.append(f"| {name} | {med} | {p99} | {ratio} |")
+
+    def us(x: dict) -> tuple[str, str]:
+        return f"{x['median']:.2f} µs", f"{x['p99']:.2f} µs"
 
     if "single" in m:
-        s = m["single"]
-        row("forward dynamics, one state from Python", f"{s['ours']['median']:.2f} µs",
-            f"{s['ours']['p99']:.2f} µs")
-        row("... through ctypes", f"{s['ours_ctypes']['median']:.2f} µs",
-            f"{s['ours_ctypes']['p99']:.2f} µs")
+        s, r = m["single"], m["ratios"]
+        row("forward dynamics, one state from Python (CPython extension)", *us(s["ours"]),
+            f"Pinocchio `aba` {r['pinocchio_over_ours_single']['of_medians']:.1f}× slower"
+            if "pinocchio_aba" in s else "")
+        row("... through ctypes (the fallback and the batch path)", *us(s["ours_ctypes"]),
+            f"{r['ctypes_over_ours_single']['of_medians']:.1f}× the extension")
         if "pinocchio_aba" in s:
-            row("Pinocchio `aba` from Python, one state", f"{s['pinocchio_aba']['median']:.2f} µs",
-                f"{s['pinocchio_aba']['p99']:.2f} µs")
-        row(f"forward dynamics, batch of {m['batch_size']}",
-            f"{m['batched']['ours']['median']:.3f} µs/state")
-    for key in CONTROLLER_RUNS:
-        if key in ct:
-            r = ct[key]
-            ratio = ct["ratios"].get(f"{key}_over_default_step_median")
-            extra = f" ({ratio:.2f}× the default)" if ratio else ""
-            row(f"control step, {key} ({r['scenario']}; failed {r['solver_failures']} of "
-                f"{r['solves']}, fell {r['fell']})",
-                f"{r['control_step_ms']['median']:.3g} ms{extra}",
-                f"{r['control_step_ms']['p99']:.3g} ms")
-    if "default" in ct and not ct["default"]["t_max_s"]:
+            row("Pinocchio `aba` from Python, one state", *us(s["pinocchio_aba"]))
+        row("sympy lambdify (floats, CSE), one state", *us(s["lambdify"]),
+            f"{r['lambdify_over_ours_single']['of_medians']:.0f}× the extension")
+        row("`casadi.external` with numpy arguments, one state", *us(s["casadi_external"]),
+            f"{r['external_over_ours_single']['of_medians']:.0f}× the extension")
+        row(f"forward dynamics, batch of {m['batch_size']:,}",
+            f"{m['batched']['ours']['median']:.3f} µs/state", "",
+            f"lambdify vectorised {r['lambdify_vec_over_ours_batched']['of_medians']:.1f}× "
+            "slower")
+    for key, name in _RUN_NAMES.items():
+        if key not in ct:
+            continue
+        r = ct[key]
+        ratio = ct["ratios"].get(f"{key}_over_default_step_median")
+        rt = ct["ratios"].get("realtime_factor_default_median")
+        row(f"{name} (`{r['scenario']}`: {r['solver_failures']} of {r['solves']} solves "
+            f"failed; {'falls after' if r['fell'] else 'walks'} {r['distance_m']:.2f} m)",
+            f"{r['control_step_ms']['median']:.3g} ms", f"{r['control_step_ms']['p99']:.3g} ms",
+            f"{ratio:.2f}× the default" if ratio else (f"{rt:.0f}× real time" if rt else ""))
+    if "default" in ct and "walk_wall_s" in ct["default"]:
         row("whole nominal walk after warm-up", f"{ct['default']['walk_wall_s']:.2f} s")
     if "nlp_cold_build_s" in ct:
-        row("NMPC libraries, cold build", f"{ct['nlp_cold_build_s']:.1f} s")
-    return "\n".join(rows)
+        row("NMPC libraries, cold build (six problems)", f"{ct['nlp_cold_build_s']:.1f} s")
+    if "sim_over_wall" in pl:
+        row("hybrid plant alone, 5 s simulated (PD, contacts off)",
+            f"{pl['sim_over_wall']['median']:.1f}× real time")
+    cc = pl.get("contact_checks", {})
+    if "ideal" in cc and "strict" in cc:
+        row("hybrid plant replaying the nominal walk's torques, checks on (`ideal` / `strict`)",
+            f"{cc['ideal']['sim_over_wall']['median']:.1f}× / "
+            f"{cc['strict']['sim_over_wall']['median']:.1f}× real time")
+    if "sim_over_wall" in pl.get("mujoco", {}):
+        row("MuJoCo plant alone, 5 s simulated (the same PD, 0.5 ms steps)",
+            f"{pl['mujoco']['sim_over_wall']['median']:.1f}× real time")
+    out = "\n".join(rows)
+    variants = results.get("prediction", {}).get("variants", {})
+    if variants:
+        pr = ["", "| prediction | residual + Jacobian | whole solve | max \\|Δθ\\| over the "
+              "horizon, vs the nominal model / the case-1 plant | nominal walk |",
+              "|---|---|---|---|---|"]
+        for key, name in _PREDICTIONS.items():
+            v = variants.get(key)
+            if not v or "resjac_us" not in v:
+                continue
+            walk = v.get("nominal_walk", {})
+            same = walk.get("identical_to_default")
+            pr.append(f"| {name} | {v['resjac_us']['median']:.0f} µs | "
+                      f"{v['solve_us']['median']:.0f} µs | "
+                      f"{v['max_dtheta_vs_model_rad']:.1e} / "
+                      f"{v['max_dtheta_vs_plant_rad']['slow-disturbance']:.3f} rad | "
+                      + ("identical" if same else f"{walk.get('distance_m', math.nan):.4f} m, "
+                         f"{walk.get('steps')} steps" if walk else "—") + " |")
+        out += "\n\n" + "\n".join(pr[1:])
+    return out
 
 
 # -- entry point -----------------------------------------------------------------------------
