@@ -63,6 +63,10 @@ class _Plan(ctypes.Structure):
     ]
 
 
+#: Batch layouts whose buffers a CFunction keeps (the plant uses a handful of sizes).
+_MAX_PLANS = 64
+
+
 def _ptr(a: np.ndarray) -> int:
     return a.__array_interface__["data"][0]
 
@@ -126,6 +130,8 @@ class CFunction:
         self._run.argtypes = [ctypes.c_void_p, ctypes.c_longlong, ctypes.c_int]
         #: The extension's wrapper (single states, checked), or None.
         self.ext: Any = None
+        #: Batch buffers and plans by (batch size, input strides), see :meth:`_batch`.
+        self._plans: dict[tuple, tuple] = {}
 
     def _make_plan(self, ins, in_strides, outs, out_strides) -> _Plan:
         plan = _Plan()
@@ -221,24 +227,31 @@ class CFunction:
         return arrays, batch
 
     def _batch(self, arrays: list[np.ndarray], n: int, check: bool) -> tuple[np.ndarray, ...]:
-        ins, strides = [], []
-        for port, a in zip(self.inputs, arrays, strict=True):
-            if a.shape == port.shape:  # shared by the whole batch
-                flat = np.ascontiguousarray(a.ravel(order="F"))
-                strides.append(0)
+        strides = tuple(0 if a.shape == port.shape else port.size
+                        for port, a in zip(self.inputs, arrays, strict=True))
+        key = (n, strides)
+        cached = self._plans.get(key)
+        if cached is None:  # buffers and their plan, made once per batch layout
+            ins = [np.empty(port.size * (n if st else 1))
+                   for port, st in zip(self.inputs, strides, strict=True)]
+            outs = [np.empty(n * p.size) for p in self.outputs]
+            plan = self._make_plan(ins, list(strides), outs, [p.size for p in self.outputs])
+            if len(self._plans) >= _MAX_PLANS:
+                self._plans.clear()
+            cached = self._plans[key] = (ins, outs, plan, ctypes.byref(plan))
+        ins, outs, _plan, ref = cached
+        for port, a, buf, st in zip(self.inputs, arrays, ins, strides, strict=True):
+            if not st:  # shared by the whole batch
+                buf[:] = a.ravel(order="F")
+            elif port.cols == 1:
+                buf.reshape(n, port.rows)[:] = a
             else:
-                if port.cols == 1:
-                    flat = np.ascontiguousarray(a)
-                else:
-                    flat = np.ascontiguousarray(a.transpose(0, 2, 1))
-                strides.append(port.size)
-            ins.append(flat)
-        outs = [np.empty(n * p.size) for p in self.outputs]
-        plan = self._make_plan(ins, strides, outs, [p.size for p in self.outputs])
-        rc = self._run(ctypes.byref(plan), n, check)
+                buf.reshape(n, port.cols, port.rows)[:] = a.transpose(0, 2, 1)
+        rc = self._run(ref, n, check)
         if rc:
             self._raise_for(rc)
-        return tuple(self._shape_out(p, o, n) for p, o in zip(self.outputs, outs, strict=True))
+        return tuple(self._shape_out(p, o.copy(), n)
+                     for p, o in zip(self.outputs, outs, strict=True))
 
 
 def _params_vector(p: Params | Sequence[float] | np.ndarray) -> np.ndarray:
