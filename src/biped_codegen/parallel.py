@@ -35,12 +35,18 @@ SCHEDULER_ENV = "BIPED_SCHEDULER"
 CONNECT_TIMEOUT_S = 5.0
 #: One BLAS/OpenMP thread per worker process (set before a worker process starts).
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: Dask's worker environment entries the local cluster leaves out: MALLOC_TRIM_THRESHOLD_
+#: (64 KiB) makes glibc return freed memory to the system eagerly, which short simulations
+#: with many small arrays do not need (glibc's default applies instead).
+WORKER_ENV_DROP = ("MALLOC_TRIM_THRESHOLD_",)
 #: Dask settings of the local cluster's workers: no statistical profiler (it samples the
 #: running simulation's stack every 10 ms, about 10 % of its time), a slower event-loop tick,
-#: no GIL monitor.
+#: no GIL monitor, the system and memory monitors every 2 s instead of 0.1-0.5 s.
 WORKER_CONFIG = {"distributed.worker.profile.enabled": False,
                  "distributed.admin.tick.interval": "500ms",
-                 "distributed.admin.system-monitor.gil.enabled": False}
+                 "distributed.admin.system-monitor.gil.enabled": False,
+                 "distributed.admin.system-monitor.interval": "2s",
+                 "distributed.worker.memory.monitor-interval": "2s"}
 #: Manifest entries that must be the same on every worker as on the client.
 MANIFEST_KEYS = ("source_hash", "library_sha256", "param_layout")
 
@@ -181,7 +187,9 @@ def open_client(scheduler: str | None = None, workers: int | None = None,
     addr = scheduler_address(scheduler)
     if addr is None:
         n = _positive_workers(workers)
-        env = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), **WORKER_ENV}
+        env = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ",
+                                                 {}).items() if k not in WORKER_ENV_DROP}
+        env.update(WORKER_ENV)
         with dask.config.set({"distributed.nanny.pre-spawn-environ": env, **WORKER_CONFIG}):
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                    host="127.0.0.1", dashboard_address="127.0.0.1:0",
@@ -240,18 +248,55 @@ def _call(fn: Callable[[Any], Any], job: Any) -> tuple[Any, str | None, str | No
         return None, f"{type(exc).__name__}: {exc}", addr
 
 
+class BackgroundClient:
+    """:func:`open_client` started in a thread, so that a local cluster starts (its worker
+    processes spawn and import) while this process does other work, e.g. a reference run.
+    :meth:`client` waits for it (raising what ``open_client`` raised); :meth:`close` shuts it
+    down. Use as a context manager."""
+
+    def __init__(self, scheduler: str | None = None, workers: int | None = None) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        self._cm = open_client(scheduler, workers)
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="biped-cluster")
+        self._started = self._pool.submit(self._cm.__enter__)
+
+    def client(self) -> Any:
+        """The checked client, once the cluster is up."""
+        return self._started.result()
+
+    def close(self) -> None:
+        """Shut the cluster down (after it finished starting, if it was still starting)."""
+        try:
+            if self._started.exception() is None:  # waits for the start
+                # in the thread that entered it (the client's context variables live there)
+                self._pool.submit(self._cm.__exit__, None, None, None).result()
+        finally:
+            self._pool.shutdown(wait=True)
+
+    def __enter__(self) -> BackgroundClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 def run_jobs(fn: Callable[[Any], Any], jobs: Sequence[Any], scheduler: str | None = None,
              workers: int | None = None, progress: Callable[[str], None] | None = None,
-             label: str = "runs") -> Batch:
-    """Run ``fn(job)`` for every job on the cluster (:func:`open_client`); ``fn`` must be a
+             label: str = "runs", client: Any = None) -> Batch:
+    """Run ``fn(job)`` for every job on the cluster (:func:`open_client`, or ``client``, a
+    client already open, e.g. :meth:`BackgroundClient.client`); ``fn`` must be a
     module-level function (sent by reference). ``progress`` gets bar lines: runs done/total,
     failures, time left. Local clusters get ``min(workers, len(jobs))`` processes."""
+    from contextlib import nullcontext
+
     from distributed import as_completed
 
     say = progress or (lambda _line: None)
     t0 = time.perf_counter()
     n_local = min(_positive_workers(workers), max(len(jobs), 1))
-    with open_client(scheduler, n_local) as client:
+    opened = nullcontext(client) if client is not None else open_client(scheduler, n_local)
+    with opened as client:
         n_workers = len(client.scheduler_info(n_workers=-1)["workers"]) \
             if _has_n_workers_arg(client) else len(client.scheduler_info()["workers"])
         where = scheduler_address(scheduler) or "local cluster"

@@ -479,15 +479,28 @@ def push_sweep(
     steady cycle, :class:`~biped_codegen.parallel.ClusterError` when the cluster cannot run;
     a run that raises becomes a record with its ``error``.
     """
-    from biped_codegen.parallel import run_jobs, run_summary
-    from biped_codegen.scenarios import get_scenario, run_scenario
+    from biped_codegen.parallel import BackgroundClient
+    from biped_codegen.scenarios import get_scenario
 
     name, data = _base_scenario(base)
     mags = _magnitudes(magnitudes)
     n_phases = _positive_int(phases, "phases")
     n_workers = _positive_int(workers if workers is not None else (os.cpu_count() or 1),
                               "workers")
-    sc = get_scenario({**data, "name": name})  # ScenarioError (a ValueError) if invalid
+    get_scenario({**data, "name": name})  # ScenarioError (a ValueError) if invalid
+    # the cluster starts while this process makes the reference run
+    with BackgroundClient(scheduler, min(n_workers, len(mags) * n_phases)) as cluster:
+        return _sweep(name, data, mags, n_phases, n_workers, scheduler, progress, cluster)
+
+
+def _sweep(name: str, data: dict[str, Any], mags: tuple[float, ...], n_phases: int,
+           n_workers: int, scheduler: str | None, progress: Callable[[str], None] | None,
+           cluster: Any) -> SweepResult:
+    """The reference run here, then the pushed runs on ``cluster`` (a BackgroundClient)."""
+    from biped_codegen.parallel import run_jobs, run_summary
+    from biped_codegen.scenarios import get_scenario, run_scenario
+
+    sc = get_scenario({**data, "name": name})
     dt = sc.plant.dt
     say = progress or (lambda _line: None)
     wall0 = time.perf_counter()
@@ -511,7 +524,7 @@ def push_sweep(
             "type": "Push", "t": t_push, "dtheta3_deg": 0.0, "ddtheta3": m}]
         scenarios.append(run)
     batch = run_jobs(run_summary, scenarios, scheduler=scheduler, workers=n_workers,
-                     progress=say, label="runs")
+                     progress=say, label="runs", client=cluster.client())
     records: list[dict[str, Any]] = []
     for (ph, t_push, m), out in zip(jobs, batch.outcomes, strict=True):
         if out.ok:
