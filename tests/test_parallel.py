@@ -188,6 +188,19 @@ def test_local_cluster_records_failures_and_runs_one_blas_thread_per_worker():
     assert [o.value for o in env.outcomes] == ["1", "1", "1"]
 
 
+def test_a_background_cluster_starts_while_the_caller_works_and_serves_run_jobs():
+    from biped_codegen.parallel import BackgroundClient
+
+    with BackgroundClient(workers=1) as cluster:
+        here = math.fsum(range(1000))  # the caller's own work, while the cluster starts
+        batch = run_jobs(math.sqrt, [16.0, 25.0], client=cluster.client())
+        again = run_jobs(math.sqrt, [36.0], client=cluster.client())  # still open
+    assert here == 499500.0
+    assert [o.value for o in batch.outcomes] == [4.0, 5.0] and batch.workers == 1
+    assert again.outcomes[0].value == 6.0
+    assert cluster.client().status in ("closed", "closing")
+
+
 def test_bad_worker_count_is_refused():
     with pytest.raises(ValueError, match="workers"):
         run_jobs(math.sqrt, [1.0], workers=0)
