@@ -127,3 +127,36 @@ def pytest_terminal_summary(terminalreporter):
     for name in sorted(MAX_ERRORS):
         err, tol = MAX_ERRORS[name]
         terminalreporter.write_line(f"{name:<44} {err:9.2e}   (tol {tol:.0e})")
+
+
+def record_solves(name: str, t_max: float) -> list[tuple]:
+    """(solver key, U0, P) of every NMPC solve of a closed-loop run of the named scenario for
+    ``t_max`` s (each solver's ``solve`` wrapped to record its arguments)."""
+    import copy
+
+    from biped_codegen.control.series import Controller
+    from biped_codegen.scenarios import SCENARIOS, run_scenario
+
+    sc = copy.deepcopy(SCENARIOS[name])
+    sc.update(name=name, t_max=t_max)
+    calls: list[tuple] = []
+    real = Controller.solve_series
+
+    def recording(self, meas, theta, dtheta, dsp):
+        for key, s in self.solvers.items():
+            if not hasattr(s, "_recorded"):
+                solve = s.solve
+
+                def rec(U0, P, key=key, solve=solve):
+                    calls.append((key, U0.copy(), P.copy()))
+                    return solve(U0, P)
+
+                s.solve, s._recorded = rec, True
+        return real(self, meas, theta, dtheta, dsp)
+
+    Controller.solve_series = recording
+    try:
+        run_scenario(sc)
+    finally:
+        Controller.solve_series = real
+    return calls

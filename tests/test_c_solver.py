@@ -10,6 +10,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import record_solves
 
 from biped_codegen.control import jit
 from biped_codegen.control.config import ControllerConfig, Solver
@@ -22,29 +23,7 @@ PYTHON = replace(ControllerConfig(), solver=Solver(options={"loop": "python"}))
 
 def _recorded(name: str, t_max: float) -> list[tuple]:
     """(key, U0, P) of every solve of a closed-loop run of ``name`` for ``t_max`` s."""
-    sc = copy.deepcopy(SCENARIOS[name])
-    sc.update(name=name, t_max=t_max)
-    calls: list[tuple] = []
-    real = Controller.solve_series
-
-    def recording(self, meas, theta, dtheta, dsp):
-        for key, s in self.solvers.items():
-            if not hasattr(s, "_recorded"):
-                solve = s.solve
-
-                def rec(U0, P, key=key, solve=solve):
-                    calls.append((key, U0.copy(), P.copy()))
-                    return solve(U0, P)
-
-                s.solve, s._recorded = rec, True
-        return real(self, meas, theta, dtheta, dsp)
-
-    Controller.solve_series = recording
-    try:
-        run_scenario(sc)
-    finally:
-        Controller.solve_series = real
-    return calls
+    return record_solves(name, t_max)
 
 
 @pytest.fixture(scope="module")

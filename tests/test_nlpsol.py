@@ -5,44 +5,21 @@ Gauss-Newton solution's (within a tolerance; IPOPT often finds a lower one)."""
 
 from __future__ import annotations
 
-import copy
 from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import record_solves
 
 from biped_codegen.control.config import ControllerConfig, Solver
 from biped_codegen.control.series import Controller
 from biped_codegen.control.solvers import NlpSol
-from biped_codegen.scenarios import SCENARIOS, run_scenario
 
 
 @pytest.fixture(scope="module")
 def recorded():
     """(key, U0, P) of every 4th solve of the first 0.8 s of the nominal walk."""
-    sc = copy.deepcopy(SCENARIOS["nominal"])
-    sc.update(name="nominal", t_max=0.8)
-    calls: list[tuple] = []
-    real = Controller.solve_series
-
-    def recording(self, meas, theta, dtheta, dsp):
-        for key, s in self.solvers.items():
-            if not hasattr(s, "_rec"):
-                solve = s.solve
-
-                def rec(U0, P, key=key, solve=solve):
-                    calls.append((key, U0.copy(), P.copy()))
-                    return solve(U0, P)
-
-                s.solve, s._rec = rec, True
-        return real(self, meas, theta, dtheta, dsp)
-
-    Controller.solve_series = recording
-    try:
-        run_scenario(sc)
-    finally:
-        Controller.solve_series = real
-    return calls[::4]
+    return record_solves("nominal", 0.8)[::4]
 
 
 @pytest.mark.parametrize("method", ["ipopt", "sqpmethod"])

@@ -161,10 +161,7 @@ def _parser() -> argparse.ArgumentParser:
     ps.add_argument("--phases", metavar="N", type=int, default=8,
                     help="number of push times, evenly spaced over one gait cycle, >= 1 "
                     "(default: 8)")
-    ps.add_argument("--workers", metavar="N", type=int, default=None,
-                    help="worker processes of the local cluster, >= 1 (default: the number "
-                    "of cores; not used with --scheduler)")
-    _scheduler_arg(ps)
+    _cluster_args(ps)
     ps.add_argument("--out", metavar="DIR", type=Path, default=Path("results/push-sweep"),
                     help="output folder (default: results/push-sweep); its sweep.* and "
                     "push_map.png are replaced")
@@ -186,10 +183,7 @@ def _parser() -> argparse.ArgumentParser:
                      dest="overrides", help=_SET_HELP)
     fam.add_argument("--only", metavar="LABEL", action="append", default=None,
                      help="run only this member (its label in the table), repeatable")
-    fam.add_argument("--workers", metavar="N", type=int, default=None,
-                     help="worker processes of the local cluster, >= 1 (default: the number "
-                     "of cores; not used with --scheduler)")
-    _scheduler_arg(fam)
+    _cluster_args(fam)
     fam.add_argument("--out", metavar="DIR", type=Path, default=Path("results/family"),
                      help="output folder (default: results/family); family.json is replaced")
     fam.add_argument("--quiet", action="store_true",
@@ -204,10 +198,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     pl.add_argument("--only", metavar="NAME", action="append", default=None,
                     help="run only this named scenario, repeatable")
-    pl.add_argument("--workers", metavar="N", type=int, default=None,
-                    help="worker processes of the local cluster, >= 1 (default: the number "
-                    "of cores; not used with --scheduler)")
-    _scheduler_arg(pl)
+    _cluster_args(pl)
     pl.add_argument("--out", metavar="DIR", type=Path, default=Path("results/plants"),
                     help="output folder (default: results/plants)")
     pl.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
@@ -239,10 +230,7 @@ def _parser() -> argparse.ArgumentParser:
                     "viscous_nms, torque_nm, push_time_s, push_rate_rad_s")
     mc.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
                     dest="overrides", help=_SET_HELP)
-    mc.add_argument("--workers", metavar="N", type=int, default=None,
-                    help="worker processes of the local cluster, >= 1 (default: the number "
-                    "of cores; not used with --scheduler)")
-    _scheduler_arg(mc)
+    _cluster_args(mc)
     mc.add_argument("--out", metavar="DIR", type=Path, required=True,
                     help="output folder, replaced atomically")
     mc.add_argument("--quiet", action="store_true",
@@ -256,7 +244,11 @@ _SET_HELP = ("a scenario override for every run, repeatable: KEY is a dotted pat
              "(numbers, true, inf, [0.69, 0.72], \"text\"), else as text")
 
 
-def _scheduler_arg(p: argparse.ArgumentParser) -> None:
+def _cluster_args(p: argparse.ArgumentParser) -> None:
+    """--workers and --scheduler of the commands that run on the Dask runner."""
+    p.add_argument("--workers", metavar="N", type=int, default=None,
+                   help="worker processes of the local cluster, >= 1 (default: the number "
+                   "of cores; not used with --scheduler)")
     p.add_argument("--scheduler", metavar="ADDR", default=None,
                    help="run on the Dask cluster at ADDR (tcp://HOST:PORT; default: "
                    "$BIPED_SCHEDULER, else a local cluster)")
