@@ -146,6 +146,16 @@ class Terms:
         return Terms(self.r + other.r, self.c if zero else self.c + other.c, self.v + other.v)
 
 
+def per_step(ctx: Context, total: Terms, terms: Sequence[Callable[[Context, int], Terms]]
+             ) -> Terms:
+    """``total`` plus each of ``terms`` at every prediction step k, in the order step by step
+    (the order of the residuals and soft constraints in the problem)."""
+    for k in range(len(ctx.theta)):
+        for term in terms:
+            total = total + term(ctx, k)
+    return total
+
+
 def torque_rate(ctx: Context, own: Sequence[int]) -> Terms:
     """Departure ``w_torque_rate``: sqrt(w) (u_k - u_{k-1}) for the own joints, with u_{-1}
     the torques applied last (none at w = 0, the paper)."""

@@ -71,8 +71,4 @@ PER_STEP = (speed_tracking, joint_ranges, moving_forward, hip_height, support_ba
 
 def terms(ctx: Context) -> Terms:
     """The stance NMPC's cost: energy, then each prediction step's terms."""
-    total = energy(ctx)
-    for k in range(len(ctx.theta)):
-        for term in PER_STEP:
-            total = total + term(ctx, k)
-    return total
+    return nlp.per_step(ctx, energy(ctx), PER_STEP)

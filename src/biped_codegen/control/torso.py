@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from biped_codegen.control import stance
+from biped_codegen.control import nlp, stance
 from biped_codegen.control.nlp import Context, Terms, soft_range
 
 JOINTS = (2,)
@@ -43,8 +43,4 @@ PER_STEP = (torso_regulation, torso_band, stance.support_band)
 
 def terms(ctx: Context) -> Terms:
     """The torso NMPC's cost: energy, then each prediction step's terms."""
-    total = energy(ctx)
-    for k in range(len(ctx.theta)):
-        for term in PER_STEP:
-            total = total + term(ctx, k)
-    return total
+    return nlp.per_step(ctx, energy(ctx), PER_STEP)
