@@ -79,9 +79,9 @@ def test_members_are_the_documented_family():
 
 
 def test_a_short_family_runs_counts_and_saves(tmp_path):
-    # a scenario override by its dotted key (t_max: robust to the controller's regrouping;
-    # a controller key would be e.g. controller.departures.w_torso_angle)
-    result = run_family({"t_max": 0.3}, workers=2, only=["nominal", "push"])
+    # scenario overrides by their dotted keys
+    result = run_family({"t_max": 0.3, "controller.departures.lift_reward": 350.0}, workers=2,
+                        only=["nominal", "push"])
     assert [r["label"] for r in result.rows] == ["nominal", "push"]
     counts = result.counts()
     assert counts["nominal"]["rest"] == (0, 1)  # 0.3 s: not at rest yet
@@ -89,7 +89,7 @@ def test_a_short_family_runs_counts_and_saves(tmp_path):
     assert "t_max" in result.table()
     assert all(r["error"] is None and r["worker"].startswith("tcp://") for r in result.rows)
     data = json.loads(result.save(tmp_path).read_text())
-    assert data["overrides"] == {"t_max": 0.3}
+    assert data["overrides"] == {"t_max": 0.3, "controller.departures.lift_reward": 350.0}
     assert data["rows"][0]["summary"]["distance_m"] == pytest.approx(
         result.rows[0]["summary"]["distance_m"])
 
@@ -121,6 +121,11 @@ def test_family_cli_rejects_bad_input(capsys):
     assert "KEY=VALUE" in capsys.readouterr().err
     assert main(["family", "--set", "plant.no_such_key=sideways", "--quiet"]) == 2
     assert "no_such_key" in capsys.readouterr().err
+    assert main(["family", "--set", "controller.experimental.eq18_past_step=sideways",
+                 "--quiet"]) == 2
+    assert "controller.experimental.eq18_past_step" in capsys.readouterr().err
+    assert main(["family", "--set", "controller.swing_speed_cap=inf", "--quiet"]) == 2
+    assert "moved to controller.departures.swing_speed_cap" in capsys.readouterr().err
 
 
 def test_non_finite_summary_values_are_saved_as_null(tmp_path):
