@@ -3,7 +3,8 @@
 A scenario is a plain dict (the same keys as a TOML file's tables): ``description``,
 ``params`` (Table 1 overrides), ``disturbances`` (a list of tables with ``type``),
 ``controller`` (ControllerConfig fields), ``plant`` (PlantConfig fields), ``seed``,
-``t_max``. See :data:`SCENARIOS`.
+``t_max``, and the optional ``start`` (:class:`StartSettings`: a settled start, off when
+absent). See :data:`SCENARIOS`.
 """
 
 from __future__ import annotations
@@ -123,7 +124,7 @@ _DISTURBANCE_TYPES = {
     "MeasurementNoise": dist.MeasurementNoise,
 }
 _TOP_KEYS = {"name", "description", "params", "disturbances", "controller", "plant", "seed",
-             "t_max", "observer"}
+             "t_max", "observer", "start"}
 
 
 class ScenarioError(ValueError):
@@ -152,6 +153,61 @@ def _dataclass_from(cls, base, table: Mapping[str, Any], where: str):
 
 
 @dataclass(frozen=True)
+class StartSettings:
+    """How a run starts (the ``[start]`` table; absent: placed in the start pose and walking
+    at once, every disturbance on from t = 0).
+
+    ``settle_s`` (s): for the first ``settle_s`` seconds the robot stands in DSP: the
+    controller's goal is put at the CoM it was placed with (eq. 12's alpha = 0 there, the
+    controller's own stopping mode: the stance NMPC servoes the CoM speed to
+    alpha v_d, no lift-off is wanted) and no lift-off request reaches the plant, while the
+    observer converges. Then the goal goes back to ``controller.paper.distance`` ahead of
+    that CoM and the walk starts. The plant's contact checks stay armed throughout, and the
+    plant still ends DSP by itself if the rear foot's reaction reaches zero.
+
+    ``ramp_s`` (s): the disturbances' constant joint torque (case 1's 30 N m) rises linearly
+    from 0 at t = 0 to its full value at ``ramp_s``, updated at every sensor sample (1 kHz)
+    when the controller has an inner loop, else at every control interval (both plants read
+    ``plant.tau_ext``). Friction, the parameter mismatch, pushes and noise are not ramped;
+    disturbance times (a push's ``t``) stay on the plant's clock.
+    """
+
+    settle_s: float = 0.0
+    ramp_s: float = 0.0
+
+    @classmethod
+    def from_table(cls, table: Any, t_max: float) -> StartSettings | None:
+        """The ``[start]`` table checked (None when absent); errors name ``start.<key>``."""
+        if table is None:
+            return None
+        if not isinstance(table, Mapping):
+            raise ScenarioError(f"start: expected a table (settle_s, ramp_s), got {table!r}")
+        allowed = ("ramp_s", "settle_s")
+        for key in table:
+            if key not in allowed:
+                raise ScenarioError(f"start.{key}: unknown key (allowed: {', '.join(allowed)})")
+        what = {"settle_s": "the time standing in DSP before walking, s",
+                "ramp_s": "the time the constant torque takes to reach its value, s"}
+        values = {}
+        for key in allowed:
+            v = _number(table.get(key, 0.0), f"start.{key}", what[key])
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ScenarioError(f"start.{key}: must be a finite number of seconds >= 0 "
+                                    f"({what[key]}), got {v}")
+            values[key] = v
+        if values["settle_s"] >= t_max:
+            raise ScenarioError(f"start.settle_s: must be shorter than t_max = {t_max} s, got "
+                                f"{values['settle_s']}")
+        return cls(**values)
+
+    def ramp(self, t: float) -> float:
+        """The constant torque's fraction at time ``t`` (s): t / ramp_s, within [0, 1]."""
+        if self.ramp_s <= 0.0:
+            return 1.0
+        return min(max(t / self.ramp_s, 0.0), 1.0)
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A resolved scenario: everything a run needs."""
 
@@ -165,6 +221,7 @@ class Scenario:
     t_max: float
     observer: dict | None
     raw: dict
+    start: StartSettings | None = None
 
     @classmethod
     def from_dict(cls, name: str, data: Mapping[str, Any]) -> Scenario:
@@ -201,8 +258,9 @@ class Scenario:
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise ScenarioError(f"seed: expected an integer >= 0 (the noise seed), got {seed!r}")
         observer = _observer_table(data.get("observer"))
+        start = StartSettings.from_table(data.get("start"), t_max)
         return cls(name, str(data.get("description", "")), params, tuple(ds), ctrl, plant,
-                   seed, t_max, observer, copy.deepcopy(dict(data)))
+                   seed, t_max, observer, copy.deepcopy(dict(data)), start)
 
 
 def _number(value: Any, key: str, what: str) -> float:
@@ -285,6 +343,50 @@ def _make_plant(sc: Scenario, model):
     return make_plant(sc.params, sc.disturbances, seed=sc.seed, config=sc.plant, model=model)
 
 
+class _SettledStart:
+    """The runner's side of :class:`StartSettings`: the controller's goal held at the start
+    CoM during the settle, lift-off requests held back, the constant torque ramped."""
+
+    def __init__(self, start: StartSettings, plant, ctrl: Controller) -> None:
+        """Before ``plant.reset``: the plant's constant torque at its t = 0 value (so the
+        reset's log row shows it too)."""
+        self.start = start
+        self.plant = plant
+        self.ctrl = ctrl
+        self.full = np.array(plant.tau_ext, dtype=float)  # the full constant torque, N m
+        self.settling = start.settle_s > 0.0
+        if start.ramp_s > 0.0:
+            plant.tau_ext = self.full * start.ramp(0.0)
+        self.com0 = 0.0
+        inner = ctrl.inner
+        self.inner = None if inner is None or start.ramp_s <= 0.0 else self._ramped(inner)
+
+    def begin(self, meas, theta0: np.ndarray, distance: float) -> None:
+        """After the resets: with a settle, the controller's goal at its start CoM (it
+        latches that CoM at the first measurement: done here; Controller has no goal
+        setter, the distance travelled is measured from its ``_com0``). ``distance``: m."""
+        if self.settling:
+            self.ctrl.on_touchdown(meas, theta0, Phase.DSP)
+            self.com0 = float(self.ctrl._com0)
+            self.ctrl._com0 = self.com0 - distance
+
+    def _ramped(self, inner: Callable[[Any], np.ndarray]) -> Callable[[Any], np.ndarray]:
+        def f(sample) -> np.ndarray:
+            self.plant.tau_ext = self.full * self.start.ramp(float(sample.t[-1]))
+            return inner(sample)
+        return f
+
+    def before_step(self, t: float) -> None:
+        """At an interval's start (t, s): end the settle once t >= settle_s; the ramp's value
+        for an interval without an inner loop."""
+        if self.settling and t >= self.start.settle_s - 1e-9:
+            self.settling = False
+            self.ctrl._com0 = self.com0
+            self.plant.log.event(t, "settled", settle_s=self.start.settle_s)
+        if self.start.ramp_s > 0.0 and self.inner is None:
+            self.plant.tau_ext = self.full * self.start.ramp(t)
+
+
 def run_scenario(
     name_or_config: str | Mapping[str, Any] | Scenario | Path,
     progress: Callable[[str], None] | None = None,
@@ -302,24 +404,35 @@ def run_scenario(
             if sc.observer.get("on", True) else None
     ctrl = Controller(sc.params, sc.controller, model=model, observer=observer,
                       dt=sc.plant.dt)
+    settle = None if sc.start is None else _SettledStart(sc.start, plant, ctrl)
     theta0 = start_pose(sc.params)
     meas = plant.reset(theta0, np.zeros(5), Phase.DSP)
     ctrl.reset(start=(theta0, np.zeros(5)))  # placed at rest in the start pose
+    if settle is not None:
+        settle.begin(meas, theta0, sc.controller.paper.distance)
     rest_since: float | None = None
     end_reason = "t_max"
     n_steps = int(round(sc.t_max / sc.plant.dt))
     last_print = time.perf_counter()  # progress lines about once a second of wall time
     estimates = []
     for _ in range(n_steps):
+        if settle is not None:
+            settle.before_step(meas.t)
         u = ctrl.step(meas)
         estimates.append(observer.estimate if observer is not None else np.full(5, np.nan))
-        meas = plant.step(u, lift_off=ctrl.lift_off, inner=ctrl.inner)
+        if settle is None:
+            meas = plant.step(u, lift_off=ctrl.lift_off, inner=ctrl.inner)
+        else:
+            meas = plant.step(u, lift_off=ctrl.lift_off and not settle.settling,
+                              inner=settle.inner or ctrl.inner)
         if plant.fall is not None:
             end_reason = "fall"
             break
         v = float(plant.log.last("dcom")[0])
         stopping = ctrl.alpha(meas) < 0.95
-        if stopping and meas.phase is Phase.DSP and abs(v) <= 0.02:
+        if settle is not None and settle.settling:  # standing on purpose is not the rest
+            rest_since = None
+        elif stopping and meas.phase is Phase.DSP and abs(v) <= 0.02:
             rest_since = meas.t if rest_since is None else rest_since
             if meas.t - rest_since >= 1.0:
                 end_reason = "rest"
@@ -337,4 +450,6 @@ def run_scenario(
         est = np.array(estimates + [estimates[-1]] * (rows - len(estimates)))[:rows]
         plant.log.set_extra("estimate", est)
     summary = summarize(sc, plant, ctrl, end_reason, rest_since, wall)
+    if sc.start is not None:
+        summary["start"] = {"settle_s": sc.start.settle_s, "ramp_s": sc.start.ramp_s}
     return Result(sc, summary, plant.log)
