@@ -49,7 +49,7 @@ MC     = $(VENV)/bin/biped montecarlo --n $(MC_N) --seed $(MC_SEED) \
          $(if $(SCHEDULER),--scheduler $(SCHEDULER))
 montecarlo: codegen
 	$(MC) --base slow-disturbance --out results/montecarlo/slow-disturbance
-	$(MC) --base push --out results/montecarlo/push
+	$(MC) --base push --paired --out results/montecarlo/push
 	$(MC) --base noise --out results/montecarlo/noise
 
 # Every named scenario on the hybrid plant (ideal and strict contact) and on MuJoCo, in

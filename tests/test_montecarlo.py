@@ -1,6 +1,7 @@
 """`biped montecarlo`: the draws (same seed, same draws, whatever the workers), the Wilson
 interval, survival, ranges files, --set overrides, the TOML of each run, a short report on a
-local cluster, and bad input (exit 2 before any run, --out refused)."""
+local cluster, --paired (the unpushed twin, the step comparison, the shortened rate among
+survivors) and bad input (exit 2 before any run, --out refused)."""
 
 from __future__ import annotations
 
@@ -14,14 +15,19 @@ import pytest
 
 from biped_codegen import cli
 from biped_codegen.montecarlo import (
+    CSV_COLUMNS,
     DEFAULT_RANGES,
     FACTORS,
+    PAIRED_COLUMNS,
     MonteCarloError,
+    compare_steps,
     draw,
     factors_for,
+    paired_scenario,
     read_ranges,
     run_montecarlo,
     scenario_for,
+    shortened_rate,
     survived,
     wilson,
 )
@@ -203,6 +209,122 @@ def test_report_files(reports, tmp_path):
     assert "survival: 0/2" in r.table()
 
 
+def test_an_unpaired_report_has_no_paired_keys(reports, tmp_path):
+    r = reports[0]
+    data = r.to_json()
+    assert data["paired"] is False and "shortened" not in data and r.shortened() is None
+    assert not any(k in run for run in data["runs"] for k in PAIRED_COLUMNS)
+    head = r.csv_text().splitlines()[0].split(",")
+    assert head == ["index", *r.factors, *CSV_COLUMNS[1:]]
+
+
+# -- paired runs -------------------------------------------------------------------------------
+
+
+def test_paired_scenario_is_the_pushed_one_minus_the_push():
+    (values,) = draw(4, 1, factors_for(SCENARIOS["push"], DEFAULT_RANGES))
+    pushed = {**scenario_for(SCENARIOS["push"], values), "seed": 7, "t_max": 5.0}
+    twin = paired_scenario(pushed)
+    assert [d["type"] for d in pushed["disturbances"]] == [
+        "ParameterMismatch", "JointFriction", "ConstantTorque", "Push"]
+    assert twin["disturbances"] == pushed["disturbances"][:3]  # the same draws, no push
+    assert {k: v for k, v in twin.items() if k != "disturbances"} == {
+        k: v for k, v in pushed.items() if k != "disturbances"}  # seed, t_max, ... kept
+    assert len(pushed["disturbances"]) == 4  # a copy
+    twin["disturbances"][0]["mass_scale"] = -1.0
+    assert pushed["disturbances"][0]["mass_scale"] == values["mass_scale"]
+
+
+def _summary(touchdowns, push_t=None):
+    """A run summary's events: touchdowns [(t, step, length)] and a push at ``push_t``."""
+    ev = [{"t": t, "kind": "touchdown", "step": k, "step_length": x} for t, k, x in touchdowns]
+    ev += [{"t": 0.5 + t, "kind": "lift-off"} for t, _, _ in touchdowns]
+    if push_t is not None:
+        ev.append({"t": push_t, "kind": "push", "delta_dtheta": [0, 0, 1.0, 0, 0]})
+    return {"events": sorted(ev, key=lambda e: e["t"])}
+
+
+def test_step_comparison_is_by_index_after_the_push():
+    pushed = _summary([(1.0, 1, 0.2), (1.6, 2, 0.2), (2.1, 3, 0.15), (2.5, 4, 0.3)], 2.0)
+    twin = _summary([(1.0, 1, 0.2), (1.6, 2, 0.2), (1.95, 3, 0.1), (2.4, 4, 0.2)])
+    c = compare_steps(pushed, twin)
+    # step 3 (the first touchdown after 2.0 s) against the twin's step 3, though the twin
+    # took it before 2.0 s (a time rule would pick its step 4)
+    assert (c["push_applied_s"], c["push_step"]) == (2.0, 3)
+    assert (c["push_step_length_m"], c["paired_step_length_m"]) == (0.15, 0.1)
+    assert c["step_change_pct"] == pytest.approx(50.0) and c["shortened"] is False
+    assert list(c) == list(PAIRED_COLUMNS[:6])
+    for ref, change, short in ((0.2, -25.0, True), (0.16, -6.25, False),
+                               (1 / 6, -10.0, True)):  # exactly 10 % shorter counts
+        twin = _summary([(1.6, 2, 0.2), (2.2, 3, ref)])
+        c = compare_steps(pushed, twin)
+        assert c["step_change_pct"] == pytest.approx(change) and c["shortened"] is short
+    none = dict.fromkeys(PAIRED_COLUMNS[:6])
+    assert compare_steps(_summary([(1.0, 1, 0.2)]), twin) == none  # no push
+    assert compare_steps(None, twin) == none  # the pushed run raised
+    late = compare_steps(_summary([(1.0, 1, 0.2)], 2.0), twin)  # no touchdown after it
+    assert late == {**none, "push_applied_s": 2.0}
+    for missing in (None, _summary([(1.6, 2, 0.2)])):  # twin raised / never took step 3
+        c = compare_steps(pushed, missing)
+        assert (c["push_step"], c["push_step_length_m"]) == (3, 0.15)
+        assert c["paired_step_length_m"] is c["step_change_pct"] is c["shortened"] is None
+
+
+def test_shortened_rate_counts_only_survivors():
+    runs = [{"survived": True, "shortened": True, "step_change_pct": -20.0},
+            {"survived": True, "shortened": True, "step_change_pct": -11.0},
+            {"survived": True, "shortened": False, "step_change_pct": -5.0},
+            {"survived": True, "shortened": None, "step_change_pct": None},  # not compared
+            {"survived": False, "shortened": True, "step_change_pct": -50.0},
+            {"survived": False, "shortened": None, "step_change_pct": None}]
+    s = shortened_rate(runs)
+    assert (s["count"], s["n"], s["compared"]) == (2, 4, 3)
+    assert s["rate"] == 0.5 and (s["ci_low"], s["ci_high"]) == wilson(2, 4)
+    empty = shortened_rate(runs[4:])
+    assert empty["n"] == 0 and empty["rate"] is None and empty["ci_low"] is None
+
+
+@pytest.fixture(scope="module")
+def paired_reports():
+    """Two draws of push with the push early (1.5-1.6 s) and a run to 2.4 s, paired and not."""
+    kw = {"ranges": {"push_time_s": [1.5, 1.6]}, "overrides": {"t_max": 2.4}, "workers": 2}
+    return (run_montecarlo("push", 2, 3, paired=True, **kw), run_montecarlo("push", 2, 3, **kw))
+
+
+def test_paired_report(paired_reports, tmp_path):
+    paired, plain = paired_reports
+    assert paired.paired and not plain.paired
+    for a, b in zip(paired.runs, plain.runs, strict=True):  # the pushed runs are the same
+        assert a["scenario"] == b["scenario"] and a["draw"] == b["draw"]
+        assert (a["distance_m"], a["fell"], a["survived"]) == (
+            b["distance_m"], b["fell"], b["survived"])
+        assert a["paired_scenario"] == {**paired_scenario(a["scenario"]),
+                                        "name": a["scenario"]["name"] + "-paired"}
+        assert a["error"] is None and a["paired_error"] is None
+        assert 1.5 - 0.02 < a["push_applied_s"] <= 1.6 and a["push_step"] >= 1
+        if a["step_change_pct"] is not None:
+            assert a["step_change_pct"] == pytest.approx(
+                100 * (a["push_step_length_m"] / a["paired_step_length_m"] - 1))
+            assert a["shortened"] is (a["step_change_pct"] <= -10.0)
+        assert a["paired_worker"].startswith("tcp://")
+    paths = paired.save(tmp_path / "mc")
+    data = json.loads(paths[0].read_text())
+    assert data["paired"] is True and "shortened_rule" in data
+    for key in ("count", "n", "rate", "ci_low", "ci_high", "compared"):
+        assert key in data["shortened"]
+    assert data["shortened"]["n"] == data["survival"]["count"]  # among survivors
+    for run in data["runs"]:
+        for key in PAIRED_COLUMNS:
+            assert key in run
+        twin = get_scenario(tmp_path / "mc" / run["paired_scenario_file"])
+        assert [type(d).__name__ for d in twin.disturbances] == [
+            "ParameterMismatch", "JointFriction", "ConstantTorque"]
+    rows = list(csv.DictReader(paths[1].open()))
+    assert len(rows) == 2 and all(k in rows[0] for k in PAIRED_COLUMNS)
+    assert float(rows[0]["push_time_s"]) == paired.runs[0]["draw"]["push_time_s"]  # the draw
+    assert "shortened >= 10 %" in paired.table()
+
+
 # -- the command line --------------------------------------------------------------------------
 
 
@@ -213,6 +335,8 @@ def test_report_files(reports, tmp_path):
     (["--set", "controller.no_such_field=1"], "no_such_field"),
     (["--set", "novalue"], "KEY=VALUE"),
     (["--base", "nominal"], "none of the disturbances"),
+    (["--paired"], "--paired"),  # slow-disturbance has no push
+    (["--base", "noise", "--paired"], "--paired"),
 ])
 def test_bad_input_exits_2_before_any_run(args, word, tmp_path, capsys):
     argv = ["montecarlo", "--base", "slow-disturbance", "--n", "2", "--out",
@@ -264,5 +388,5 @@ def test_montecarlo_help_explains_every_option(capsys):
     assert cli.main(["montecarlo", "--help"]) == 0
     out = capsys.readouterr().out
     for opt in ("--base", "--n", "--seed", "--scheduler", "--workers", "--config", "--set",
-                "--out", "--quiet", "Wilson", "1.3-1.7"):
+                "--out", "--quiet", "Wilson", "1.3-1.7", "--paired"):
         assert opt in out

@@ -217,7 +217,11 @@ def _parser() -> argparse.ArgumentParser:
         "(rates with 95 % Wilson intervals, every run with its draw, scenario and worker), "
         "montecarlo.csv, survival.png and scenarios/run-NNNN.toml (each re-runnable with "
         "`biped simulate --config`). The same --seed gives the same draws and results "
-        "whatever the number of workers.",
+        "whatever the number of workers. With --paired (a base with a push) each draw also "
+        "runs without its push, and the step closed by the first touchdown after the push is "
+        "compared with the same step of that paired run: the rate of steps shortened by >= "
+        "10 % among the survivors (`shortened`, 95 % Wilson), and per run the two steps and "
+        "their change.",
     )
     mc.add_argument("--base", metavar="NAME", required=True,
                     help="the scenario drawn around (e.g. slow-disturbance, push, noise)")
@@ -230,6 +234,10 @@ def _parser() -> argparse.ArgumentParser:
                     "viscous_nms, torque_nm, push_time_s, push_rate_rad_s")
     mc.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
                     dest="overrides", help=_SET_HELP)
+    mc.add_argument("--paired", action="store_true",
+                    help="also run each draw without its push (same draw, disturbances and "
+                    "seed) and report the steps shortened >= 10 %% by the push; the base must "
+                    "have a Push")
     _cluster_args(mc)
     mc.add_argument("--out", metavar="DIR", type=Path, required=True,
                     help="output folder, replaced atomically")
@@ -567,13 +575,15 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
     progress = _stderr_progress(args.quiet)
     done = _run_and_save("montecarlo", lambda: run_montecarlo(
         args.base, args.n, args.seed, ranges, overrides, scheduler=args.scheduler,
-        workers=args.workers, progress=progress), args.out, (MonteCarloError, ValueError))
+        workers=args.workers, progress=progress, paired=args.paired), args.out,
+        (MonteCarloError, ValueError))
     if isinstance(done, int):
         return done
     result, paths = done
     print(result.table())
     where = result.scheduler or "local cluster"
-    print(f"  {result.n} runs on {result.workers} workers ({where}) in {result.wall_s:.1f} s")
+    runs = f"{2 * result.n} runs ({result.n} paired)" if result.paired else f"{result.n} runs"
+    print(f"  {runs} on {result.workers} workers ({where}) in {result.wall_s:.1f} s")
     print(f"  wrote {args.out}/: {', '.join(p.name for p in paths)}, scenarios/")
     return EXIT_OK
 

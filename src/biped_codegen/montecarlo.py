@@ -11,6 +11,13 @@ and the same results whatever the number of workers.
 
 Survival: no fall and |distance - 1.2 m| <= 0.1 m. A run that raised counts in n as not
 survived (and not at rest). Units: SI (s, m, N m, rad/s).
+
+Paired (``paired=True``, a base with a Push): each draw also runs without its push (the same
+scenario, seed included, minus the Push disturbance; :func:`paired_scenario`), as extra jobs of
+the same batch. The step closed by the first touchdown after the push is compared with the step
+of the same index of the paired run (:func:`compare_steps`); a draw is "shortened" when that
+step is at least 10 % shorter. ``shortened`` is its rate among the surviving draws (95 %
+Wilson); a survivor whose step cannot be compared counts as not shortened.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ import numpy as np
 
 from biped_codegen.outputs import json_clean, write_atomic, write_folder_atomic
 from biped_codegen.overrides import apply_overrides, for_json, to_toml
+from biped_codegen.sweep import first_touchdown_after, pct_change
 
 #: Target distance (m) and the tolerance (m) of survival.
 TARGET_DISTANCE_M, DISTANCE_TOL_M = 1.2, 0.1
@@ -52,6 +60,12 @@ NOISE_SEED = "noise_seed"
 
 CSV_COLUMNS = ("index", "survived", "fell", "distance_m", "ended_at_rest", "fall_time_s",
                "fall_reason", "error", "worker")
+#: Extra columns (and run-entry keys) of a paired report.
+PAIRED_COLUMNS = ("push_applied_s", "push_step", "push_step_length_m", "paired_step_length_m",
+                  "step_change_pct", "shortened", "paired_fell", "paired_distance_m",
+                  "paired_error")
+#: A step at least this much shorter (%) than the paired run's is "shortened".
+SHORTENED_PCT = 10.0
 
 
 class MonteCarloError(ValueError):
@@ -164,6 +178,57 @@ def scenario_for(base: Mapping[str, Any], values: Mapping[str, float | int]) -> 
     return sc
 
 
+def paired_scenario(scenario: Mapping[str, Any]) -> dict[str, Any]:
+    """``scenario`` without its Push disturbance(s): the same draw, disturbances and seed."""
+    import copy
+
+    sc = copy.deepcopy(dict(scenario))
+    sc["disturbances"] = [d for d in sc.get("disturbances", []) if d.get("type") != "Push"]
+    return sc
+
+
+# -- the paired comparison -------------------------------------------------------------------
+
+
+def compare_steps(pushed: Mapping[str, Any] | None,
+                  paired: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The step closed by the first touchdown after the first push of ``pushed`` (a run
+    summary) against the step of the same index in ``paired`` (the unpushed run's summary):
+    the PAIRED_COLUMNS from push_applied_s (the push event's time) to shortened; None where a
+    figure is missing (no push, no touchdown after it, the paired run never took that step,
+    or a run raised)."""
+    out: dict[str, Any] = dict.fromkeys(PAIRED_COLUMNS[:6])
+    events = (pushed or {}).get("events") or []
+    pushes = [e for e in events if e["kind"] == "push"]
+    if not pushes:
+        return out
+    out["push_applied_s"] = float(pushes[0]["t"])
+    td = first_touchdown_after(events, out["push_applied_s"])
+    if td is None:
+        return out
+    out["push_step"] = int(td["step"])
+    out["push_step_length_m"] = float(td["step_length"])
+    same = [e for e in (paired or {}).get("events") or []
+            if e["kind"] == "touchdown" and int(e["step"]) == out["push_step"]]
+    if same:
+        out["paired_step_length_m"] = float(same[0]["step_length"])
+        out["step_change_pct"] = pct_change(out["push_step_length_m"],
+                                            out["paired_step_length_m"])
+    if out["step_change_pct"] is not None:
+        out["shortened"] = bool(out["step_change_pct"] <= -SHORTENED_PCT + 1e-9)
+    return out
+
+
+def shortened_rate(runs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Rate of "shortened >= 10 %" among the surviving ``runs`` (95 % Wilson), with
+    ``compared``: how many survivors had both steps (the others count as not shortened)."""
+    alive = [r for r in runs if r["survived"]]
+    out = rate(sum(r.get("shortened") is True for r in alive), len(alive))
+    out["compared"] = sum(r.get("step_change_pct") is not None for r in alive)
+    out["threshold_pct"] = -SHORTENED_PCT
+    return out
+
+
 # -- the report ------------------------------------------------------------------------------
 
 
@@ -193,6 +258,7 @@ class MonteCarloResult:
     scheduler: str | None  # address, None for a local cluster
     workers: int
     wall_s: float
+    paired: bool = False  # each draw also run without its push
 
     @property
     def factors(self) -> list[str]:
@@ -207,6 +273,15 @@ class MonteCarloResult:
         """Ended-at-rest count, rate and 95 % Wilson interval over n."""
         return rate(sum(bool(r["ended_at_rest"]) for r in self.runs), self.n)
 
+    def shortened(self) -> dict[str, Any] | None:
+        """Shortened-step rate among survivors (:func:`shortened_rate`); None if not paired."""
+        return shortened_rate(self.runs) if self.paired else None
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        """Outcome columns of the CSV (after index and the draw)."""
+        return (*CSV_COLUMNS[1:], *(PAIRED_COLUMNS if self.paired else ()))
+
     def to_json(self) -> dict[str, Any]:
         """Plain data of montecarlo.json."""
         return {
@@ -218,9 +293,19 @@ class MonteCarloResult:
             "survival_rule": f"no fall and |distance - {TARGET_DISTANCE_M} m| <= "
                              f"{DISTANCE_TOL_M} m; a run that raised is not survived",
             "survival": self.survival(), "at_rest": self.at_rest(),
+            "paired": self.paired,
+            **({"shortened_rule": f"the step closed by the first touchdown after the push is "
+                                  f">= {SHORTENED_PCT:g} % shorter than the step of the same "
+                                  f"index of the paired run (same draw, no push); among "
+                                  f"survivors, a step not compared counts as not shortened",
+                "shortened": self.shortened(),
+                "paired_errors": sum(r.get("paired_error") is not None for r in self.runs)}
+               if self.paired else {}),
             "errors": sum(r["error"] is not None for r in self.runs),
             "wall_s": self.wall_s,
-            "runs": [{**r, "scenario": for_json(r["scenario"])} for r in self.runs],
+            "runs": [{**r, "scenario": for_json(r["scenario"]),
+                      **({"paired_scenario": for_json(r["paired_scenario"])}
+                         if "paired_scenario" in r else {})} for r in self.runs],
         }
 
     def table(self) -> str:
@@ -233,6 +318,10 @@ class MonteCarloResult:
         out = [f"montecarlo {self.base}: n {self.n}, seed {self.seed}, "
                f"factors {', '.join(self.factors) or '-'}",
                line("survival", self.survival()), line("at rest", self.at_rest())]
+        short = self.shortened()
+        if short is not None:
+            out.append(line(f"shortened >= {SHORTENED_PCT:g} % (of survivors)", short)
+                       + f", {short['compared']} compared")
         errs = [r for r in self.runs if r["error"] is not None]
         if errs:
             out.append(f"  {len(errs)} runs raised, e.g. run {errs[0]['index']} on "
@@ -243,7 +332,7 @@ class MonteCarloResult:
         """montecarlo.csv: one row per draw (index, drawn values, outcome)."""
         text = io.StringIO()
         w = csv.writer(text)
-        head = ["index", *self.factors, *CSV_COLUMNS[1:]]
+        head = ["index", *self.factors, *self.columns]
         w.writerow(head)
         for r in self.runs:
             row = {**r, **r["draw"]}
@@ -268,6 +357,11 @@ class MonteCarloResult:
                     continue
                 write_atomic(tmp / "scenarios" / name, text.encode())
                 r["scenario_file"] = f"scenarios/{name}"
+                if r.get("paired_scenario") is not None:
+                    name = f"run-{r['index']:04d}-paired.toml"
+                    write_atomic(tmp / "scenarios" / name,
+                                 to_toml(r["paired_scenario"]).encode())
+                    r["paired_scenario_file"] = f"scenarios/{name}"
             write_atomic(tmp / "montecarlo.json", (json.dumps(
                 json_clean(self.to_json()), indent=1, allow_nan=False) + "\n").encode())
             write_atomic(tmp / "montecarlo.csv", self.csv_text().encode())
@@ -321,12 +415,14 @@ def survival_figure(result: MonteCarloResult) -> Any:
 def run_montecarlo(base: str, n: int, seed: int, ranges: Mapping[str, Any] | None = None,
                    overrides: Mapping[str, Any] | None = None, scheduler: str | None = None,
                    workers: int | None = None,
-                   progress: Callable[[str], None] | None = None) -> MonteCarloResult:
+                   progress: Callable[[str], None] | None = None,
+                   paired: bool = False) -> MonteCarloResult:
     """``n`` closed-loop runs of ``base`` (a named scenario) with draws from ``seed``, on the
     parallel runner (:func:`biped_codegen.parallel.run_jobs`). ``ranges`` replaces the default
     range of the factors it names; ``overrides`` ({dotted key: value}) apply to every run
-    before the draws. Every scenario is resolved before any run: a bad one raises
-    :class:`MonteCarloError` naming the key; a bad cluster :class:`ClusterError`."""
+    before the draws. ``paired``: each draw also runs without its push (extra jobs of the same
+    batch; a base without a Push raises). Every scenario is resolved before any run: a bad one
+    raises :class:`MonteCarloError` naming the key; a bad cluster :class:`ClusterError`."""
     from biped_codegen.compiled import load_model
     from biped_codegen.parallel import run_jobs, run_summary
     from biped_codegen.scenarios import SCENARIOS, ScenarioError, get_scenario
@@ -349,24 +445,39 @@ def run_montecarlo(base: str, n: int, seed: int, ranges: Mapping[str, Any] | Non
     if not factors and not noise:
         raise MonteCarloError(f"--base {base}: it has none of the disturbances drawn "
                               f"({', '.join(sorted({v[0] for v in FACTORS.values()}))})")
+    if paired and "Push" not in _types(base_sc):
+        raise MonteCarloError(f"--paired: the base {base} has no Push disturbance to remove "
+                              f"(e.g. --base push)")
     draws = draw(seed, n, factors, noise)
-    scenarios = []
+    scenarios, twins = [], []
     for i, values in enumerate(draws):
         sc = scenario_for(base_sc, values)
         sc["name"] = f"{base}-mc{seed}-{i:04d}"
-        try:
-            get_scenario(sc)
-        except ScenarioError as exc:
-            raise MonteCarloError(f"draw {i}: invalid scenario: {exc}") from None
-        except (ValueError, TypeError) as exc:  # a bad value the scenario does not name
-            raise MonteCarloError(f"draw {i}: invalid scenario ({type(exc).__name__}: {exc}; "
-                                  f"overrides {overrides})") from None
+        scs = [sc]
+        if paired:
+            twins.append(paired_scenario(sc))
+            twins[-1]["name"] = f"{sc['name']}-paired"
+            scs.append(twins[-1])
+        for one in scs:
+            try:
+                get_scenario(one)
+            except ScenarioError as exc:
+                raise MonteCarloError(f"draw {i}: invalid scenario: {exc}") from None
+            except (ValueError, TypeError) as exc:  # a bad value the scenario does not name
+                raise MonteCarloError(f"draw {i}: invalid scenario ({type(exc).__name__}: "
+                                      f"{exc}; overrides {overrides})") from None
         scenarios.append(sc)
     load_model()  # the client's own library first: LibraryError (make codegen) if missing
     t0 = time.perf_counter()
-    batch = run_jobs(run_summary, scenarios, scheduler=scheduler, workers=workers,
+    batch = run_jobs(run_summary, [*scenarios, *twins], scheduler=scheduler, workers=workers,
                      progress=progress, label="runs")
+    pushed, unpushed = batch.outcomes[:n], batch.outcomes[n:]
     runs = [_entry(i, v, sc, o.value, o.error, o.worker)
-            for i, (v, sc, o) in enumerate(zip(draws, scenarios, batch.outcomes, strict=True))]
+            for i, (v, sc, o) in enumerate(zip(draws, scenarios, pushed, strict=True))]
+    for r, twin, o in zip(runs if paired else [], twins, unpushed, strict=True):
+        r.update(compare_steps(pushed[r["index"]].value, o.value))
+        r.update(paired_fell=(o.value or {}).get("fell") if o.error is None else None,
+                 paired_distance_m=(o.value or {}).get("distance_m"), paired_error=o.error,
+                 paired_worker=o.worker, paired_scenario=twin)
     return MonteCarloResult(base, n, seed, factors, overrides, runs, batch.scheduler,
-                            batch.workers, time.perf_counter() - t0)
+                            batch.workers, time.perf_counter() - t0, paired)

@@ -116,12 +116,20 @@ def gait_cycle(reference: Mapping[str, Any], dt: float, base: str = "base") -> G
 # -- one run ---------------------------------------------------------------------------------
 
 
-def _first_step_after(events: Iterable[Mapping[str, Any]], t: float) -> float | None:
-    """Step length (m) of the first touchdown after time ``t`` (s), or None."""
+def first_touchdown_after(events: Iterable[Mapping[str, Any]],
+                          t: float) -> Mapping[str, Any] | None:
+    """The first (forward) touchdown event after time ``t`` (s), or None. Its ``step`` is the
+    step's index, its ``step_length`` the step (m)."""
     for e in events:
         if e["kind"] == "touchdown" and e["t"] > t:
-            return float(e["step_length"])
+            return e
     return None
+
+
+def _first_step_after(events: Iterable[Mapping[str, Any]], t: float) -> float | None:
+    """Step length (m) of the first touchdown after time ``t`` (s), or None."""
+    e = first_touchdown_after(events, t)
+    return None if e is None else float(e["step_length"])
 
 
 def _support_at(events: Sequence[Mapping[str, Any]], t: float) -> str:
@@ -130,7 +138,8 @@ def _support_at(events: Sequence[Mapping[str, Any]], t: float) -> str:
     return "DSP" if before and before[-1]["kind"] == "touchdown" else "SSP"
 
 
-def _pct(value: float | None, ref: float | None) -> float | None:
+def pct_change(value: float | None, ref: float | None) -> float | None:
+    """100 (value - ref) / ref (%), or None when either is None or ref is 0."""
     if value is None or ref is None or ref == 0:
         return None
     return 100.0 * (value - ref) / ref
@@ -166,8 +175,8 @@ def _record(summary: Mapping[str, Any], reference: Mapping[str, Any], phase: flo
         "distance_m": summary["distance_m"],
         "push_step_length_m": step,
         "ref_step_length_m": ref_step,
-        "step_change_pct": _pct(step, mean_steady),
-        "step_change_vs_ref_pct": _pct(step, ref_step),
+        "step_change_pct": pct_change(step, mean_steady),
+        "step_change_vs_ref_pct": pct_change(step, ref_step),
         "ended_at_rest": bool(summary["ended_at_rest"]),
         "end_reason": summary["end_reason"],
         "steps": summary["steps"],
