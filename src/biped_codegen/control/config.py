@@ -113,17 +113,17 @@ class Group:
     def validate(self) -> None:
         """Checks between fields (none by default)."""
 
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> Group:
-        """A group from a table; unknown keys are refused by name."""
+    def updated(self, data: Any) -> Group:
+        """A copy with the values of a table; a non-table or an unknown key is refused by
+        its dotted name."""
         if not isinstance(data, dict):
-            raise ConfigError(f"{cls.KEY}: expected a table, got {data!r}")
-        allowed = {f.name for f in fields(cls)}
+            raise ConfigError(f"{self.KEY}: expected a table, got {data!r}")
+        allowed = {f.name for f in fields(self)}
         for k in data:
             if k not in allowed:
-                raise ConfigError(f"{cls.KEY}.{k}: unknown key (allowed: "
+                raise ConfigError(f"{self.KEY}.{k}: unknown key (allowed: "
                                   f"{', '.join(sorted(allowed))})")
-        return cls(**data)
+        return replace(self, **data)
 
 
 def _ordered_pair(key: str, pair: tuple[float, float] | None) -> None:
@@ -394,15 +394,7 @@ class ControllerConfig:
         changes: dict[str, Any] = {}
         for key, value in nested.items():
             if key in GROUPS:
-                group = getattr(cfg, key)
-                if not isinstance(value, dict):
-                    raise ConfigError(f"controller.{key}: expected a table, got {value!r}")
-                allowed = {f.name for f in fields(group)}
-                for k in value:
-                    if k not in allowed:
-                        raise ConfigError(f"controller.{key}.{k}: unknown key (allowed: "
-                                          f"{', '.join(sorted(allowed))})")
-                changes[key] = replace(group, **value)
+                changes[key] = getattr(cfg, key).updated(value)
             elif key == "architecture":
                 changes[key] = value
             elif key in FLAT_KEYS:
