@@ -88,8 +88,8 @@ from biped_codegen.disturbances import Disturbance, combined_friction
 from biped_codegen.joints import generalized_force
 from biped_codegen.log import Log
 from biped_codegen.mjcf import LEGS, ROOT, SPHERE_RADIUS, joint_index, mjcf_xml
-from biped_codegen.params import Params, default_params
-from biped_codegen.plant import Fall, Plant, PlantConfig, PlantState, Validity
+from biped_codegen.params import Params
+from biped_codegen.plant import Fall, Plant, PlantBase, PlantConfig, PlantState, Validity
 from biped_codegen.relabel import relabel_held
 from biped_codegen.types import Measurement, Phase, Samples
 
@@ -161,7 +161,7 @@ def _actuator_matrix(base: int) -> np.ndarray:
     return A
 
 
-class MujocoPlant:
+class MujocoPlant(PlantBase):
     """The five-link walker with feet on MuJoCo. Same constructor and contract as
     :class:`~biped_codegen.plant.Plant`; ``params`` are the nominal parameters."""
 
@@ -177,14 +177,8 @@ class MujocoPlant:
     ) -> None:
         mj = _mujoco()
         self._mj = mj
-        self.nominal = params or default_params()
-        self.disturbances = tuple(disturbances)
-        true = self.nominal
-        for d in self.disturbances:
-            true = d.params(true)
-        self.true_params = true
-        self.p_true = true.vector()
-        self.p_nom = self.nominal.vector()
+        self._set_params(params, disturbances)
+        true = self.true_params
         self.seed = seed
         self.config = cfg = config or PlantConfig()
         if cfg.contact_check not in ("ideal", "strict"):
@@ -232,18 +226,6 @@ class MujocoPlant:
         self._state: PlantState | None = None
 
     # -- public API --------------------------------------------------------------------------
-    @property
-    def state(self) -> PlantState:
-        """The state in the current labels (a copy)."""
-        if self._state is None:
-            raise RuntimeError("MujocoPlant.reset(...) must be called first")
-        s = self._state
-        return replace(s, theta=s.theta.copy(), dtheta=s.dtheta.copy())
-
-    @property
-    def log(self) -> Log:
-        return self._log
-
     @property
     def base_leg(self) -> str:
         """The physical leg ("a" or "b") that is the base now."""

@@ -272,7 +272,46 @@ class _Seg:
     pts: np.ndarray = field(default=None)  # type: ignore[assignment]  (n, 2, 7)
 
 
-class Plant:
+def true_params(nominal: Params, disturbances: Sequence[Disturbance]) -> Params:
+    """A plant's own parameters: the nominal ones after each disturbance's change (e.g.
+    :class:`~biped_codegen.disturbances.ParameterMismatch`)."""
+    true = nominal
+    for d in disturbances:
+        true = d.params(true)
+    return true
+
+
+class PlantBase:
+    """What every plant shares: the parameters it is built from, its true state and its log.
+
+    ``nominal`` (the parameters it is given), ``true_params`` (after the disturbances) and
+    their vectors ``p_nom``, ``p_true``."""
+
+    _state: PlantState | None
+    _log: Log
+
+    def _set_params(self, params: Params | None, disturbances: Sequence[Disturbance]) -> None:
+        self.nominal = params or default_params()
+        self.disturbances = tuple(disturbances)
+        self.true_params = true_params(self.nominal, self.disturbances)
+        self.p_true = self.true_params.vector()
+        self.p_nom = self.nominal.vector()
+
+    @property
+    def state(self) -> PlantState:
+        """The true state in the current labels (a copy)."""
+        if self._state is None:
+            raise RuntimeError(f"{type(self).__name__}.reset(...) must be called first")
+        s = self._state
+        return replace(s, theta=s.theta.copy(), dtheta=s.dtheta.copy())
+
+    @property
+    def log(self) -> Log:
+        """The run's log (one row per control instant)."""
+        return self._log
+
+
+class Plant(PlantBase):
     """Hybrid five-link walker. ``params`` are the nominal parameters; a
     :class:`~biped_codegen.disturbances.ParameterMismatch` makes the plant's own differ."""
 
@@ -284,14 +323,8 @@ class Plant:
         config: PlantConfig | None = None,
         model: CompiledModel | None = None,
     ) -> None:
-        self.nominal = params or default_params()
-        self.disturbances = tuple(disturbances)
-        true = self.nominal
-        for d in self.disturbances:
-            true = d.params(true)
-        self.true_params = true
-        self.p_true = true.vector()
-        self.p_nom = self.nominal.vector()
+        self._set_params(params, disturbances)
+        true = self.true_params
         self.fric = combined_friction(self.disturbances)
         self.tau_ext = sum((d.joint_torque() for d in self.disturbances), np.zeros(5))
         self.seed = seed
@@ -314,18 +347,6 @@ class Plant:
         self._state: PlantState | None = None
 
     # -- public API --------------------------------------------------------------------------
-    @property
-    def state(self) -> PlantState:
-        """The true state (a copy)."""
-        if self._state is None:
-            raise RuntimeError("Plant.reset(...) must be called first")
-        s = self._state
-        return replace(s, theta=s.theta.copy(), dtheta=s.dtheta.copy())
-
-    @property
-    def log(self) -> Log:
-        return self._log
-
     def reset(
         self,
         theta: Sequence[float] | np.ndarray,
