@@ -547,11 +547,11 @@ def record_walk(name: str, t_max: float, model: CompiledModel) -> tuple[list[_Re
     step; returns (the records, the plant)."""
     from biped_codegen.control.series import Controller
     from biped_codegen.poses import start_pose
-    from biped_codegen.scenarios import SCENARIOS, _make_plant, get_scenario
+    from biped_codegen.scenarios import SCENARIOS, get_scenario, make_plant
     from biped_codegen.types import Phase
 
     sc = get_scenario(dict(SCENARIOS[name], name=name, t_max=t_max))
-    plant = _make_plant(sc, model)
+    plant = make_plant(sc, model)
     observer = None
     if sc.observer and sc.observer.get("on", True):
         from biped_codegen.observer import Observer

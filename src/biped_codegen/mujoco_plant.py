@@ -348,9 +348,9 @@ class MujocoPlant(PlantBase):
         if inner is None or not inner_samples:
             samples = self._make_samples(states, us) if states else None
         else:
-            from biped_codegen.plant import _concat_samples
+            from biped_codegen.plant import concat_samples
 
-            samples = _concat_samples(inner_samples)
+            samples = concat_samples(inner_samples)
         if self.fall is None:
             self._t = t0 + cfg.dt
             self._state = replace(self._state, t=self._t)

@@ -136,7 +136,7 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(starts.tolist(), ends.tolist(), strict=True))
 
 
-def _concat_samples(parts: list[Samples]) -> Samples:
+def concat_samples(parts: list[Samples]) -> Samples:
     """One Samples from consecutive single samples."""
     if not parts:
         return Samples(np.zeros(0), np.zeros((0, 5)), np.zeros((0, 5)), np.zeros((0, 5)),
@@ -456,7 +456,7 @@ class Plant(PlantBase):
         if inner is None:
             samples = self._make_samples(states, us)
         else:
-            samples = _concat_samples(self._inner_samples)
+            samples = concat_samples(self._inner_samples)
         self._record(self._u_held)
         return self._measurement(samples)
 

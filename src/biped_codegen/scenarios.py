@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from biped_codegen import disturbances as dist
-from biped_codegen.compiled import load_model
+from biped_codegen.compiled import CompiledModel, load_model
 from biped_codegen.control import Controller, ControllerConfig
 from biped_codegen.control.config import ConfigError
 from biped_codegen.params import Params, read_toml
@@ -329,8 +329,9 @@ def _progress_line(meas, ctrl: Controller, wall: float) -> str:
             f"{ctrl.stats['solves'] / max(wall, 1e-9):6.0f} solves/s")
 
 
-def _make_plant(sc: Scenario, model):
-    """The plant ``sc.plant.engine`` names (the MuJoCo one needs the ``mujoco`` extra)."""
+def make_plant(sc: Scenario, model: CompiledModel | None = None):
+    """The plant of scenario ``sc``, the one ``sc.plant.engine`` names (the MuJoCo one needs
+    the ``mujoco`` extra)."""
     if sc.plant.engine == "hybrid":
         return Plant(sc.params, sc.disturbances, seed=sc.seed, config=sc.plant, model=model)
     try:
@@ -395,7 +396,7 @@ def run_scenario(
     sc = get_scenario(name_or_config)
     wall0 = time.perf_counter()
     model = load_model()
-    plant = _make_plant(sc, model)
+    plant = make_plant(sc, model)
     observer = None
     if sc.observer:
         from biped_codegen.observer import Observer
