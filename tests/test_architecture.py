@@ -304,3 +304,23 @@ def test_joint_matrix_has_one_home():
                     and any(k.arg == "k" for k in node.keywords)):
                 homes.append(name)
     assert homes == ["biped_codegen.joints"], homes
+
+
+def private_imports(sources: dict[str, tuple[str, bool]]) -> list[str]:
+    """``from biped_codegen.X import _name`` across modules (a private name used outside its
+    module: it should be public, or live where it is used)."""
+    found = []
+    for module, (source, _pkg) in sources.items():
+        for node in ast.walk(ast.parse(source)):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith(
+                    "biped_codegen") and node.module != module:
+                found += [f"{module}: from {node.module} import {a.name}"
+                          for a in node.names if a.name.startswith("_")]
+    return found
+
+
+def test_no_private_names_cross_modules():
+    assert private_imports(module_sources()) == []
+    fake = _fake(**{"biped_codegen.a": "_x = 1", "biped_codegen.b": "from biped_codegen.a "
+                    "import _x"})
+    assert private_imports(fake) == ["biped_codegen.b: from biped_codegen.a import _x"]
