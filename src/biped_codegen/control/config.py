@@ -292,6 +292,10 @@ class Contact(Group):
                              "(the rear leg pushes)")
     unload_scale: float = opt(10.0, lo=0, lo_open=True, doc="soft scale of the rear "
                               "foot's rows while unloading, N")
+    inner_ankle_clip: bool = opt(False, doc="clip the 1 kHz inner loop's ankle torque u1 so "
+                                 "that -(toe - cop_margin) Fy <= u1 + tau_hat_1 <= (heel - "
+                                 "cop_margin) Fy at the nominal model's base load Fy (with "
+                                 "enabled)")
 
 
 GROUPS: dict[str, type[Group]] = {

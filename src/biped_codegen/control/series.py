@@ -110,7 +110,7 @@ class Controller:
         self._unload = False  # this step's NMPCs unload the rear foot (DSP)
         self._observer_started = False
         self.stats = {"solves": 0, "failures": 0, "max_iter": 0, "inner_clipped": 0,
-                      "touchdown_resolves": 0,
+                      "inner_ankle_clipped": 0, "touchdown_resolves": 0,
                       "times": {name: [] for name in self.order}, "step_times": []}
         self.tau_hat = np.zeros(5)  # the estimate the NMPCs plan with, joint torques (N m)
         self.u_prev = np.zeros(5)  # the torques applied last, for the rate term (N m)
@@ -313,11 +313,40 @@ class Controller:
                 self._u_plan = relabel_held(self._u_plan)
                 self._tau_ref = _relabel_joint_torque(self._tau_ref)
                 self._inner_steps = int(sample.steps[-1])
-        u = self._u_plan - (np.linalg.solve(R.T, t_hat) - self._tau_ref)
+        tau_j = np.linalg.solve(R.T, t_hat)  # the estimate at this sample, joint torques
+        u = self._u_plan - (tau_j - self._tau_ref)
+        c = self.cfg.contact
+        if c.enabled and c.inner_ankle_clip:
+            u = self._clip_ankle(sample, u, tau_j)
         lo, hi = self.cfg.paper.limits.torque
         clipped = np.clip(u, lo, hi)
         self.stats["inner_clipped"] += int(np.any(clipped != u))
         return clipped
+
+    def _clip_ankle(self, sample, u: np.ndarray, tau_j: np.ndarray) -> np.ndarray:
+        """u with u1 clipped so that the CoP stays on the nominal sole (contact.
+        inner_ankle_clip): -(toe - m) Fy <= u1 + tau_j[0] <= (heel - m) Fy, Fy the base
+        foot's vertical force the nominal model predicts at the sample under u + tau_j (N)."""
+        theta = np.asarray(sample.theta[-1], dtype=float)
+        dtheta = np.asarray(sample.dtheta[-1], dtype=float)
+        q = u + tau_j
+        if Phase.parse(int(sample.phase[-1])) is Phase.DSP:
+            acc, lam = self.model.dsp_dynamics(theta, dtheta, q, self._p)
+            lam = np.asarray(lam, dtype=float).ravel()
+        else:
+            acc, lam = self.model.forward_dynamics(theta, dtheta, q, self._p), None
+        acc = np.asarray(acc, dtype=float).ravel()
+        fy = max(float(np.asarray(
+            self.model.base_reaction(theta, dtheta, acc, self._p, lam)).ravel()[1]), 0.0)
+        m = self.cfg.contact.cop_margin
+        lo1 = -max(self.params.toe - m, 0.0) * fy - tau_j[0]
+        hi1 = max(self.params.heel - m, 0.0) * fy - tau_j[0]
+        u1 = min(max(float(u[0]), lo1), hi1)
+        if u1 != u[0]:
+            self.stats["inner_ankle_clipped"] += 1
+            u = u.copy()
+            u[0] = u1
+        return u
 
     def timing(self) -> dict:
         """Median / p99 / max solve time per NMPC and per control step, ms."""
