@@ -152,3 +152,22 @@ def test_the_inner_loop_relabels_its_reference_at_a_touchdown_inside_an_interval
     expect = relabel_held(u_plan) - (np.linalg.solve(R.T, t_hat) - _relabel_joint_torque(tau_ref))
     np.testing.assert_allclose(u, np.clip(expect, -300, 300), atol=1e-9)
     assert ctrl._inner_steps == 1
+
+
+def test_hold_moves_the_goal_to_the_start_and_back_exactly():
+    ctrl = Controller(P)
+    theta = start_pose(P)
+    with pytest.raises(RuntimeError, match="Controller.hold"):
+        ctrl.hold(True)
+    ctrl.on_touchdown(_meas(theta), theta, Phase.DSP)
+    walking = ctrl.alpha(_meas(theta))
+    ctrl.hold(True)
+    ctrl.hold(True)  # twice is once
+    assert walking > 0.99  # far from the goal: walking on
+    assert ctrl.alpha(_meas(theta)) == pytest.approx(0.0, abs=1e-12)  # at it: stopping
+    ctrl.hold(False)
+    assert ctrl.alpha(_meas(theta)) == walking
+    ctrl.reset()
+    ctrl.on_touchdown(_meas(theta), theta, Phase.DSP)
+    ctrl.hold(False)  # not held: nothing to undo
+    assert ctrl.alpha(_meas(theta)) == walking

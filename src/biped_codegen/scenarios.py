@@ -358,18 +358,15 @@ class _SettledStart:
         self.settling = start.settle_s > 0.0
         if start.ramp_s > 0.0:
             plant.tau_ext = self.full * start.ramp(0.0)
-        self.com0 = 0.0
         inner = ctrl.inner
         self.inner = None if inner is None or start.ramp_s <= 0.0 else self._ramped(inner)
 
-    def begin(self, meas, theta0: np.ndarray, distance: float) -> None:
-        """After the resets: with a settle, the controller's goal at its start CoM (it
-        latches that CoM at the first measurement: done here; Controller has no goal
-        setter, the distance travelled is measured from its ``_com0``). ``distance``: m."""
+    def begin(self, meas, theta0: np.ndarray) -> None:
+        """After the resets: with a settle, the controller holds the robot at its start (it
+        latches the start CoM at the first measurement: done here)."""
         if self.settling:
             self.ctrl.on_touchdown(meas, theta0, Phase.DSP)
-            self.com0 = float(self.ctrl._com0)
-            self.ctrl._com0 = self.com0 - distance
+            self.ctrl.hold(True)
 
     def _ramped(self, inner: Callable[[Any], np.ndarray]) -> Callable[[Any], np.ndarray]:
         def f(sample) -> np.ndarray:
@@ -382,7 +379,7 @@ class _SettledStart:
         for an interval without an inner loop."""
         if self.settling and t >= self.start.settle_s - 1e-9:
             self.settling = False
-            self.ctrl._com0 = self.com0
+            self.ctrl.hold(False)
             self.plant.log.event(t, "settled", settle_s=self.start.settle_s)
         if self.start.ramp_s > 0.0 and self.inner is None:
             self.plant.tau_ext = self.full * self.start.ramp(t)
@@ -410,7 +407,7 @@ def run_scenario(
     meas = plant.reset(theta0, np.zeros(5), Phase.DSP)
     ctrl.reset(start=(theta0, np.zeros(5)))  # placed at rest in the start pose
     if settle is not None:
-        settle.begin(meas, theta0, sc.controller.paper.distance)
+        settle.begin(meas, theta0)
     rest_since: float | None = None
     end_reason = "t_max"
     n_steps = int(round(sc.t_max / sc.plant.dt))
@@ -421,17 +418,15 @@ def run_scenario(
             settle.before_step(meas.t)
         u = ctrl.step(meas)
         estimates.append(observer.estimate if observer is not None else np.full(5, np.nan))
-        if settle is None:
-            meas = plant.step(u, lift_off=ctrl.lift_off, inner=ctrl.inner)
-        else:
-            meas = plant.step(u, lift_off=ctrl.lift_off and not settle.settling,
-                              inner=settle.inner or ctrl.inner)
+        settling = settle is not None and settle.settling
+        meas = plant.step(u, lift_off=ctrl.lift_off and not settling,
+                          inner=(settle is not None and settle.inner) or ctrl.inner)
         if plant.fall is not None:
             end_reason = "fall"
             break
         v = float(plant.log.last("dcom")[0])
         stopping = ctrl.alpha(meas) < 0.95
-        if settle is not None and settle.settling:  # standing on purpose is not the rest
+        if settling:  # standing on purpose is not the rest
             rest_since = None
         elif stopping and meas.phase is Phase.DSP and abs(v) <= 0.02:
             rest_since = meas.t if rest_since is None else rest_since

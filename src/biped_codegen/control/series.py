@@ -102,6 +102,7 @@ class Controller:
         self.plan = np.zeros((5, n))  # torque plan, column k = interval k (N m)
         self._steps: int | None = None  # the touchdown count the labels follow
         self._com0: float | None = None  # world CoM x at the first measurement, m
+        self._walk_com0: float | None = None  # _com0 while held (see hold), else None
         self._base_x: float | None = None  # world x of the base foot at the last step, m
         self.step_length = self.cfg.paper.first_step_length  # L of eq. 18, m
         self._step_history: deque[float] = deque(
@@ -124,6 +125,20 @@ class Controller:
             self.observer.reset()
         if self.mfilter is not None:
             self.mfilter.reset(start)
+
+    def hold(self, on: bool) -> None:
+        """Hold the robot where it stands (``on``): the walk's goal moves to the CoM it
+        started from, so alpha of eq. 12 is 0 there and the controller is in its stopping
+        mode (alpha < 1/2: the CoM held, no lift-off wanted). Off: the goal is back at
+        ``paper.distance`` ahead of the start. Needs the first measurement seen."""
+        if self._com0 is None:
+            raise RuntimeError("Controller.hold: step (or on_touchdown) has not seen a "
+                               "measurement yet")
+        if on and self._walk_com0 is None:
+            self._walk_com0 = self._com0
+            self._com0 = self._walk_com0 - self.cfg.paper.distance
+        elif not on and self._walk_com0 is not None:
+            self._com0, self._walk_com0 = self._walk_com0, None
 
     def travelled(self, meas: Measurement) -> float:
         """CoM x travelled since the first measurement (nominal model), m."""
