@@ -15,10 +15,10 @@ from collections import deque
 import numpy as np
 
 from biped_codegen.compiled import CompiledModel, load_model
-from biped_codegen.control import stance, swing, torso
+from biped_codegen.control import monolithic, stance, swing, torso
 from biped_codegen.control.config import ControllerConfig
 from biped_codegen.control.filter import MeasurementFilter
-from biped_codegen.control.nlp import Layout, Problem, Terms
+from biped_codegen.control.nlp import Layout, Problem
 from biped_codegen.control.solvers import make_solver
 from biped_codegen.control.support import alpha
 from biped_codegen.joints import R
@@ -35,13 +35,9 @@ def _relabel_joint_torque(tau: np.ndarray) -> np.ndarray:
     return np.linalg.solve(R.T, relabel(None, force=R.T @ tau).force)
 
 
-def _monolithic_terms(ctx) -> Terms:
-    return stance.terms(ctx) + swing.terms(ctx) + torso.terms(ctx)
-
-
 SERIES = (("stance", stance.JOINTS, stance.terms), ("swing", swing.JOINTS, swing.terms),
           ("torso", torso.JOINTS, torso.terms))
-MONOLITHIC = (("monolithic", (0, 1, 2, 3, 4), _monolithic_terms),)
+MONOLITHIC = (("monolithic", monolithic.JOINTS, monolithic.terms),)
 
 
 class Controller:
