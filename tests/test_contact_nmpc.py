@@ -125,9 +125,15 @@ def test_rear_foot_load_and_cone(model, monkeypatch):
 
 
 def test_unload_flag_pulls_the_rear_load_to_the_target(model, monkeypatch):
+    """From > 50 N to a few N inside the cone (the default, tight unload_friction_scale),
+    and to < 2 N with the friction rows at the loose scale of the normal rows."""
     r = _first_interval(model, ON, (contact.rear_foot,), unload=1.0, monkeypatch=monkeypatch)
     free = _first_interval(model, ON, (contact.rear_foot,), unload=0.0, monkeypatch=monkeypatch)
-    assert free["lam"][1] > 50.0 and abs(r["lam"][1]) < 2.0
+    assert free["lam"][1] > 50.0 and 0 < r["lam"][1] < 5.0
+    assert abs(r["lam"][0]) <= MU * r["lam"][1]
+    loose = _first_interval(model, {"contact": {"enabled": True, "unload_friction_scale": 10.0}},
+                            (contact.rear_foot,), unload=1.0, monkeypatch=monkeypatch)
+    assert abs(loose["lam"][1]) < 2.0
 
 
 def _ctx(fx, fy, lam=(0.0, 0.0), u1=0.0, tau1_hat=0.0, dsp=False, **contact_cfg) -> Context:
@@ -183,3 +189,58 @@ def test_lift_off_waits_for_an_unloaded_rear_foot(monkeypatch):
         ctrl.step(Measurement(0.0, theta, np.zeros(5), Phase.DSP, 0.0, -0.1, empty, 0))
         ctrl.step(Measurement(0.02, ahead, np.zeros(5), Phase.DSP, 0.0, -0.1, empty, 0))
         assert ctrl.lift_off is expect
+
+
+def test_unloading_tightens_the_rear_cone_scale():
+    """While unloading, the rear foot's friction rows are normalised by unload_friction_scale,
+    not by the normal rows' scale: the cone must hold as the load vanishes."""
+    lam = (0.9, 1.0)  # |lam_x| / lam_y = 0.9 > mu_plan = 0.6: 0.3 N outside the cone
+
+    def rows(scale, unload):
+        ctx = _ctx(0.0, 500.0, lam=lam, dsp=True, unload_friction_scale=scale)
+        ctx.data["unload"] = unload
+        return [float(v) for v in contact.rear_foot(ctx, 0).v]
+
+    excess = lam[0] - MU * lam[1]
+    loaded, unloading = rows(0.1, 0.0), rows(0.1, 1.0)
+    scale_force = ControllerConfig().soft.scale_force
+    assert loaded[2] == pytest.approx(excess / scale_force)
+    assert unloading[2] == pytest.approx(excess / 0.1)
+    assert rows(0.05, 1.0)[2] == pytest.approx(2 * unloading[2])
+    assert rows(0.05, 1.0)[:2] == pytest.approx(unloading[:2])
+
+
+def _speed_residuals(model, contact_cfg: dict, dcom: float = 0.0) -> np.ndarray:
+    """The stance NMPC's speed residuals (eq. 6, one per prediction step) at U = 0, from the
+    start pose with the CoM's measured x speed ``dcom`` (all joints turning about the base
+    ankle at the rate that gives it)."""
+    cfg = ControllerConfig.from_dict({**PY, "contact": contact_cfg})
+    prob = Problem("t", (0, 1), True, stance.terms, cfg, model, 0.02, (P.heel, P.toe))
+    theta, p = start_pose(P), P.vector()
+    dtheta = np.zeros(5)
+    if dcom:
+        v = np.asarray(model.com_velocity(theta, np.ones(5), p)).ravel()
+        dtheta = np.ones(5) * dcom / v[0]  # a rigid rotation about the base ankle
+    pv = prob.layout.pack(x0=np.concatenate((theta, dtheta)), plan=np.zeros((5, 3)), p=p,
+                          tau_hat=np.zeros(5), rear_rel=-0.1, s_offset=0.0,
+                          step_length=0.1, u_prev=np.zeros(5))
+    U, P_, r_main = prob.symbols[:3]
+    r = np.asarray(ca.Function("r", [U, P_], [r_main])(np.zeros(prob.n_u), pv)).ravel()
+    return r[prob.n_u:prob.n_u + 3]  # after the energy entries, one per step
+
+
+@pytest.mark.parametrize("dcom", [0.0, 0.1])
+def test_speed_accel_max_ramps_the_target_from_the_measured_speed(model, dcom):
+    """With speed_accel_max = a the target of step k is v0 + min(alpha v_d - v0, a t_k),
+    t_k = (k + 1) dt: the residuals differ from the paper's by sqrt(w) (alpha v_d - that)."""
+    a, dt, v_d = 0.6, 0.02, ControllerConfig().paper.speed
+    w = np.sqrt(ControllerConfig().weights.w_stance_speed)
+    paper = _speed_residuals(model, {"enabled": True}, dcom)
+    ramped = _speed_residuals(model, {"enabled": True, "speed_accel_max": a}, dcom)
+    v0 = dcom
+    target = np.array([v0 + min(v_d - v0, a * (k + 1) * dt) for k in range(3)])
+    # alpha = tanh(1.2 / 0.04) = 1 to 1e-25 at the start; the travelled CoM changes it by < 1e-9
+    assert ramped - paper == pytest.approx(w * (v_d - target), abs=1e-6)
+    # off (inf) is the paper's target exactly
+    assert _speed_residuals(model, {"enabled": True, "speed_accel_max": float("inf")}, dcom) \
+        == pytest.approx(paper, abs=0)

@@ -292,6 +292,12 @@ class Contact(Group):
                              "(the rear leg pushes)")
     unload_scale: float = opt(10.0, lo=0, lo_open=True, doc="soft scale of the rear "
                               "foot's rows while unloading, N")
+    unload_friction_scale: float = opt(0.1, lo=0, lo_open=True, doc="soft scale of the rear "
+                                       "foot's friction rows while unloading, N")
+    speed_accel_max: float = opt(math.inf, lo=0, lo_open=True, infinite=True,
+                                 doc="eq. 6's speed target approached from the measured CoM "
+                                 "speed at most this fast over the horizon, m/s^2 (inf: the "
+                                 "paper's step target)")
     inner_ankle_clip: bool = opt(False, doc="clip the 1 kHz inner loop's ankle torque u1 so "
                                  "that -(toe - cop_margin) Fy <= u1 + tau_hat_1 <= (heel - "
                                  "cop_margin) Fy at the nominal model's base load Fy (with "

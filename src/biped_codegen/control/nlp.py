@@ -119,6 +119,8 @@ class Context:
     heel: float  # ... behind it, m
     #: the same at the end of each interval, still under u_k (N)
     forces_end: list[tuple[ca.MX, ca.MX]] = field(default_factory=list)
+    y0: ca.MX | None = None  # nmpc_outputs at the measured state (unused nodes leave the graph)
+    dt: float = 0.0  # the control interval, s
 
     def u(self, joints: Sequence[int]) -> ca.MX:
         """Applied torques of the given joints (0-based) over the horizon, as one vector."""
@@ -210,8 +212,11 @@ class Problem:
         d = self.layout.unpack(P)
         torques = self._torques(U, d["plan"], n)
         thetas, dthetas, ys, forces, forces_end = self._predict(model, d, torques, dt)
+        outputs = (model.casadi_function if prediction_options(cfg)["prediction_dynamics"]
+                   == "inline" else model.external)("nmpc_outputs")
+        y0 = outputs(d["x0"][:5], d["x0"][5:], d["p"])
         ctx = Context(cfg, dsp, thetas, dthetas, ys, torques, d, forces, toe=foot[1],
-                      heel=foot[0], forces_end=forces_end)
+                      heel=foot[0], forces_end=forces_end, y0=y0, dt=dt)
         t = terms(ctx) + torque_rate(ctx, self.own)
         if cfg.contact.enabled:
             from biped_codegen.control import contact

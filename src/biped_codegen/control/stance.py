@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 
+import casadi as ca
+
 from biped_codegen.control import nlp
 from biped_codegen.control.nlp import Context, Terms, joint_angles_mx, soft_range
 from biped_codegen.control.support import alpha, band
@@ -22,12 +24,27 @@ def energy(ctx: Context) -> Terms:
     return Terms([math.sqrt(ctx.cfg.weights.w_stance_energy) * ctx.energy_u(JOINTS)])
 
 
-def speed_tracking(ctx: Context, k: int) -> Terms:
-    """Eq. 6, second sum: w2^St (xdot_CoM - alpha v_d)^2 at prediction step k (alpha: eq. 12)."""
+def speed_target(ctx: Context, k: int):
+    """Eq. 6's target alpha v_d at prediction step k (alpha: eq. 12), m/s. With a finite
+    ``contact.speed_accel_max`` a the target is reached from the measured CoM speed v0 at most
+    at that rate: v0 + clip(alpha v_d - v0, -a t_k, a t_k), t_k = (k + 1) dt (a departure: a
+    speed the ground can give, since the sole bounds the forward acceleration)."""
     cfg, y = ctx.cfg, ctx.y[k]
     travelled = y[nlp.Y_COM_X] + ctx.data["s_offset"]
-    return Terms([math.sqrt(cfg.weights.w_stance_speed)
-                  * (y[nlp.Y_DCOM_X] - alpha(travelled, cfg.paper) * cfg.paper.speed)])
+    target = alpha(travelled, cfg.paper) * cfg.paper.speed
+    a = cfg.contact.speed_accel_max
+    if not (cfg.contact.enabled and math.isfinite(a)):
+        return target
+    v0, reach = ctx.y0[nlp.Y_DCOM_X], a * (k + 1) * ctx.dt
+    return v0 + ca.fmin(ca.fmax(target - v0, -reach), reach)
+
+
+def speed_tracking(ctx: Context, k: int) -> Terms:
+    """Eq. 6, second sum: w2^St (xdot_CoM - alpha v_d)^2 at prediction step k (alpha: eq. 12;
+    the target: :func:`speed_target`)."""
+    y = ctx.y[k]
+    return Terms([math.sqrt(ctx.cfg.weights.w_stance_speed)
+                  * (y[nlp.Y_DCOM_X] - speed_target(ctx, k))])
 
 
 def joint_ranges(ctx: Context, k: int) -> Terms:
