@@ -24,7 +24,7 @@ from biped_codegen.scenarios import SCENARIOS
 def good_summary(**changes) -> dict:
     s = {"fell": False, "distance_m": 1.21, "ended_at_rest": True, "steady_speed_mps": 0.29,
          "steps": 6, "steady_step_lengths_m": [0.2, 0.21, 0.2], "hip_height_m": [0.68, 0.72],
-         "torso_deg": [-3.2, 3.4], "max_abs_torque_nm": 300.0, "min_vertical_reaction_n": 5.0,
+         "torso_deg": [-2.9, 3.0], "max_abs_torque_nm": 300.0, "min_vertical_reaction_n": 5.0,
          "solver_failures": 1, "solves": 300, "observer_rms_error_nm": 20.0,
          "observer_rms_truth_nm": 100.0, "push_step_length_m": 0.17,
          "mean_steady_step_length_m": 0.2}
@@ -53,7 +53,21 @@ def test_good_summaries_keep_every_line():
 def test_each_nominal_line_can_fail(change, line):
     lines = nominal_lines(good_summary(**change))
     assert not lines[line]
-    assert all(ok for name, ok in lines.items() if name != line)
+    # past the allowances is past the printed limits too
+    also = {"constraints_as_printed"} if line == "constraints" else set()
+    assert all(lines[n] is False for n in also)
+    assert all(ok for name, ok in lines.items() if name != line and name not in also)
+
+
+@pytest.mark.parametrize("change", [
+    {"hip_height_m": [0.677, 0.72]}, {"hip_height_m": [0.68, 0.724]},
+    {"torso_deg": [-3.4, 3.0]}, {"torso_deg": [-2.0, 3.21]},
+])
+def test_within_the_allowances_but_past_table_2_as_printed(change):
+    """The walking issue's 5 mm / 0.5 deg allowances keep "constraints"; Table 2 as printed
+    (the contact issue's reading) does not."""
+    for lines in (nominal_lines(good_summary(**change)), case1_lines(good_summary(**change))):
+        assert lines["constraints"] and not lines["constraints_as_printed"]
 
 
 def test_case1_and_push_lines_can_fail():

@@ -24,6 +24,7 @@ from typing import Any
 
 from biped_codegen.outputs import write_atomic
 from biped_codegen.overrides import apply_overrides, for_json
+from biped_codegen.params import default_limits
 
 GROUPS = ("nominal", "case1", "push")
 
@@ -37,35 +38,52 @@ def _distance_ok(s: Mapping[str, Any], tol: float) -> bool:
     return (not s["fell"]) and abs(s["distance_m"] - 1.20) <= tol
 
 
-def _constraints_ok(s: Mapping[str, Any]) -> bool:
+#: The walking issue's allowances on Table 2: hip height 5 mm, torso 0.5 deg either way.
+ALLOWANCE_HIP_M, ALLOWANCE_TORSO_DEG = 0.005, 0.5
+#: Vertical reactions may dip this far below 0 (N): the strict contact check's tolerance.
+REACTION_TOLERANCE_N = 1.0
+
+
+def _constraints_ok(s: Mapping[str, Any], printed: bool = False) -> bool:
+    """Hip height and torso within Table 2 (``printed``: as printed; else with the walking
+    issue's allowances), torques within the limits, vertical reactions >= -1 N, <= 1 %
+    failed solves."""
+    lim = default_limits()
+    dh, dt = (0.0, 0.0) if printed else (ALLOWANCE_HIP_M, ALLOWANCE_TORSO_DEG)
     lo, hi = s["hip_height_m"]
     t_lo, t_hi = s["torso_deg"]
+    torso = [math.degrees(x) for x in lim.torso]
     reaction = s.get("min_vertical_reaction_n")
-    return bool(lo >= 0.675 and hi <= 0.725 and t_lo >= -3.5 and t_hi <= 3.5
-                and s["max_abs_torque_nm"] <= 300.0 + 1e-9
-                and (reaction is None or reaction >= -1.0)
+    return bool(lo >= lim.hip_height[0] - dh and hi <= lim.hip_height[1] + dh
+                and t_lo >= torso[0] - dt and t_hi <= torso[1] + dt
+                and s["max_abs_torque_nm"] <= lim.torque[1] + 1e-9
+                and (reaction is None or reaction >= -REACTION_TOLERANCE_N)
                 and s["solver_failures"] <= 0.01 * s["solves"])
 
 
 def nominal_lines(s: Mapping[str, Any]) -> dict[str, bool]:
     """The walking issue's lines: walk (no fall, 1.20 +- 0.05 m), rest, speed and settling
-    (0.30 +- 0.03 m/s, >= 3 steps, last two steady steps within 10 %), constraints."""
+    (0.30 +- 0.03 m/s, >= 3 steps, last two steady steps within 10 %), constraints (with the
+    walking issue's allowances, and as printed in Table 2: the contact issue's reading)."""
     v = s.get("steady_speed_mps")
     steady = s.get("steady_step_lengths_m") or []
     settle = len(steady) >= 2 and abs(steady[-1] - steady[-2]) <= 0.10 * max(steady[-2:])
     return {"walk": _distance_ok(s, 0.05), "rest": bool(s["ended_at_rest"]),
             "speed_and_settling": bool(v is not None and abs(v - 0.30) <= 0.03
                                        and s["steps"] >= 3 and settle),
-            "constraints": _constraints_ok(s)}
+            "constraints": _constraints_ok(s),
+            "constraints_as_printed": _constraints_ok(s, printed=True)}
 
 
 def case1_lines(s: Mapping[str, Any]) -> dict[str, bool]:
-    """Case 1's lines: walk (no fall, 1.20 +- 0.05 m), rest, the nominal's constraints, and
-    the observer's RMS error <= 25 % of the true disturbance's RMS."""
+    """Case 1's lines: walk (no fall, 1.20 +- 0.05 m), rest, the nominal's constraints (both
+    readings), and the observer's RMS error <= 25 % of the true disturbance's RMS."""
     err, truth = s.get("observer_rms_error_nm"), s.get("observer_rms_truth_nm")
     observer = err is not None and truth is not None and truth > 0 and err <= 0.25 * truth
     return {"walk": _distance_ok(s, 0.05), "rest": bool(s["ended_at_rest"]),
-            "constraints": _constraints_ok(s), "observer": bool(observer)}
+            "constraints": _constraints_ok(s),
+            "constraints_as_printed": _constraints_ok(s, printed=True),
+            "observer": bool(observer)}
 
 
 def push_lines(s: Mapping[str, Any]) -> dict[str, bool]:
