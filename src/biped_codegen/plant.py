@@ -11,6 +11,17 @@ sub-step by bisection on the step size (to ``event_tol``):
 * lift-off: in DSP when the controller asks (at the start of an interval) or when the rear
   foot's vertical reaction reaches zero; SSP continues with the rear leg swinging.
 
+The impact (``PlantConfig.impact``): "pinned" (default) is eq. 5, the old base foot held
+whatever impulse that takes. "unilateral" (:mod:`biped_codegen.impact`) holds it only if the
+ground pushes it (case A, as eq. 5); else it is released (case B: only the landing foot held,
+zero impulse at the other). A released foot moves up and carries no load, so it is no
+support: the plant goes to SSP on the landed foot at once (the legs swap labels and ``steps``
+grows, also when the landed foot is behind; events "touchdown" or "rear-touchdown" with
+``relabelled``, then "lift-off" with cause "released at impact"), and where the released foot
+comes back to the ground it lands (no clearance or 3 mm depth first). A foot that would leave
+slower than g h / 2 is held (it would be back within a sub-step). Impact events record the
+case and the impulses.
+
 In DSP the constraint is kept by Baumgarte stabilisation inside the compiled step
 (J theta'' = -Jdot theta' - 2a J theta' - a^2 (tip - contact), a = ``baumgarte`` 1/s), which
 holds the drift of the rear foot far below 1e-6 m (see the tests).
@@ -26,8 +37,9 @@ every sub-step, for each foot on the ground: "lift" (normal force below
 "cop" (the base foot's stance-ankle torque tau1 outside [-(toe + m) Fy+, (heel + m) Fy+], i.e.
 the CoP -tau1/Fy outside [-heel - m, toe + m], m = :data:`COP_MARGIN_M`, Fy+ = max(Fy, 0): a
 sole without load transmits no torque); in SSP "penetration" (the swing tip below
--:data:`PENETRATION_DEPTH_M`); at every impact "impact" (at the landing foot and at the foot
-already on the ground: normal impulse < 0 or outside the cone). tau1 = u1 + the ankle's share
+-:data:`PENETRATION_DEPTH_M`); at every impact "impact" (:func:`impact_flags`; pinned: at the
+landing foot and at the foot already on the ground, normal impulse < 0 or outside the cone;
+unilateral: only what the ground cannot give). tau1 = u1 + the ankle's share
 of the constant torque and of the friction: for a generalized force Q on theta it is the joint
 torque (R^-T Q)_1 = sum(Q). The rear foot of DSP is a point (its ankle passive, its CoP at the
 ankle). "ideal" (default) is the plant as it was: it counts episodes (a run of consecutive
@@ -54,9 +66,16 @@ import numpy as np
 
 from biped_codegen.compiled import CompiledModel, load_model
 from biped_codegen.disturbances import Disturbance, combined_friction
+from biped_codegen.impact import (
+    IMPACT_MODELS,
+    RELEASE_MIN_NORMAL_VELOCITY_MPS,
+    ImpactResult,
+    pinned_impact,
+    unilateral_impact,
+)
 from biped_codegen.joints import generalized_force
 from biped_codegen.log import Log
-from biped_codegen.params import Params, default_params, param_index
+from biped_codegen.params import Params, default_params
 from biped_codegen.relabel import relabel, relabel_held
 from biped_codegen.types import POINT_INDEX, Measurement, Phase, Samples
 
@@ -101,6 +120,34 @@ def impact_violation(impulse: np.ndarray, mu: float) -> bool:
     return inn < IMPACT_MIN_NORMAL_NS or abs(it) > CONE_FACTOR * mu * max(inn, 0.0)
 
 
+def impact_flags(res: ImpactResult, mu: float) -> list[tuple[str, str]]:
+    """The "impact" violations of an impact, as (foot, what) pairs, "landing" first.
+
+    Pinned (eq. 5): the landing impulse and the pinned base foot's impulse, each with a
+    negative normal part or outside the cone. Unilateral: only what the ground cannot give:
+    the landing impulse so; a held base foot's impulse outside the cone, or negative where
+    released it would move into the ground (``feasible`` False; a slow release is not
+    flagged: its impulse stands for bounces the ground can give); a released foot moving
+    into the ground."""
+    def impulse(imp: np.ndarray) -> str:
+        return f"impulse ({imp[0]:.4g}, {imp[1]:.4g}) N s, mu = {mu:g}"
+
+    bad = []
+    if impact_violation(res.landing_impulse, mu):
+        bad.append(("landing", impulse(res.landing_impulse)))
+    if res.case == "pinned" or (res.case == "held" and not res.slow_release):
+        if impact_violation(res.base_impulse, mu):
+            what = impulse(res.base_impulse)
+            if not res.feasible and res.release_velocity is not None:
+                v = res.release_velocity
+                what += f"; released it would move into the ground at ({v[0]:.4g}, {v[1]:.4g}) m/s"
+            bad.append(("base", what))
+    elif res.case == "released" and res.base_velocity[1] < -RELEASE_MIN_NORMAL_VELOCITY_MPS:
+        v = res.base_velocity
+        bad.append(("base", f"released, moving into the ground at ({v[0]:.4g}, {v[1]:.4g}) m/s"))
+    return bad
+
+
 def _check_choice(key: str, value: object, choices: tuple[str, ...]) -> None:
     if value not in choices:
         raise ValueError(f"plant.{key}: expected one of {', '.join(map(repr, choices))}, "
@@ -119,7 +166,6 @@ def _check_number(key: str, value: object, lo: float, lo_open: bool = False) -> 
 _KNEE1, _HIP, _TOP, _KNEE2, _TIP, _COM = (
     POINT_INDEX[k] for k in ("knee1", "hip", "torso_top", "knee2", "swing_tip", "com")
 )
-_MASSES = slice(param_index("m1"), param_index("m5") + 1)
 #: The (kind, foot) pairs checked at sub-steps; "impact" is checked at impacts.
 _SUBSTEP_CHECKS = (("lift", "base"), ("slip", "base"), ("cop", "base"), ("lift", "rear"),
                    ("slip", "rear"), ("penetration", "swing"))
@@ -174,6 +220,9 @@ class PlantConfig:
     # run as a fall, and the ground may refuse a lift-off
     delay_s: float = 0.0  # computation delay: NMPC torques apply from t + delay, s (a whole
     # number of sub-steps h, any length; the inner loop is not delayed)
+    impact: str = "pinned"  # the touchdown impact of this plant: "pinned" (eq. 5: the old base
+    # foot held whatever impulse that takes) or "unilateral" (the old base foot held if the
+    # ground pushes it, else released: biped_codegen.impact); MuJoCo's contacts are its own
     mujoco_timestep: float = 0.0005  # s, the MuJoCo plant's integration step
     foot_mass: float = 0.1  # kg, each foot body of the MuJoCo plant (the paper's: massless)
 
@@ -187,6 +236,7 @@ class PlantConfig:
                              f"{self.rear_contact_depth}")
         _check_choice("engine", self.engine, ENGINES)
         _check_choice("contact_check", self.contact_check, CONTACT_CHECKS)
+        _check_choice("impact", self.impact, IMPACT_MODELS)
         _check_number("mu", self.mu, 0.0)
         _check_number("delay_s", self.delay_s, 0.0)
         n = self.delay_s / self.h
@@ -341,6 +391,8 @@ class Plant(PlantBase):
         self._friction = m.fn("friction")
         self._has_friction = bool(self.fric[0] != 0.0 or self.fric[1] != 0.0)
         self._strict = self.config.contact_check == "strict"
+        self._unilateral = self.config.impact == "unilateral"
+        self._pending_impact: tuple[float, ImpactResult] | None = None
         self._delay_n = self.config.delay_substeps
         self._nsub = m.n_substeps
         self._heel, self._toe = true.heel, true.toe  # the CoP check's foot, m
@@ -395,6 +447,9 @@ class Plant(PlantBase):
         self.fall: Fall | None = None
         self.substeps_taken = 0
         self._touched_down_this_interval = False
+        self._pending_impact = None
+        self._swing_released = False  # the swing foot was released at an impact
+        self._released_at: float | None = None  # when (s)
         self._swing_peak = max(float(tip[1]), 0.0) if phase is Phase.SSP else 0.0
         self._liftoff_y = min(float(tip[1]), 0.0) if phase is Phase.SSP else 0.0
         for d in self.disturbances:
@@ -571,7 +626,8 @@ class Plant(PlantBase):
                 self._end_episodes(("base", "rear", "swing"))
             elif kind in ("rear-touchdown", "rear-contact"):
                 self._rear_touchdown(kind)
-                self._end_episodes(("swing",))
+                self._end_episodes(("swing",) if self._state.phase is Phase.DSP
+                                   else ("base", "rear", "swing"))  # relabelled: all changed
             else:
                 self._state = replace(self._state, phase=Phase.SSP, rear_x=None)
                 self._lifted(self._state)
@@ -614,6 +670,8 @@ class Plant(PlantBase):
         """The rear foot left the ground: restart the swing's peak and remember the height it
         left from (<= 0 m; a foot pushed rear_contact_depth below it touches down again)."""
         self._swing_peak = 0.0
+        self._swing_released = False
+        self._released_at = None
         self._liftoff_y = min(float(self._points(s.theta, self.p_true)[0][1, _TIP]), 0.0)
 
     def _contact(self, s: PlantState) -> np.ndarray:
@@ -656,10 +714,14 @@ class Plant(PlantBase):
                 y_prev = np.concatenate(([self._points(x0[:5], self.p_true)[0][1, _TIP]],
                                          tip_y[:-1]))
                 crossing = (tip_y <= 0.0) & (y_prev > 0.0)
+                if self._released_at == s.t:  # a foot released here starts on the ground:
+                    crossing[0] |= tip_y[0] <= 0.0  # down again within the first sub-step
                 down = crossing & (tip_x > 0.0)
                 if cfg.rear_touchdown:
                     peak = np.maximum.accumulate(np.concatenate(([self._swing_peak], y_prev[1:])))
-                    behind = crossing & (tip_x <= 0.0) & (peak >= cfg.touchdown_clearance)
+                    # a foot released at an impact left moving up: its return is a landing
+                    cleared = (peak >= cfg.touchdown_clearance) | self._swing_released
+                    behind = crossing & (tip_x <= 0.0) & cleared
                     d = self._liftoff_y - cfg.rear_contact_depth  # below where it left
                     pushed = (tip_y <= d) & (y_prev > d) & (tip_x <= 0.0)
                     down = down | behind | pushed
@@ -853,25 +915,27 @@ class Plant(PlantBase):
         self.fall = Fall(t, reason)
         self._log.event(t, "fall", reason=reason, contact_kind=kind, foot=foot)
 
+    def _solve_impact(self, s: PlantState) -> ImpactResult:
+        """The impact at ``s`` with the plant's impact model (``PlantConfig.impact``)."""
+        if not self._unilateral:
+            return pinned_impact(self.model, s.theta, s.dtheta, self.p_true)
+        # a foot leaving slower than g h / 2 is back on the ground within a sub-step: held
+        v_min = 0.5 * self.true_params.gravity * self.config.h
+        return unilateral_impact(self.model, s.theta, s.dtheta, self.p_true, v_min)
+
     def _check_impact(self, s: PlantState) -> bool:
-        """Check the impulses of the impact (eq. 5) at ``s``: at the landing foot, and at the
-        foot on the ground (M dv_com - the landing impulse). Records the violations; returns
-        True when strict ends the run here (the state stays before the impact)."""
-        m = self.model
-        dth_plus, impulse = m.impact_impulse(s.theta, s.dtheta, self.p_true)
-        dv = (m.com_velocity(s.theta, dth_plus, self.p_true)
-              - m.com_velocity(s.theta, s.dtheta, self.p_true))
-        base_imp = float(self.p_true[_MASSES].sum()) * dv - impulse
-        mu = self.config.mu
-        bad = [(foot, imp) for foot, imp in (("landing", impulse), ("base", base_imp))
-               if impact_violation(imp, mu)]
+        """Solve the impact at ``s`` and check its impulses (:func:`impact_flags`); the result
+        is kept for the touchdown that follows. Records the violations; returns True when
+        strict ends the run here (the state stays before the impact)."""
+        res = self._solve_impact(s)
+        self._pending_impact = (s.t, res)
+        bad = impact_flags(res, self.config.mu)
         for foot, _ in bad:
             self._new_episode(s.t, "impact", foot)
         if not (self._strict and bad):
             return False
-        foot, imp = bad[0]
-        self._contact_fall_at(s.t, "impact", foot,
-                              f"impulse ({imp[0]:.4g}, {imp[1]:.4g}) N s, mu = {mu:g}")
+        foot, what = bad[0]
+        self._contact_fall_at(s.t, "impact", foot, what)
         return True
 
     def _locate(self, s: PlantState, x_prev: np.ndarray, h_full: float, kind: str):
@@ -906,46 +970,107 @@ class Plant(PlantBase):
                 hi, x_hi = mid, x_mid
         return hi, x_hi
 
-    def _impact(self, s: PlantState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Eq. 5 at the landing foot: (dtheta+, impulse (N s), tip position); a negative
-        vertical impulse is recorded as a fault."""
-        dth_plus, impulse = self.model.impact_impulse(s.theta, s.dtheta, self.p_true)
+    def _impact(self, s: PlantState) -> tuple[ImpactResult, np.ndarray]:
+        """The impact at ``s`` (the one :meth:`_check_impact` solved there, else solved now)
+        and the landing tip's position (m, relative to the base foot); a negative vertical
+        landing impulse is recorded as a fault."""
+        pending, self._pending_impact = self._pending_impact, None
+        res = pending[1] if pending is not None and pending[0] == s.t else self._solve_impact(s)
+        impulse = res.landing_impulse
         if impulse[1] < 0.0:
             self.validity.impact_faults += 1
             self._log.event(s.t, "fault", what="negative vertical impulse at touchdown",
                             impulse=list(impulse))
         self._touched_down_this_interval = True
-        return dth_plus, impulse, self._points(s.theta, self.p_true)[0][:, _TIP]
+        return res, self._points(s.theta, self.p_true)[0][:, _TIP]
 
-    def _touchdown(self) -> None:
-        """Impact (eq. 5), relabel, DSP with the new leading foot as base."""
-        s = self._state
-        m = self.model
-        dth_plus, impulse, tip = self._impact(s)
-        k0, _ = m.energy(s.theta, s.dtheta, self.p_true)
-        k1, _ = m.energy(s.theta, dth_plus, self.p_true)
-        sw = relabel(s.theta, dth_plus, base_x=s.base_x, tip_x=tip[0])
+    @staticmethod
+    def _impact_detail(res: ImpactResult) -> dict:
+        """The event fields of a unilateral impact (none for the pinned one): the case, the
+        old base foot's impulse (N s) and velocity (m/s), and whether the case is feasible."""
+        if res.case == "pinned":
+            return {}
+        out = {"impact_case": res.case, "base_impulse": res.base_impulse.tolist(),
+               "base_velocity": res.base_velocity.tolist(), "impact_feasible": res.feasible}
+        if res.case == "held" and res.release_velocity is not None:
+            out["release_velocity"] = res.release_velocity.tolist()
+            out["slow_release"] = res.slow_release
+        if res.case == "released":
+            out["pinned_base_impulse"] = res.pinned_base_impulse.tolist()
+        return out
+
+    def _swap_held(self) -> None:
+        """The torques held (and, with a delay, still to apply) in the new labels."""
         self._u_held = relabel_held(self._u_held)
         if self._delay_n:  # the commands still to apply, in the new labels
             self._u_active = relabel_held(self._u_active)
             self._cmds = deque(relabel_held(c) for c in self._cmds)
-        self._state = PlantState(s.t, sw.theta, sw.dtheta, Phase.DSP, sw.base_x, sw.rear_x,
-                                 s.steps + 1)
+
+    def _released(self, s: PlantState) -> None:
+        """Case B of the unilateral impact: the old base foot left the ground at the impact;
+        SSP on the landed foot, the released foot swinging from where it left. It left moving
+        up, so where it comes back to the ground it lands (behind the base too, without the
+        clearance a lifted foot needs first)."""
+        self._lifted(s)
+        self._swing_released = True
+        self._released_at = s.t
+        self._log.event(s.t, "lift-off", cause="released at impact")
+
+    def _touchdown(self) -> None:
+        """Impact, relabel, and DSP with the new leading foot as base; after a released
+        (case B) impact, SSP on the new base at once: the old base foot moves up."""
+        s = self._state
+        m = self.model
+        res, tip = self._impact(s)
+        dth_plus = res.dtheta_plus
+        released = res.case == "released"
+        k0, _ = m.energy(s.theta, s.dtheta, self.p_true)
+        sw = relabel(s.theta, dth_plus, base_x=s.base_x, tip_x=tip[0])
+        if released:  # the kinetic energy about the new base (the old one moves)
+            k1, _ = m.energy(sw.theta, sw.dtheta, self.p_true)
+        else:
+            k1, _ = m.energy(s.theta, dth_plus, self.p_true)
+        self._swap_held()
+        self._state = PlantState(s.t, sw.theta, sw.dtheta,
+                                 Phase.SSP if released else Phase.DSP, sw.base_x,
+                                 None if released else sw.rear_x, s.steps + 1)
         self._log.event(s.t, "touchdown", step=s.steps + 1, step_length=float(tip[0]),
-                        impulse=list(impulse), kinetic_loss=float(k0 - k1),
-                        base_x=sw.base_x)
+                        impulse=list(res.landing_impulse), kinetic_loss=float(k0 - k1),
+                        base_x=sw.base_x, **self._impact_detail(res))
+        if released:
+            self._released(self._state)
 
     def _rear_touchdown(self, kind: str = "rear-touchdown") -> None:
-        """The swing foot lands behind the base foot: impact (eq. 5), DSP with the same labels
-        (the base stays the leading foot, the landed foot is the rear one). ``kind`` is
-        "rear-contact" when the foot was pushed back into the ground before clearing it."""
+        """The swing foot lands behind the base foot: impact, DSP with the same labels (the
+        base stays the leading foot, the landed foot is the rear one). ``kind`` is
+        "rear-contact" when the foot was pushed back into the ground before clearing it.
+
+        After a released (case B) impact the landed foot is the only support: the legs swap
+        labels (``steps`` grows, the event has ``relabelled`` and ``step``), SSP on it with
+        the old base foot, ahead, swinging."""
         s = self._state
-        dth_plus, impulse, tip = self._impact(s)
-        self._state = replace(s, dtheta=dth_plus, phase=Phase.DSP,
-                              rear_x=s.base_x + float(tip[0]))
-        self._log.event(s.t, "rear-touchdown", offset=float(tip[0]), impulse=list(impulse),
-                        cause="landed" if kind == "rear-touchdown" else
-                        f"pushed {self.config.rear_contact_depth} m into the ground")
+        res, tip = self._impact(s)
+        cause = ("landed" if kind == "rear-touchdown" else
+                 f"pushed {self.config.rear_contact_depth} m into the ground")
+        if res.case != "released":
+            self._state = replace(s, dtheta=res.dtheta_plus, phase=Phase.DSP,
+                                  rear_x=s.base_x + float(tip[0]))
+            self._log.event(s.t, "rear-touchdown", offset=float(tip[0]),
+                            impulse=list(res.landing_impulse), cause=cause,
+                            **self._impact_detail(res))
+            return
+        m = self.model
+        k0, _ = m.energy(s.theta, s.dtheta, self.p_true)
+        sw = relabel(s.theta, res.dtheta_plus, base_x=s.base_x, tip_x=tip[0])
+        k1, _ = m.energy(sw.theta, sw.dtheta, self.p_true)
+        self._swap_held()
+        self._state = PlantState(s.t, sw.theta, sw.dtheta, Phase.SSP, sw.base_x, None,
+                                 s.steps + 1)
+        self._log.event(s.t, "rear-touchdown", offset=float(tip[0]),
+                        impulse=list(res.landing_impulse), cause=cause, relabelled=True,
+                        step=s.steps + 1, kinetic_loss=float(k0 - k1), base_x=sw.base_x,
+                        **self._impact_detail(res))
+        self._released(self._state)
 
     # -- outputs -------------------------------------------------------------------------------
     def _make_samples(self, states: list[PlantState], us: list[np.ndarray]) -> Samples:

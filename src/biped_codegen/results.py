@@ -130,6 +130,44 @@ def _contact_figures(plant) -> dict:
         # MuJoCo's soft contact and real feet (None on the hybrid plant: pinned, flat feet)
         "max_penetration_m": getattr(v, "max_penetration", None),
         "max_loaded_foot_pitch_deg": getattr(v, "max_loaded_foot_pitch_deg", None),
+        **_impact_figures(plant.log.events, cfg),
+    }
+
+
+def _impact_figures(events: list[dict], cfg) -> dict:
+    """The hybrid plant's impacts (``plant.impact``; None on MuJoCo): the model, how many
+    took each case ("pinned"; unilateral: "held", of them "slow_release", and "released"),
+    the released rear touchdowns that swapped the legs (``steps`` counts forward touchdowns
+    only; the plant's own step counter grows at these too), and every impact's impulses
+    {t (s), kind, case, landing_impulse_ns, and when unilateral base_impulse_ns,
+    pinned_base_impulse_ns (what holding the old base foot takes), base_velocity_mps}."""
+    if getattr(cfg, "engine", "hybrid") != "hybrid":
+        return {"impact_model": None, "impact_cases": None, "rear_touchdowns_relabelled": None,
+                "impacts": None}
+    model = getattr(cfg, "impact", "pinned")
+    cases: dict[str, int] = {}
+    impacts = []
+    for e in events:
+        if e["kind"] not in ("touchdown", "rear-touchdown"):
+            continue
+        case = e.get("impact_case", "pinned")
+        cases[case] = cases.get(case, 0) + 1
+        if e.get("slow_release"):
+            cases["slow_release"] = cases.get("slow_release", 0) + 1
+        row = {"t": e["t"], "kind": e["kind"], "case": case,
+               "landing_impulse_ns": e.get("impulse")}
+        if case != "pinned":
+            row.update(base_impulse_ns=e.get("base_impulse"),
+                       pinned_base_impulse_ns=e.get("pinned_base_impulse", e.get("base_impulse")),
+                       base_velocity_mps=e.get("base_velocity"),
+                       slow_release=bool(e.get("slow_release", False)))
+        impacts.append(row)
+    return {
+        "impact_model": model,
+        "impact_cases": cases,
+        "rear_touchdowns_relabelled": sum(1 for e in events if e["kind"] == "rear-touchdown"
+                                          and e.get("relabelled")),
+        "impacts": impacts,
     }
 
 
