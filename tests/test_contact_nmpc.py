@@ -210,12 +210,13 @@ def test_unloading_tightens_the_rear_cone_scale():
     assert rows(0.05, 1.0)[:2] == pytest.approx(unloading[:2])
 
 
-def _speed_residuals(model, contact_cfg: dict, dcom: float = 0.0) -> np.ndarray:
+def _speed_residuals(model, contact_cfg: dict, dcom: float = 0.0, dsp: bool = True
+                     ) -> np.ndarray:
     """The stance NMPC's speed residuals (eq. 6, one per prediction step) at U = 0, from the
     start pose with the CoM's measured x speed ``dcom`` (all joints turning about the base
     ankle at the rate that gives it)."""
     cfg = ControllerConfig.from_dict({**PY, "contact": contact_cfg})
-    prob = Problem("t", (0, 1), True, stance.terms, cfg, model, 0.02, (P.heel, P.toe))
+    prob = Problem("t", (0, 1), dsp, stance.terms, cfg, model, 0.02, (P.heel, P.toe))
     theta, p = start_pose(P), P.vector()
     dtheta = np.zeros(5)
     if dcom:
@@ -244,3 +245,42 @@ def test_speed_accel_max_ramps_the_target_from_the_measured_speed(model, dcom):
     # off (inf) is the paper's target exactly
     assert _speed_residuals(model, {"enabled": True, "speed_accel_max": float("inf")}, dcom) \
         == pytest.approx(paper, abs=0)
+
+
+@pytest.mark.parametrize("dsp", [True, False])
+@pytest.mark.parametrize("dcom", [0.0, 0.25])
+def test_speed_reachable_is_the_pendulum_over_the_support(model, dsp, dcom):
+    """speed_reachable: the target's rate within omega^2 (x_CoM - x_CoP) over the CoP's range
+    (the sole with its margins; back to the rear ankle in DSP), at the measured state."""
+    theta, p, m = start_pose(P), P.vector(), ControllerConfig().contact.cop_margin
+    com = model.points(theta, p)["com"]
+    w2 = 9.81 / com[1]
+    back = -0.1 if dsp else -(P.heel - m)  # the helper's rear_rel
+    a_lo, a_hi = w2 * (com[0] - (P.toe - m)), w2 * (com[0] - back)
+    v_d, w = 0.3, np.sqrt(ControllerConfig().weights.w_stance_speed)
+    paper = _speed_residuals(model, {"enabled": True}, dcom, dsp)
+    reach = _speed_residuals(model, {"enabled": True, "speed_reachable": True}, dcom, dsp)
+    target = np.array([dcom + min(max(v_d - dcom, a_lo * t), a_hi * t)
+                       for t in 0.02 * np.arange(1, 4)])
+    assert reach - paper == pytest.approx(w * (v_d - target), abs=1e-6)
+    assert a_lo < 0 < a_hi and abs(a_hi * 0.06) < v_d  # the ramp binds: a real test
+
+
+def test_ground_aware_swing_stops_eq17_asking_backward_speed_below_ground():
+    """Eq. 17 at a planned tip below the ground: the paper's s < 0 bounds the foot's speed to
+    backward values; with ground_aware_swing the bounds are those at the ground (0)."""
+    from types import SimpleNamespace
+
+    from biped_codegen.control import swing
+
+    def rows(on: bool, ye: float) -> list[float]:
+        cfg = ControllerConfig.from_dict({"contact": {"enabled": True,
+                                                      "ground_aware_swing": on}})
+        f = swing.Foot(xe=0.1, ye=ye, dxe=0.0, dye=-0.1, dx=0.3, ahead=1.0, stopping=0.0,
+                       alpha=1.0)
+        return [float(v) for v in swing.forward_speed(SimpleNamespace(cfg=cfg), 0, f).v]
+
+    assert rows(False, -0.005)[1] > 0  # a standing foot below ground violates the paper's
+    assert rows(True, -0.005) == pytest.approx(rows(True, 0.0))
+    assert max(rows(True, -0.005)) <= 0  # at rest on the ground both bounds hold
+    assert rows(True, 0.02) == pytest.approx(rows(False, 0.02))  # above ground: the paper's

@@ -298,6 +298,11 @@ class Contact(Group):
                                  doc="eq. 6's speed target approached from the measured CoM "
                                  "speed at most this fast over the horizon, m/s^2 (inf: the "
                                  "paper's step target)")
+    speed_reachable: bool = opt(False, doc="eq. 6's speed target approached from the measured "
+                                "CoM speed only as fast as the inverted pendulum over the "
+                                "sole allows")
+    ground_aware_swing: bool = opt(False, doc="eq. 17's speed bounds 0 below the ground "
+                                   "(not backward): the swing foot lands instead of hovering")
     inner_ankle_clip: bool = opt(False, doc="clip the 1 kHz inner loop's ankle torque u1 so "
                                  "that -(toe - cop_margin) Fy <= u1 + tau_hat_1 <= (heel - "
                                  "cop_margin) Fy at the nominal model's base load Fy (with "

@@ -15,6 +15,7 @@ import casadi as ca
 from biped_codegen.control import nlp
 from biped_codegen.control.nlp import Context, Terms, joint_angles_mx, soft_range
 from biped_codegen.control.support import alpha, band
+from biped_codegen.params import P_GRAVITY
 
 JOINTS = (0, 1)
 
@@ -25,18 +26,36 @@ def energy(ctx: Context) -> Terms:
 
 
 def speed_target(ctx: Context, k: int):
-    """Eq. 6's target alpha v_d at prediction step k (alpha: eq. 12), m/s. With a finite
-    ``contact.speed_accel_max`` a the target is reached from the measured CoM speed v0 at most
-    at that rate: v0 + clip(alpha v_d - v0, -a t_k, a t_k), t_k = (k + 1) dt (a departure: a
-    speed the ground can give, since the sole bounds the forward acceleration)."""
+    """Eq. 6's target alpha v_d at prediction step k (alpha: eq. 12), m/s; departures, with
+    the contact rows on:
+
+    * ``contact.speed_reachable``: reached from the measured CoM speed v0 only as fast as the
+      sole allows the linear inverted pendulum, v0 + clip(alpha v_d - v0, a_lo t_k, a_hi
+      t_k), t_k = (k + 1) dt, with a = omega^2 (x_CoM - x_CoP) over the CoP's range: the
+      base sole (heel - m .. toe - m from the ankle), back to the rear ankle in DSP;
+      omega^2 = g / y_CoM, all at the measured state;
+    * ``contact.speed_accel_max`` A: the same with the rates also within [-A, A].
+    """
     cfg, y = ctx.cfg, ctx.y[k]
     travelled = y[nlp.Y_COM_X] + ctx.data["s_offset"]
     target = alpha(travelled, cfg.paper) * cfg.paper.speed
-    a = cfg.contact.speed_accel_max
-    if not (cfg.contact.enabled and math.isfinite(a)):
+    c = cfg.contact
+    A = c.speed_accel_max
+    if not c.enabled or (not c.speed_reachable and not math.isfinite(A)):
         return target
-    v0, reach = ctx.y0[nlp.Y_DCOM_X], a * (k + 1) * ctx.dt
-    return v0 + ca.fmin(ca.fmax(target - v0, -reach), reach)
+    y0, t = ctx.y0, (k + 1) * ctx.dt
+    v0 = y0[nlp.Y_DCOM_X]
+    lo, hi = -A, A
+    if c.speed_reachable:
+        x0 = y0[nlp.Y_COM_X]
+        w2 = ctx.data["p"][P_GRAVITY] / ca.fmax(y0[nlp.Y_COM_Y], 0.1)
+        back = ctx.data["rear_rel"] if ctx.dsp else -(ctx.heel - c.cop_margin)
+        a_lo, a_hi = w2 * (x0 - (ctx.toe - c.cop_margin)), w2 * (x0 - back)
+        if math.isfinite(A):
+            a_hi = ca.fmax(ca.fmin(a_hi, A), a_lo)
+            a_lo = ca.fmin(ca.fmax(a_lo, -A), a_hi)
+        lo, hi = a_lo, a_hi
+    return v0 + ca.fmin(ca.fmax(target - v0, lo * t), hi * t)
 
 
 def speed_tracking(ctx: Context, k: int) -> Terms:

@@ -105,9 +105,15 @@ def height_range(ctx: Context, k: int, f: Foot) -> Terms:
 
 
 def forward_speed(ctx: Context, k: int, f: Foot) -> Terms:
-    """Eq. 17: beta_min xdot s <= xdot_e <= beta_max xdot s, s = sin(pi/2 y_e / h_m)."""
+    """Eq. 17: beta_min xdot s <= xdot_e <= beta_max xdot s, s = sin(pi/2 y_e / h_m). With
+    ``contact.ground_aware_swing``, s = 0 below the ground (y_e < 0), where the paper's s < 0
+    asks a backward speed of a foot the plan sets down through the ground (departure
+    ``landing_depth``): the foot would hover at y_e = 0 instead of landing."""
     cfg = ctx.cfg
-    s = ca.sin(math.pi / 2 * f.ye / cfg.paper.limits.swing_height[1])
+    ye = f.ye
+    if cfg.contact.enabled and cfg.contact.ground_aware_swing:  # no backward speed below it
+        ye = ca.fmax(ye, 0.0)
+    s = ca.sin(math.pi / 2 * ye / cfg.paper.limits.swing_height[1])
     return Terms(v=[(cfg.paper.beta_min * f.dx * s - f.dxe) / cfg.soft.scale_speed,
                     (f.dxe - cfg.paper.beta_max * f.dx * s) / cfg.soft.scale_speed])
 
