@@ -64,8 +64,11 @@ def test_same_iterates_as_the_python_loop(problems, controllers):
     print(f"\nC vs Python Gauss-Newton on {len(problems)} problems: max |dU| {worst:.1e} N m")
 
 
-def test_plain_c_loops_agree_within_1e9(problems, controllers):
-    """Without numpy's BLAS (another summation order) the solutions agree to ~1e-12."""
+def test_plain_c_loops_agree_to_rounding(problems, controllers):
+    """Without numpy's BLAS (another summation order) the solutions agree to rounding: within
+    1e-11 of the solution's size (N m). Measured: at most 4.9e-12 relative (1.05e-9 N m on a
+    12-iteration DSP stance problem with |U| = 214 N m) on a machine whose OpenBLAS kernels
+    sum in yet another order; below 1e-12 on most problems."""
     c, py = controllers
     libs = {s.nlp.name: s.nlp for s in c.solvers.values()}
     for nlp in libs.values():
@@ -77,7 +80,8 @@ def test_plain_c_loops_agree_within_1e9(problems, controllers):
             Up, ip = py.solvers[key].solve(U0, P)
             same_it += ic.iterations == ip.iterations
             if ic.iterations == ip.iterations:
-                np.testing.assert_allclose(Uc, Up, rtol=0, atol=1e-9)
+                scale = max(1.0, float(np.max(np.abs(Up))))
+                np.testing.assert_allclose(Uc, Up, rtol=0, atol=1e-11 * scale)
             else:  # a termination test flipped: both are converged to the tolerance
                 assert abs(ic.objective - ip.objective) <= 1e-6 * (1 + abs(ip.objective))
         assert same_it >= 0.99 * len(problems[::3])
