@@ -223,6 +223,9 @@ class PlantConfig:
     impact: str = "pinned"  # the touchdown impact of this plant: "pinned" (eq. 5: the old base
     # foot held whatever impulse that takes) or "unilateral" (the old base foot held if the
     # ground pushes it, else released: biped_codegen.impact); MuJoCo's contacts are its own
+    event_samples: bool = False  # with an inner loop: one more sensor sample at each contact
+    # event (touchdown, rear touchdown, lift-off), so the inner loop reads the post-event state
+    # at the event instead of at the next 1 kHz sample (an event-triggered control step)
     mujoco_timestep: float = 0.0005  # s, the MuJoCo plant's integration step
     foot_mass: float = 0.1  # kg, each foot body of the MuJoCo plant (the paper's: massless)
 
@@ -234,6 +237,10 @@ class PlantConfig:
         if not (self.rear_contact_depth > 0 and math.isfinite(self.rear_contact_depth)):
             raise ValueError(f"PlantConfig.rear_contact_depth must be > 0, got "
                              f"{self.rear_contact_depth}")
+        for name in ("contacts", "falls", "rear_touchdown", "event_samples"):
+            value = getattr(self, name)
+            if not isinstance(value, bool):
+                raise ValueError(f"plant.{name}: expected true or false, got {value!r}")
         _check_choice("engine", self.engine, ENGINES)
         _check_choice("contact_check", self.contact_check, CONTACT_CHECKS)
         _check_choice("impact", self.impact, IMPACT_MODELS)
@@ -638,10 +645,14 @@ class Plant(PlantBase):
                 self._diverged(at_event, at_event.t)
                 break
             j = j + k_event  # the grid point after the event is reached next
+            sampled = False
             if abs(self._state.t - grid[j + 1]) < 1e-15:
                 j += 1
                 if j % cfg.sample_every == 0:
                     self._on_sample(self._state, sample_states, sample_us)
+                    sampled = True
+            if cfg.event_samples and self._inner is not None and not sampled:
+                self._on_sample(self._state, sample_states, sample_us)  # at the event
         if self.fall is None:
             self._state = replace(self._state, t=t0 + cfg.dt)  # exact interval end
         return sample_states, sample_us

@@ -291,16 +291,20 @@ class Controller:
 
     def _resolve_at_touchdown(self, sample: Samples) -> None:
         """An event-triggered control step at the first sample after a touchdown inside an
-        interval: relabel (``on_touchdown``) and solve the DSP NMPCs from that sample; its
-        first torques are held to the interval's end."""
+        interval (at the touchdown itself with ``plant.event_samples``): relabel
+        (``on_touchdown``) and solve the NMPCs of the sample's phase (DSP; SSP when the
+        plant released the old base foot at the impact) from that sample; its first torques
+        are held to the interval's end."""
         theta = np.asarray(sample.theta[-1], dtype=float)
         dtheta = np.asarray(sample.dtheta[-1], dtype=float)
+        phase = Phase.parse(int(sample.phase[-1]))
         rear_rel = float(self.model.points(theta, self._p)["swing_tip"][0])  # old base, < 0
         base_x = float(self._base_x) - rear_rel
-        meas = Measurement(float(sample.t[-1]), theta, dtheta, Phase.DSP, base_x,
-                           float(self._base_x), sample, int(sample.steps[-1]))
-        self.on_touchdown(meas, theta, Phase.DSP)
-        u = self.solve_series(meas, theta, dtheta, dsp=True)
+        rear_x = float(self._base_x) if phase is Phase.DSP else None
+        meas = Measurement(float(sample.t[-1]), theta, dtheta, phase, base_x, rear_x, sample,
+                           int(sample.steps[-1]))
+        self.on_touchdown(meas, theta, phase)
+        u = self.solve_series(meas, theta, dtheta, dsp=phase is Phase.DSP)
         self.stats["touchdown_resolves"] += 1
         self._u_plan, self._tau_ref, self._inner_steps = u.copy(), self.tau_hat.copy(), \
             meas.steps
@@ -317,8 +321,8 @@ class Controller:
             t_hat = R.T @ self.tau_hat  # no inner-loop estimate: no correction
         if int(sample.steps[-1]) != self._inner_steps:  # touchdown inside the interval
             resolve = self.cfg.contact.enabled and self.cfg.contact.touchdown_resolve
-            if resolve and Phase.parse(int(sample.phase[-1])) is Phase.DSP \
-                    and self._steps is not None and int(sample.steps[-1]) == self._steps + 1:
+            if resolve and self._steps is not None \
+                    and int(sample.steps[-1]) == self._steps + 1:
                 self._resolve_at_touchdown(sample)
             else:
                 self._u_plan = relabel_held(self._u_plan)
