@@ -284,3 +284,25 @@ def test_ground_aware_swing_stops_eq17_asking_backward_speed_below_ground():
     assert rows(True, -0.005) == pytest.approx(rows(True, 0.0))
     assert max(rows(True, -0.005)) <= 0  # at rest on the ground both bounds hold
     assert rows(True, 0.02) == pytest.approx(rows(False, 0.02))  # above ground: the paper's
+
+
+@pytest.mark.parametrize("k", [0, 2])
+def test_unload_rate_ramps_the_rear_target_down_from_the_measured_load(k):
+    """With unload_rate r the unloading row pulls lam_y to max(unload_target, L0 - r t_k),
+    t_k = (k + 1) dt, L0 the rear load at the measured state; inf: to unload_target at once."""
+    def upper(rate, lam_y, l0=120.0):
+        ctx = _ctx(0.0, 500.0, lam=(0.0, lam_y), dsp=True, unload_rate=rate)
+        ctx.data.update(unload=1.0, rear_load0=l0)
+        ctx.dt = 0.02
+        ctx.theta = [ca.DM.zeros(5, 1)] * 3
+        ctx.forces = [ctx.forces[0]] * 3
+        return float(contact.rear_foot(ctx, k).v[1])
+
+    target = 120.0 - 2000.0 * (k + 1) * 0.02  # 80 N at k = 0, 0 N (the floor) at k = 2
+    target = max(target, ControllerConfig().contact.unload_target)
+    assert upper(2000.0, target) == pytest.approx(0.0, abs=1e-12)
+    assert upper(2000.0, target + 5.0) > 0
+    if target > 0:
+        assert upper(2000.0, target - 5.0) < 0
+    assert upper(float("inf"), 0.0) == pytest.approx(0.0)  # at once: the floor
+    assert upper(float("inf"), 40.0) > 0

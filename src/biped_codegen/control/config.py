@@ -292,6 +292,9 @@ class Contact(Group):
                              "(the rear leg pushes)")
     unload_scale: float = opt(10.0, lo=0, lo_open=True, doc="soft scale of the rear "
                               "foot's rows while unloading, N")
+    unload_rate: float = opt(math.inf, lo=0, lo_open=True, infinite=True, doc="the rear "
+                             "load's target falls from its measured value at this rate while "
+                             "unloading, N/s (inf: at once)")
     unload_friction_scale: float = opt(0.1, lo=0, lo_open=True, doc="soft scale of the rear "
                                        "foot's friction rows while unloading, N")
     speed_accel_max: float = opt(math.inf, lo=0, lo_open=True, infinite=True,

@@ -10,8 +10,10 @@ The terms, per prediction step k, at the ground forces of the start of interval 
   CoP -tau1/Fy on [-heel + m, toe - m];
 * :func:`rear_foot` (DSP): lam_y >= ``normal_margin`` and |lam_x| <= ``mu_plan`` lam_y; while
   the controller unloads the rear foot for lift-off (the ``unload`` flag) lam_y is pulled to
-  ``unload_target`` instead (the friction rows follow, |lam_x| <= mu lam_y, at the tighter
-  scale ``unload_friction_scale``: the cone must hold as the load vanishes).
+  ``unload_target`` instead (with a finite ``unload_rate``: down to it from the measured load
+  at that rate over the horizon, so that the load is handed over rather than thrown off; the
+  friction rows follow, |lam_x| <= mu lam_y, at the tighter scale ``unload_friction_scale``:
+  the cone must hold as the load vanishes).
 
 The swing and torso NMPCs keep the base foot's rows too: their torques change its reaction.
 The forces are the nominal model's (``base_reaction``: (Fx, Fy), Fy positive up; lam: the
@@ -91,9 +93,13 @@ def rear_foot(ctx: Context, k: int) -> Terms:
     s = (1.0 - unload) * ctx.cfg.soft.scale_force + unload * c.unload_scale
     # the cone must hold as the load vanishes: a tighter scale for the friction rows then
     sf = (1.0 - unload) * ctx.cfg.soft.scale_force + unload * c.unload_friction_scale
+    target = c.unload_target
+    if math.isfinite(c.unload_rate) and "rear_load0" in ctx.data:  # ramped down from its load
+        target = ca.fmax(c.unload_target,
+                         ctx.data["rear_load0"] - c.unload_rate * (k + 1) * ctx.dt)
     v = []
     for _, lam in _forces(ctx, k):
-        v += [(lower - lam[1]) / s, unload * (lam[1] - c.unload_target) / s,
+        v += [(lower - lam[1]) / s, unload * (lam[1] - target) / s,
               (lam[0] - c.mu_plan * lam[1]) / sf, (-lam[0] - c.mu_plan * lam[1]) / sf]
     return Terms(v=v)
 

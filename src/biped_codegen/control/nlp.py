@@ -67,7 +67,9 @@ class Layout:
 
     @property
     def fields(self) -> dict[str, int]:
-        extra = {"unload": 1} if self.contact else {}  # 1: unload the rear foot (DSP)
+        # unload: 1 while the rear foot is unloaded for lift-off (DSP); rear_load0: its load
+        # at the measured state under the last torques (N), where the unload ramp starts
+        extra = {"unload": 1, "rear_load0": 1} if self.contact else {}
         return {
             "x0": 10,  # measured theta, dtheta
             "plan": 5 * self.horizon,  # torque plan, column k = interval k (N m)
@@ -88,8 +90,8 @@ class Layout:
         out = np.zeros(self.size)
         i = 0
         for name, n in self.fields.items():
-            v = np.asarray(values.get(name, 0.0) if name == "unload" else values[name],
-                           dtype=float)
+            v = np.asarray(values.get(name, 0.0) if name in ("unload", "rear_load0")
+                           else values[name], dtype=float)
             out[i : i + n] = v.ravel(order="F")
             i += n
         return out

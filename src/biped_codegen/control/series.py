@@ -241,7 +241,9 @@ class Controller:
         data = dict(x0=np.concatenate((theta, dtheta)), p=self._p, tau_hat=self.tau_hat,
                     rear_rel=rear_rel, s_offset=meas.base_x - self._com0,
                     step_length=self.step_length, u_prev=self.u_prev,
-                    unload=float(self._unload))
+                    unload=float(self._unload),
+                    rear_load0=self.rear_load(theta, dtheta, self.u_prev) if (
+                        self._unload and dsp) else 0.0)
         n = self.cfg.paper.horizon
         for name in self.order:
             prob = self.problems[(name, dsp)]
