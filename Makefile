@@ -4,7 +4,8 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup codegen test bench lint clean sim figures push-sweep family montecarlo plants
+.PHONY: setup codegen test bench lint clean sim figures push-sweep family montecarlo plants \
+        neighbourhood departures
 
 setup: $(STAMP)
 
@@ -56,6 +57,22 @@ montecarlo: codegen
 # results/plants/ (plants.json, plants.md: the README's table).
 plants: codegen
 	$(VENV)/bin/biped plants --out results/plants
+
+# Each tuned setting of the default controller at -10 % and +10 %, one at a time, on nominal,
+# slow-disturbance, push and noise (and the defaults once): which acceptance lines hold, in
+# results/neighbourhood/ (neighbourhood.json, neighbourhood.md). On a cluster: SCHEDULER=tcp://...
+neighbourhood: codegen
+	$(VENV)/bin/biped neighbourhood $(if $(SCHEDULER),--scheduler $(SCHEDULER)) \
+	    --out results/neighbourhood
+
+# What each departure from the paper buys: survival and at-rest rates (95 % Wilson) of
+# slow-disturbance and push over DEP_N draws, the defaults and each departure at its paper
+# value on the same draws, in results/departures/ (departures.json, departures.md).
+DEP_N    ?= 30
+DEP_SEED ?= 1
+departures: codegen
+	$(VENV)/bin/biped departures --n $(DEP_N) --seed $(DEP_SEED) \
+	    $(if $(SCHEDULER),--scheduler $(SCHEDULER)) --out results/departures
 
 lint: setup
 	$(VENV)/bin/ruff check .

@@ -243,6 +243,62 @@ def _parser() -> argparse.ArgumentParser:
                     help="output folder, replaced atomically")
     mc.add_argument("--quiet", action="store_true",
                     help="no progress bar on stderr (the rates are still printed)")
+    nb = sub.add_parser(
+        "neighbourhood", formatter_class=_SubFormatter,
+        help="each tuned setting of the default controller at -10 %% and +10 %%, one at a "
+        "time: which acceptance lines hold",
+        description="Move each tuned setting of the default controller (the departures with a "
+        "number, the cost weights, the estimate filter, the speed rows' soft scale) by -10 % "
+        "and +10 %, one at a time, and run nominal, slow-disturbance, push and noise at each "
+        "neighbour (and at the defaults once), in parallel (a local Dask cluster on all "
+        "cores, or the cluster at --scheduler). Lines: nominal the walking issue's, "
+        "slow-disturbance case 1's, push the push's, noise no fall, 1.2 +- 0.1 m and at rest. "
+        "A setting with no +-10 % neighbour (infinite, zero, not a number) is skipped with "
+        "the reason. Writes neighbourhood.json (every run: setting, factor, value, scenario, "
+        "lines, key summary fields) and neighbourhood.md (the table, also printed).",
+    )
+    nb.add_argument("--only", metavar="SETTING", action="append", default=None,
+                    help="vary only this setting (its dotted key or last part, e.g. "
+                    "w_torso_angle), repeatable")
+    nb.add_argument("--scenario", metavar="NAME", action="append", default=None,
+                    dest="scenarios", help="run only this scenario (nominal, "
+                    "slow-disturbance, push, noise), repeatable")
+    nb.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                    dest="overrides", help=_SET_HELP + "; applied before the neighbours, "
+                    "which are taken around the values it gives")
+    _cluster_args(nb)
+    nb.add_argument("--out", metavar="DIR", type=Path, default=Path("results/neighbourhood"),
+                    help="output folder (default: results/neighbourhood), written atomically")
+    nb.add_argument("--quiet", action="store_true",
+                    help="no progress lines on stderr (the table is still printed)")
+
+    dep = sub.add_parser(
+        "departures", formatter_class=_SubFormatter,
+        help="what each departure from the paper buys: survival and at-rest rates (95 %% "
+        "Wilson) over the same random draws without it",
+        description="For each departure from the paper (the fields where Departures() and "
+        "Departures.paper() differ; w_torso_angle and w_torso_rate as one, torso regulation), "
+        "run N Monte-Carlo draws of slow-disturbance and of push (the draws and ranges of "
+        "`biped montecarlo`) with that departure at its paper value, and the defaults on the "
+        "same draws: the same --seed gives the same draws in every row (a paired "
+        "comparison). Survival (no fall, |distance - 1.2 m| <= 0.1 m) and at rest with 95 % "
+        "Wilson intervals, and the draws lost or gained against the defaults. Writes "
+        "departures.json and departures.md (the table, also printed).",
+    )
+    dep.add_argument("--n", metavar="N", type=int, default=30,
+                     help="draws per scenario, >= 1 (default: 30)")
+    dep.add_argument("--seed", metavar="S", type=int, default=1,
+                     help="seed of the draws, >= 0 (default: 1)")
+    dep.add_argument("--only", metavar="DEPARTURE", action="append", default=None,
+                     help="run only this departure (its name, e.g. 'torso regulation', or one "
+                     "of its fields, e.g. swing_speed_cap), repeatable; the defaults always run")
+    dep.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                     dest="overrides", help=_SET_HELP)
+    _cluster_args(dep)
+    dep.add_argument("--out", metavar="DIR", type=Path, default=Path("results/departures"),
+                     help="output folder (default: results/departures), written atomically")
+    dep.add_argument("--quiet", action="store_true",
+                     help="no progress lines on stderr (the table is still printed)")
     return parser
 
 
@@ -604,6 +660,51 @@ def _cmd_plants(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_neighbourhood(args: argparse.Namespace) -> int:
+    from biped_codegen.overrides import parse_overrides
+    from biped_codegen.regions import RegionsError, run_neighbourhood
+
+    try:
+        overrides = parse_overrides(args.overrides)
+    except ValueError as exc:
+        _err(f"neighbourhood: {exc}")
+        return EXIT_INPUT
+    progress = _stderr_progress(args.quiet)
+    done = _run_and_save("neighbourhood", lambda: run_neighbourhood(
+        args.only, args.scenarios, overrides, workers=args.workers, scheduler=args.scheduler,
+        progress=progress), args.out, (RegionsError, ValueError))
+    if isinstance(done, int):
+        return done
+    result, paths = done
+    print(result.table(), end="")
+    print(f"  {len(result.runs)} runs on {result.workers} workers in {result.wall_s:.1f} s")
+    print(f"  wrote {', '.join(str(p) for p in paths)}")
+    return EXIT_OK
+
+
+def _cmd_departures(args: argparse.Namespace) -> int:
+    from biped_codegen.overrides import parse_overrides
+    from biped_codegen.regions import RegionsError, run_departures
+
+    try:
+        overrides = parse_overrides(args.overrides)
+    except ValueError as exc:
+        _err(f"departures: {exc}")
+        return EXIT_INPUT
+    progress = _stderr_progress(args.quiet)
+    done = _run_and_save("departures", lambda: run_departures(
+        args.n, args.seed, args.only, overrides, workers=args.workers,
+        scheduler=args.scheduler, progress=progress), args.out, (RegionsError, ValueError))
+    if isinstance(done, int):
+        return done
+    result, paths = done
+    print(result.table(), end="")
+    runs = sum(len(r) for r in result.runs.values())
+    print(f"  {runs} runs on {result.workers} workers in {result.wall_s:.1f} s")
+    print(f"  wrote {', '.join(str(p) for p in paths)}")
+    return EXIT_OK
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``biped``; returns the exit code (0 ok, 1 library, 2 bad input)."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -635,6 +736,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _cmd_montecarlo(args)
     if args.command == "plants":
         return _cmd_plants(args)
+    if args.command == "neighbourhood":
+        return _cmd_neighbourhood(args)
+    if args.command == "departures":
+        return _cmd_departures(args)
     parser.error(f"unknown command {args.command!r}")  # pragma: no cover
     return EXIT_INPUT  # pragma: no cover
 
