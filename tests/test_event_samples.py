@@ -90,3 +90,10 @@ def test_the_controller_resolves_in_ssp_when_the_impact_released_the_old_foot(mo
     assert len(at) == 1 and at[0][3] == 1  # once, at the event, in the new labels
     released = tds[0].get("impact_case") == "released"
     assert at[0][1] is (Phase.SSP if released else Phase.DSP) and at[0][2] == (not released)
+
+
+@pytest.mark.parametrize("key, value", [("impact", "unilateral"), ("event_samples", True)])
+def test_hybrid_only_settings_are_refused_with_mujoco(key, value):
+    with pytest.raises(ValueError, match=f"plant.{key}: a setting of the hybrid plant"):
+        PlantConfig(engine="mujoco", **{key: value})
+    PlantConfig(engine="hybrid", **{key: value})  # fine on the hybrid plant

@@ -244,6 +244,13 @@ class PlantConfig:
         _check_choice("engine", self.engine, ENGINES)
         _check_choice("contact_check", self.contact_check, CONTACT_CHECKS)
         _check_choice("impact", self.impact, IMPACT_MODELS)
+        if self.engine == "mujoco":  # hybrid-plant settings: MuJoCo resolves contacts itself
+            for key, default in (("impact", "pinned"), ("event_samples", False)):
+                if getattr(self, key) != default:
+                    raise ValueError(f"plant.{key}: a setting of the hybrid plant (MuJoCo "
+                                     f"resolves contacts and impacts itself); leave it at "
+                                     f"{default!r} with plant.engine = 'mujoco', got "
+                                     f"{getattr(self, key)!r}")
         _check_number("mu", self.mu, 0.0)
         _check_number("delay_s", self.delay_s, 0.0)
         n = self.delay_s / self.h
