@@ -306,3 +306,23 @@ def test_unload_rate_ramps_the_rear_target_down_from_the_measured_load(k):
         assert upper(2000.0, target - 5.0) < 0
     assert upper(float("inf"), 0.0) == pytest.approx(0.0)  # at once: the floor
     assert upper(float("inf"), 40.0) > 0
+
+
+def test_nominal_contact_lifts_off_on_the_strict_ground():
+    """The named attempt (issue 14, work in progress): on the strict ground the controller
+    unloads the rear foot and lifts off (accepted at <= 1 N, none refused), and the first
+    touchdown comes before any violation; the defaults fall at the first sub-step there."""
+    import copy
+
+    from biped_codegen.scenarios import SCENARIOS, run_scenario
+
+    sc = copy.deepcopy(SCENARIOS["nominal-contact"])
+    sc.update(name="nominal-contact", t_max=1.2)
+    s = run_scenario(sc).summary
+    assert s["contact_check"] == "strict" and s["liftoff_refusals"] == 0
+    assert s["max_liftoff_rear_load_n"] <= 1.0
+    assert s["steps"] >= 1
+    assert not s["fell"] or s["fall_time_s"] > 1.0
+    plain = copy.deepcopy(SCENARIOS["nominal"])
+    plain.update(name="nominal", t_max=0.1, plant={"contact_check": "strict"})
+    assert run_scenario(plain).summary["fall_time_s"] < 0.001  # what the rows change

@@ -54,6 +54,20 @@ SCENARIOS: dict[str, dict[str, Any]] = {
         "description": "nominal walk with one NMPC over all five torques (baseline)",
         "controller": {"architecture": "monolithic"},
     },
+    "nominal-contact": {
+        "description": "issue 14's best attempt so far (work in progress; it falls): the "
+        "nominal on the strict ground with the contact rows, unilateral impacts, event "
+        "samples and the settings of docs/experiments.md, session 6",
+        "plant": {"contact_check": "strict", "impact": "unilateral", "event_samples": True},
+        "controller": {
+            "paper": {"beta_min": 1.0},
+            "contact": {"enabled": True, "liftoff_unload": True, "speed_accel_max": 0.6,
+                        "dsp_push_off": True, "ground_aware_swing": True,
+                        "touchdown_resolve": True, "unload_rate": 3000.0,
+                        "speed_reachable": True},
+        },
+        "t_max": 6.0,
+    },
     "slow-disturbance": {
         "description": "case 1: +50 % mass and inertia, CoM displaced 50 %, Coulomb + viscous "
         "friction and 30 N m on every joint; NDO on",
