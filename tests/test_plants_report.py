@@ -50,3 +50,19 @@ def test_table_and_files(tmp_path):
 def test_unknown_scenarios_are_refused_before_any_run():
     with pytest.raises(ValueError, match="--only: unknown scenario 'nope'"):
         plants_report.run(["nope"])
+
+
+def test_mujoco_rows_drop_the_hybrid_only_plant_settings():
+    """A scenario with hybrid-only plant settings (nominal-contact) still gets its MuJoCo row:
+    those settings are dropped there (MuJoCo resolves contacts itself), kept on the hybrid."""
+    from biped_codegen.plant import HYBRID_ONLY
+    from biped_codegen.plants_report import jobs
+    from biped_codegen.scenarios import get_scenario
+
+    rows = jobs(["nominal-contact"])
+    by_engine = {(j["plant"]["engine"], j["plant"]["contact_check"]): j for j in rows}
+    assert by_engine[("hybrid", "strict")]["plant"]["impact"] == "unilateral"
+    mj = by_engine[("mujoco", "ideal")]
+    assert not set(HYBRID_ONLY) & set(mj["plant"])
+    for j in rows:
+        get_scenario(j)  # every row is a valid scenario

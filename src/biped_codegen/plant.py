@@ -191,6 +191,11 @@ def concat_samples(parts: list[Samples]) -> Samples:
                      for f in ("t", "theta", "dtheta", "u", "phase", "steps")))
 
 
+#: Settings only the hybrid plant has, with their defaults (MuJoCo resolves contacts and
+#: impacts itself; another value is refused with plant.engine = "mujoco").
+HYBRID_ONLY: dict[str, object] = {"impact": "pinned", "event_samples": False}
+
+
 @dataclass(frozen=True)
 class PlantConfig:
     """Integration, event and validity settings (SI units)."""
@@ -245,7 +250,7 @@ class PlantConfig:
         _check_choice("contact_check", self.contact_check, CONTACT_CHECKS)
         _check_choice("impact", self.impact, IMPACT_MODELS)
         if self.engine == "mujoco":  # hybrid-plant settings: MuJoCo resolves contacts itself
-            for key, default in (("impact", "pinned"), ("event_samples", False)):
+            for key, default in HYBRID_ONLY.items():
                 if getattr(self, key) != default:
                     raise ValueError(f"plant.{key}: a setting of the hybrid plant (MuJoCo "
                                      f"resolves contacts and impacts itself); leave it at "

@@ -32,11 +32,19 @@ KEYS = ("fell", "fall_reason", "fall_time_s", "end_reason", "ended_at_rest", "di
 
 
 def jobs(names: Sequence[str]) -> list[dict[str, Any]]:
-    """One scenario dict per (named scenario, plant setting)."""
+    """One scenario dict per (named scenario, plant setting); on MuJoCo a scenario's
+    hybrid-only plant settings (``plant.HYBRID_ONLY``) are dropped (its contacts are its own)."""
+    from biped_codegen.plant import HYBRID_ONLY
     from biped_codegen.scenarios import SCENARIOS, merge
 
-    return [merge({**SCENARIOS[name], "name": name}, {"plant": plant})
-            for name in names for _, plant in PLANTS]
+    out = []
+    for name in names:
+        for _, plant in PLANTS:
+            sc = merge({**SCENARIOS[name], "name": name}, {"plant": plant})
+            if plant["engine"] == "mujoco":
+                sc["plant"] = {k: v for k, v in sc["plant"].items() if k not in HYBRID_ONLY}
+            out.append(sc)
+    return out
 
 
 @dataclass
