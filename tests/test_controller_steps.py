@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from biped_codegen.control import Controller, ControllerConfig
+from biped_codegen.control.config import Departures
 from biped_codegen.control.series import MIN_STEP_LENGTH, _relabel_joint_torque
 from biped_codegen.control.solvers import SolveInfo
 from biped_codegen.joints import R
@@ -64,6 +65,29 @@ def test_lift_off_is_refused_while_stopping(ctrl):
         {"departures": {"liftoff_rule": "reaction"}}))
     reaction.on_touchdown(_meas(start), start, Phase.DSP)
     assert not reaction.decide_lift_off(_meas(ahead), ahead, dsp=True)  # the plant decides
+
+
+def test_once_stopping_no_lift_off_is_asked_again():
+    """stay_stopped: after alpha < 1/2 once, a CoM estimate back behind the goal (alpha >= 1/2,
+    e.g. from sensor noise) asks no lift-off; without it, it does; hold(False) clears it."""
+    start = start_pose(P)
+    ahead = start + np.array([0.35, 0.35, 0.0, 0.35, 0.35])
+    goal = ControllerConfig().paper.distance
+    for stay in (True, False):
+        c = Controller(P, ControllerConfig.from_dict({"departures": {"stay_stopped": stay}}))
+        c.on_touchdown(_meas(start), start, Phase.DSP)
+        walking = _meas(ahead, base_x=goal / 2)
+        assert c.alpha(walking) > 0.5 and c.decide_lift_off(walking, ahead, dsp=True)
+        near_goal = _meas(ahead, base_x=goal)
+        assert c.alpha(near_goal) < 0.5 and not c.decide_lift_off(near_goal, ahead, dsp=True)
+        assert c.decide_lift_off(walking, ahead, dsp=True) is (not stay)
+    held = Controller(P)
+    held.on_touchdown(_meas(start), start, Phase.DSP)
+    held.hold(True)
+    assert not held.decide_lift_off(_meas(ahead), ahead, dsp=True)  # alpha = 0 while held
+    held.hold(False)
+    assert held.decide_lift_off(_meas(ahead), ahead, dsp=True)  # holding was not arriving
+    assert Departures.paper().stay_stopped is False
 
 
 class _Failing:

@@ -194,6 +194,8 @@ class Departures(Group):
     lift_reward: float = opt(400.0, lo=0, doc="-this (2 alpha - 1) y_e behind the stance foot")
     set_down_weight: float = opt(100.0, lo=0,
                                  doc="+this min(1 - 2 alpha, 1) y_e behind, stopping")
+    stay_stopped: bool = opt(True, doc="once stopping (alpha < 1/2) no lift-off is asked "
+                             "again: the walk has ended")
     past_step_weight: float = opt(300.0, lo=0, doc="+this y_e past past_step_fraction L")
     past_step_fraction: float = opt(0.85, lo=0, lo_open=True, hi=2.0, doc="of L")
     capture_point_landing: bool = opt(True, doc="past-step weight not before the capture point")
@@ -216,6 +218,7 @@ class Departures(Group):
     def paper(cls) -> Departures:
         """The paper read literally: every departure off."""
         return cls(liftoff_rule="reaction", lift_reward=0.0, set_down_weight=0.0,
+                   stay_stopped=False,
                    past_step_weight=0.0, swing_speed_cap=math.inf, landing_depth=0.0,
                    min_normal_force=-math.inf, hip_band=None, w_torso_angle=0.0,
                    w_torso_rate=0.0, w_torque_rate=0.0)

@@ -104,6 +104,7 @@ class Controller:
         self._step_history: deque[float] = deque(
             maxlen=self.cfg.experimental.step_length_memory)
         self.lift_off = False
+        self._arrived = False  # the stopping mode was reached (departures.stay_stopped)
         self._unload = False  # this step's NMPCs unload the rear foot (DSP)
         self._observer_started = False
         self.stats = {"solves": 0, "failures": 0, "max_iter": 0, "inner_clipped": 0,
@@ -135,6 +136,7 @@ class Controller:
             self._com0 = self._walk_com0 - self.cfg.paper.distance
         elif not on and self._walk_com0 is not None:
             self._com0, self._walk_com0 = self._walk_com0, None
+            self._arrived = False  # holding was not arriving
 
     def travelled(self, meas: Measurement) -> float:
         """CoM x travelled since the first measurement (nominal model), m."""
@@ -266,14 +268,23 @@ class Controller:
     def decide_lift_off(self, meas: Measurement, theta: np.ndarray, dsp: bool) -> bool:
         """Ask the plant to end DSP? With ``liftoff_rule = "com-past-ankle"``: once the CoM is
         past the front ankle, unless stopping (alpha < 1/2, within ~2 cm of the goal, with
-        the stopping rule on). With "reaction" the plant ends DSP by itself."""
+        the stopping rule on), and with ``departures.stay_stopped`` never again once stopping
+        was reached (a noisy CoM estimate that crosses alpha = 1/2 back does not restart the
+        walk; not while held, see :meth:`hold`). With "reaction" the plant ends DSP by
+        itself."""
         dep = self.cfg.departures
         if not dsp or dep.liftoff_rule != "com-past-ankle":
             return False
         com_rel = self.model.points(theta, self._p)["com"][0]
         c = self.cfg.contact
         ahead = c.unload_com_ahead if (c.enabled and c.liftoff_unload) else 0.0
-        return bool(com_rel >= ahead) and (self.alpha(meas) >= 0.5 or dep.set_down_weight <= 0)
+        a = self.alpha(meas)
+        stopping_rule = dep.set_down_weight > 0
+        if stopping_rule and dep.stay_stopped and a < 0.5:
+            self._arrived = True  # the walk has ended: no lift-off from here on
+        if self._arrived and self._walk_com0 is None:
+            return False
+        return bool(com_rel >= ahead) and (a >= 0.5 or not stopping_rule)
 
     def rear_load(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray) -> float:
         """The rear foot's vertical reaction in DSP (N) that the nominal model predicts at
