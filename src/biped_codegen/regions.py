@@ -548,7 +548,8 @@ GROUPED: dict[str, tuple[str, ...]] = {"torso regulation": ("w_torso_angle", "w_
 #: Readable names of the one-field departures.
 LABELS: dict[str, str] = {
     "liftoff_rule": "lift-off rule", "lift_reward": "lift reward",
-    "set_down_weight": "set-down weight", "past_step_weight": "past-step weight",
+    "set_down_weight": "set-down weight", "stay_stopped": "stay stopped",
+    "past_step_weight": "past-step weight",
     "swing_speed_cap": "swing speed cap", "landing_depth": "landing depth",
     "min_normal_force": "min normal force", "hip_band": "hip band",
     "w_torque_rate": "torque rate"}
