@@ -964,8 +964,6 @@ def bench_controller(quick: bool, model: CompiledModel | None = None) -> dict[st
             sc["controller"] = {**sc.get("controller", {}), **override}
         if t_max:
             sc["t_max"] = t_max
-        if key == "monolithic":  # it trips within 0.3 s (foot 2 cm below ground): time the
-            sc["plant"] = {"fall_scuff_depth": 1.0}  # solves over a longer walk ("fell" says)
         sc["name"] = name
         t0 = time.perf_counter()
         Controller(get_scenario(sc).params, get_scenario(sc).controller,
@@ -1266,7 +1264,7 @@ _RUN_NAMES = {
     "python_gn": "control step, the Python Gauss–Newton loop (the reference)",
     "ipopt": "control step, IPOPT",
     "sqp": "control step, sqpmethod",
-    "monolithic": "control step, monolithic NMPC (timed with the scuff check off)",
+    "monolithic": "control step, monolithic NMPC (its own nominal walk)",
 }
 
 #: The prediction variants of the README's second table, in order.
