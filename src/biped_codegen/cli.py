@@ -660,49 +660,45 @@ def _cmd_plants(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _cmd_neighbourhood(args: argparse.Namespace) -> int:
+def _cmd_region_report(name: str, args: argparse.Namespace, run, n_runs) -> int:
+    """The neighbourhood / departures commands: parse --set, run ``run(overrides,
+    progress)`` on the cluster, save, print the table and ``n_runs(result)``."""
     from biped_codegen.overrides import parse_overrides
-    from biped_codegen.regions import RegionsError, run_neighbourhood
+    from biped_codegen.regions import RegionsError
 
     try:
         overrides = parse_overrides(args.overrides)
     except ValueError as exc:
-        _err(f"neighbourhood: {exc}")
+        _err(f"{name}: {exc}")
         return EXIT_INPUT
     progress = _stderr_progress(args.quiet)
-    done = _run_and_save("neighbourhood", lambda: run_neighbourhood(
-        args.only, args.scenarios, overrides, workers=args.workers, scheduler=args.scheduler,
-        progress=progress), args.out, (RegionsError, ValueError))
+    done = _run_and_save(name, lambda: run(overrides, progress), args.out,
+                         (RegionsError, ValueError))
     if isinstance(done, int):
         return done
     result, paths = done
     print(result.table(), end="")
-    print(f"  {len(result.runs)} runs on {result.workers} workers in {result.wall_s:.1f} s")
+    print(f"  {n_runs(result)} runs on {result.workers} workers in {result.wall_s:.1f} s")
     print(f"  wrote {', '.join(str(p) for p in paths)}")
     return EXIT_OK
+
+
+def _cmd_neighbourhood(args: argparse.Namespace) -> int:
+    from biped_codegen.regions import run_neighbourhood
+
+    return _cmd_region_report("neighbourhood", args, lambda overrides, progress: (
+        run_neighbourhood(args.only, args.scenarios, overrides, workers=args.workers,
+                          scheduler=args.scheduler, progress=progress)),
+        lambda result: len(result.runs))
 
 
 def _cmd_departures(args: argparse.Namespace) -> int:
-    from biped_codegen.overrides import parse_overrides
-    from biped_codegen.regions import RegionsError, run_departures
+    from biped_codegen.regions import run_departures
 
-    try:
-        overrides = parse_overrides(args.overrides)
-    except ValueError as exc:
-        _err(f"departures: {exc}")
-        return EXIT_INPUT
-    progress = _stderr_progress(args.quiet)
-    done = _run_and_save("departures", lambda: run_departures(
-        args.n, args.seed, args.only, overrides, workers=args.workers,
-        scheduler=args.scheduler, progress=progress), args.out, (RegionsError, ValueError))
-    if isinstance(done, int):
-        return done
-    result, paths = done
-    print(result.table(), end="")
-    runs = sum(len(r) for r in result.runs.values())
-    print(f"  {runs} runs on {result.workers} workers in {result.wall_s:.1f} s")
-    print(f"  wrote {', '.join(str(p) for p in paths)}")
-    return EXIT_OK
+    return _cmd_region_report("departures", args, lambda overrides, progress: (
+        run_departures(args.n, args.seed, args.only, overrides, workers=args.workers,
+                       scheduler=args.scheduler, progress=progress)),
+        lambda result: sum(len(r) for r in result.runs.values()))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

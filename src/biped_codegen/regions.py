@@ -302,16 +302,7 @@ class NeighbourhoodResult:
 
     def save(self, folder: str | Path) -> list[Path]:
         """Write neighbourhood.json and neighbourhood.md into ``folder`` (atomically)."""
-        folder = Path(folder)
-        names = ["neighbourhood.json", "neighbourhood.md"]
-
-        def fill(tmp: Path) -> None:
-            write_atomic(tmp / names[0], (json.dumps(json_clean(self.to_json()), indent=1,
-                                                     allow_nan=False) + "\n").encode())
-            write_atomic(tmp / names[1], self.markdown().encode())
-
-        write_folder_atomic(folder, fill)
-        return [folder / n for n in names]
+        return _save_report(folder, "neighbourhood", self.to_json(), self.markdown())
 
 
 def _short_line(name: str) -> str:
@@ -681,16 +672,7 @@ class DeparturesResult:
 
     def save(self, folder: str | Path) -> list[Path]:
         """Write departures.json and departures.md into ``folder`` (atomically)."""
-        folder = Path(folder)
-        names = ["departures.json", "departures.md"]
-
-        def fill(tmp: Path) -> None:
-            write_atomic(tmp / names[0], (json.dumps(json_clean(self.to_json()), indent=1,
-                                                     allow_nan=False) + "\n").encode())
-            write_atomic(tmp / names[1], self.markdown().encode())
-
-        write_folder_atomic(folder, fill)
-        return [folder / n for n in names]
+        return _save_report(folder, "departures", self.to_json(), self.markdown())
 
 
 def _rate_text(r: Mapping[str, Any]) -> str:
@@ -853,3 +835,18 @@ __all__ = ["DEPARTURE_SCENARIOS", "EXCLUDED", "LINES", "NEIGHBOURHOOD_SCENARIOS"
            "fragile_lines", "mcnemar_p", "neighbourhood_markdown", "neighbours", "noise_lines",
            "plan_departures", "plan_neighbourhood", "resolve_departures", "resolve_settings",
            "run_departures", "run_kept", "run_neighbourhood", "setting_value"]
+
+
+def _save_report(folder: str | Path, stem: str, data: dict, markdown: str) -> list[Path]:
+    """Write ``stem``.json (``data``) and ``stem``.md (``markdown``) into ``folder``, the
+    folder replaced in one atomic step; returns the two paths."""
+    folder = Path(folder)
+    names = [f"{stem}.json", f"{stem}.md"]
+
+    def fill(tmp: Path) -> None:
+        write_atomic(tmp / names[0], (json.dumps(json_clean(data), indent=1, allow_nan=False)
+                                      + "\n").encode())
+        write_atomic(tmp / names[1], markdown.encode())
+
+    write_folder_atomic(folder, fill)
+    return [folder / n for n in names]
