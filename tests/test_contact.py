@@ -342,20 +342,31 @@ def test_config_rejects_bad_values_by_key(key, value, match):
 
 
 # -- speed -------------------------------------------------------------------------------------
-def test_strict_plant_runs_well_faster_than_real_time():
-    """0.5 s of DSP standing with every check on (strict, nothing violated), best of three:
-    >= 20x real time here (the issue's 50x is for ``make bench``; measured 30-40x with the
-    two cores shared, about the same as without the checks)."""
-    theta = start_pose()
-    plant = Plant(BIG_FOOT, config=replace(STRICT, mu=NO_SLIP))
-    u = static_dsp(plant, theta)
+def _standing_rate(plant: Plant, u: np.ndarray, theta: np.ndarray) -> float:
+    """Simulated seconds per wall second over 0.5 s of DSP standing (one run of 25 steps)."""
     plant.reset(theta, ZERO, "DSP")
-    plant.step(u)  # warm up
-    best = 0.0
-    for _ in range(3):
-        t0 = time.perf_counter()
-        for _ in range(25):
-            plant.step(u)
-        best = max(best, 0.5 / (time.perf_counter() - t0))
-    assert plant.fall is None and sum(plant.validity.contact_violations.values()) == 0
-    assert best >= 20.0, f"{best:.1f}x real time"
+    t0 = time.perf_counter()
+    for _ in range(25):
+        plant.step(u)
+    return 0.5 / (time.perf_counter() - t0)
+
+
+def test_strict_checks_cost_little_and_the_plant_beats_real_time():
+    """0.5 s of DSP standing, strict (every check ends the run) against ideal (checks counted),
+    interleaved and best of five each, so that a loaded machine slows both alike: strict costs
+    at most 1.5x ideal. The absolute floor (5x real time) only catches a regression of an
+    order of magnitude; the figures themselves are ``make bench``'s (50x there)."""
+    theta = start_pose()
+    strict = Plant(BIG_FOOT, config=replace(STRICT, mu=NO_SLIP))
+    ideal = Plant(BIG_FOOT, config=PlantConfig(mu=NO_SLIP))
+    u = static_dsp(strict, theta)
+    for plant in (strict, ideal):  # warm up
+        plant.reset(theta, ZERO, "DSP")
+        plant.step(u)
+    best = {"strict": 0.0, "ideal": 0.0}
+    for _ in range(5):
+        for name, plant in (("strict", strict), ("ideal", ideal)):
+            best[name] = max(best[name], _standing_rate(plant, u, theta))
+    assert strict.fall is None and sum(strict.validity.contact_violations.values()) == 0
+    assert best["ideal"] / best["strict"] <= 1.5, best
+    assert best["strict"] >= 5.0, f"{best['strict']:.1f}x real time"
