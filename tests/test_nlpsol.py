@@ -1,10 +1,15 @@
 """IPOPT and sqpmethod on the Gauss-Newton solver's problem (control/solvers.NlpSol: the same
 least-squares objective, bounds as bounds, the Gauss-Newton Hessian): on problems recorded
 from a short nominal walk they converge, inside the bounds, to an objective no worse than the
-Gauss-Newton solution's (within a tolerance; IPOPT often finds a lower one)."""
+Gauss-Newton solution's (within a tolerance; IPOPT often finds a lower one). sqpmethod's QP
+solver is a setting (``controller.solver.options.qpsol``) whose default survives the walk that
+CasADi 3.8.2's qrqp corrupted the heap in."""
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 from dataclasses import replace
 
 import numpy as np
@@ -13,7 +18,7 @@ from conftest import record_solves
 
 from biped_codegen.control.config import ControllerConfig, Solver
 from biped_codegen.control.series import Controller
-from biped_codegen.control.solvers import NlpSol
+from biped_codegen.control.solvers import SQP_QPSOL, NlpSol
 
 
 @pytest.fixture(scope="module")
@@ -39,3 +44,50 @@ def test_nlpsol_reaches_the_gauss_newton_objective(recorded, method):
         assert info.objective == pytest.approx(F_n, rel=1e-6, abs=1e-6)  # U clipped to the bounds
         bad += F_n > ig.objective + 1e-3 * (1.0 + abs(ig.objective))
     assert bad <= 0.05 * len(recorded), f"{bad} of {len(recorded)} above the GN objective"
+
+
+def _sqp(**options) -> ControllerConfig:
+    return replace(ControllerConfig(), solver=Solver(method="sqpmethod", options=options))
+
+
+#: nominal-sqp with the gate width at which qrqp (CasADi 3.8.2) wrote past a heap block: with
+#: qrqp this run killed the process (munmap_chunk(): invalid pointer) or stepped 0.57 m and fell
+_GATE_REPRO = """
+import copy, json
+from biped_codegen.scenarios import SCENARIOS, run_scenario
+from biped_codegen.overrides import parse_overrides, apply_overrides
+sc = apply_overrides(copy.deepcopy(SCENARIOS["nominal-sqp"]),
+                     parse_overrides(["controller.soft.gate_width=0.015", "t_max=1.5"]))
+s = run_scenario(sc).summary
+print(json.dumps({k: s[k] for k in ("solver_failures", "solves", "end_reason",
+                                    "step_lengths_m")}))
+"""
+
+
+def test_sqp_default_qp_solver_survives_the_qrqp_crash_walk():
+    """In a subprocess: a heap overwrite kills the interpreter, not the test session."""
+    assert SQP_QPSOL != "qrqp"
+    proc = subprocess.run([sys.executable, "-c", _GATE_REPRO], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    s = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert s["solves"] > 200 and s["solver_failures"] == 0, s
+    assert s["end_reason"] == "t_max" and s["step_lengths_m"], s
+    assert max(s["step_lengths_m"]) < 0.35, s  # qrqp's run stepped 0.57 m
+
+
+def test_sqp_qp_solver_is_checked_and_quiet(recorded, capfd):
+    with pytest.raises(ValueError, match=r"controller\.solver\.options\.qpsol"):
+        Controller(config=_sqp(qpsol="no-such-qp"))
+    cfg = replace(ControllerConfig(), solver=Solver(method="ipopt", options={"qpsol": "daqp"}))
+    with pytest.raises(ValueError, match=r"controller\.solver\.options\.qpsol"):
+        Controller(config=cfg)
+    key, U0, P = recorded[0]
+    capfd.readouterr()
+    Controller(config=_sqp()).solvers[key].solve(U0, P)  # qpOASES: a banner at every build
+    # qpsol_options merge into the plugin's own, nested dicts too (osqp's verbose stays off)
+    osqp = Controller(config=_sqp(qpsol="osqp", qpsol_options={"osqp": {"eps_abs": 1e-6}}))
+    assert not osqp.solvers[key].solve(U0, P)[1].failed
+    assert capfd.readouterr().out == ""
+    # qrqp stays selectable (built here, not solved: the module docstring of solvers.py)
+    assert isinstance(Controller(config=_sqp(qpsol="qrqp")).solvers[key], NlpSol)

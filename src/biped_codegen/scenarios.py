@@ -124,7 +124,7 @@ SCENARIOS: dict[str, dict[str, Any]] = {
         "controller": {"solver": {"method": "ipopt"}},
     },
     "nominal-sqp": {
-        "description": "nominal walk with CasADi's sqpmethod (qrqp, Gauss-Newton Hessian, "
+        "description": "nominal walk with CasADi's sqpmethod (qpOASES QPs, Gauss-Newton Hessian, "
         "line search) in every NMPC",
         "controller": {"solver": {"method": "sqpmethod"}},
     },

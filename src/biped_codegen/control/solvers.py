@@ -10,12 +10,21 @@ previous plan, N m), ``P`` the packed problem data (``nlp.Layout``).
 * :class:`CGaussNewton` (the default): the same algorithm, the whole solve in C (emitted by
   :mod:`biped_codegen.control.jit` from its template), one call per solve. It reproduces the
   Python loop's iterates (same BLAS calls in the same order; tests/test_c_solver.py).
-* :class:`NlpSol`: CasADi ``nlpsol`` (IPOPT or sqpmethod, qrqp) on the same least-squares
-  objective, bounds as bounds, with the Gauss-Newton Hessian and warm starts.
+* :class:`NlpSol`: CasADi ``nlpsol`` (IPOPT or sqpmethod) on the same least-squares
+  objective, bounds as bounds, with the Gauss-Newton Hessian and warm starts. sqpmethod's QP
+  solver is ``controller.solver.options.qpsol`` (:data:`SQP_QPSOL` by default, options in
+  ``qpsol_options``). Not CasADi's own ``qrqp``, still selectable: in CasADi 3.8.2 it can
+  overwrite the heap (valgrind: an invalid 8-byte write just past a 240-byte block in
+  ``casadi_qrqp_dual_blocking``, called from ``Sqpmethod::solve_QP``), which killed the
+  process with ``munmap_chunk(): invalid pointer`` in ``nominal-sqp`` on the MuJoCo plant and
+  with ``controller.soft.gate_width`` 0.015, 0.02 or 0.025 m (where it did not, its result
+  could still be off: at 0.015 m to 1.5 s a 0.57 m step and a fall; qpOASES: 0.19 m, walks).
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 import time
 from dataclasses import dataclass
@@ -48,6 +57,23 @@ IPOPT_MU_INIT = 1e-3
 SQP_TOL_DU = 1e-4
 SQP_MAX_ITER_LS = 30
 SQP_MAX_ITER = 100
+#: sqpmethod's QP solver (``controller.solver.options.qpsol``); not qrqp (module docstring).
+#: qpOASES and daqp walk ``nominal-sqp`` alike (the same steps, 0 failed solves, also at gate
+#: widths 0.015-0.025 m, where qrqp crashed); on the MuJoCo plant, until the fall, 0 of 108
+#: solves failed with qpOASES and 36 of 102 with daqp (sqpmethod: search direction too small).
+#: daqp was about 20 % faster per solve, qpOASES about 8 % slower than qrqp; osqp (ADMM, less
+#: accurate steps) took twice the SQP iterations.
+SQP_QPSOL = "qpoases"
+#: Per QP plugin, the ``qpsol_options`` that silence it and return a failed QP to sqpmethod
+#: instead of raising (``qpsol_options`` of the settings merge into these). Other plugins
+#: CasADi can load get only ``error_on_fail``.
+QPSOL_OPTIONS: dict[str, dict] = {
+    "qpoases": {"printLevel": "none", "error_on_fail": False},
+    "daqp": {"error_on_fail": False},
+    "osqp": {"osqp": {"verbose": False}, "error_on_fail": False},
+    "qrqp": {"print_iter": False, "print_header": False, "print_info": False,
+             "error_on_fail": False},
+}
 #: ``controller.solver.options.hessian`` of nlpsol: the Gauss-Newton J^T J (default) or the
 #: exact Hessian of the Lagrangian (CasADi's second derivatives through the dynamics).
 NLPSOL_HESSIANS = ("gauss-newton", "exact")
@@ -238,6 +264,10 @@ class NlpSol:
         if hessian not in NLPSOL_HESSIANS:
             raise ValueError(f"controller.solver.options.hessian: expected one of "
                              f"{', '.join(map(repr, NLPSOL_HESSIANS))}, got {hessian!r}")
+        qpsol = extra.pop("qpsol", SQP_QPSOL)
+        if ipopt and ("qpsol" in settings.options or "qpsol_options" in settings.options):
+            raise ValueError("controller.solver.options.qpsol/qpsol_options: sqpmethod's QP "
+                             "solver; method 'ipopt' has none")
         opts: dict = {"print_time": False}
         if hessian == "gauss-newton":
             opts["hess_lag"] = hess
@@ -248,17 +278,25 @@ class NlpSol:
                              "warm_start_init_point": "yes",
                              "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6}
         else:
-            opts.update({"qpsol": "qrqp", "print_header": False, "print_iteration": False,
+            if not isinstance(qpsol, str) or not ca.has_conic(qpsol):
+                raise ValueError(f"controller.solver.options.qpsol: {qpsol!r} is not a QP "
+                                 f"solver CasADi can load (e.g. "
+                                 f"{', '.join(map(repr, QPSOL_OPTIONS))})")
+            opts.update({"qpsol": qpsol, "print_header": False, "print_iteration": False,
                          "print_status": False, "tol_du": SQP_TOL_DU,
                          "max_iter_ls": SQP_MAX_ITER_LS,
-                         "qpsol_options": {"print_iter": False, "print_header": False,
-                                           "error_on_fail": False},
+                         "qpsol_options": QPSOL_OPTIONS.get(qpsol, {"error_on_fail": False}),
                          "max_iter": max(settings.max_iter, SQP_MAX_ITER),
                          "error_on_fail": False})
         for key, value in extra.items():  # nested dicts (e.g. "ipopt") merge into ours
-            opts[key] = {**opts[key], **value} if isinstance(opts.get(key), dict) else value
-        self._nlp = ca.nlpsol(f"{problem.name}_nlp", settings.method,
-                              {"x": U, "p": Pm, "f": f}, opts)
+            opts[key] = _merged(opts.get(key), value)
+        # qpOASES prints its licence banner (through CasADi to sys.stdout) whenever a QP
+        # solver is built, whatever printLevel says; it is built here, not in solve
+        quiet = (contextlib.redirect_stdout(io.StringIO()) if opts.get("qpsol") == "qpoases"
+                 else contextlib.nullcontext())
+        with quiet:
+            self._nlp = ca.nlpsol(f"{problem.name}_nlp", settings.method,
+                                  {"x": U, "p": Pm, "f": f}, opts)
         self._objective = problem.objective
         self._lam = np.zeros(problem.n_u)
         self._shift = len(problem.own)
@@ -286,6 +324,13 @@ class NlpSol:
             self._lam = np.asarray(sol["lam_x"]).ravel()
         return U, SolveInfo(status, int(stats.get("iter_count", 0)), fval,
                             time.perf_counter() - t0)
+
+
+def _merged(ours, theirs):
+    """``theirs`` over ``ours``, dicts merged key by key at every depth."""
+    if isinstance(ours, dict) and isinstance(theirs, dict):
+        return {**ours, **{k: _merged(ours.get(k), v) for k, v in theirs.items()}}
+    return theirs
 
 
 def gn_loop(settings: Solver) -> str:
