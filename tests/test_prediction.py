@@ -123,3 +123,7 @@ def test_nlpsol_hessian_option_is_checked(model):
                                                      options={"hessian": "bfgs"}))
     with pytest.raises(ValueError, match="options.hessian"):
         NlpSol(_problem(model, cfg, which=2), cfg.solver, cfg.soft.rho)
+    # the exact Hessian needs the dynamics inline: the compiled ones have first derivatives only
+    exact = replace(cfg, solver=replace(cfg.solver, options={"hessian": "exact"}))
+    with pytest.raises(ValueError, match="prediction_dynamics = 'inline'"):
+        NlpSol(_problem(model, exact, which=2), exact.solver, exact.soft.rho)

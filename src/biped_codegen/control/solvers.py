@@ -75,7 +75,9 @@ QPSOL_OPTIONS: dict[str, dict] = {
              "error_on_fail": False},
 }
 #: ``controller.solver.options.hessian`` of nlpsol: the Gauss-Newton J^T J (default) or the
-#: exact Hessian of the Lagrangian (CasADi's second derivatives through the dynamics).
+#: exact Hessian of the Lagrangian (CasADi's second derivatives through the dynamics: only with
+#: ``prediction_dynamics = "inline"``, since the compiled external dynamics have first
+#: derivatives only).
 NLPSOL_HESSIANS = ("gauss-newton", "exact")
 
 
@@ -264,6 +266,12 @@ class NlpSol:
         if hessian not in NLPSOL_HESSIANS:
             raise ValueError(f"controller.solver.options.hessian: expected one of "
                              f"{', '.join(map(repr, NLPSOL_HESSIANS))}, got {hessian!r}")
+        dynamics = settings.options.get("prediction_dynamics",
+                                        PREDICTION_OPTIONS["prediction_dynamics"])
+        if hessian == "exact" and dynamics != "inline":
+            raise ValueError("controller.solver.options.hessian: 'exact' needs "
+                             "controller.solver.options.prediction_dynamics = 'inline' (the "
+                             "compiled external dynamics have no second derivatives)")
         qpsol = extra.pop("qpsol", SQP_QPSOL)
         if ipopt and ("qpsol" in settings.options or "qpsol_options" in settings.options):
             raise ValueError("controller.solver.options.qpsol/qpsol_options: sqpmethod's QP "
