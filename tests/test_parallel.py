@@ -204,3 +204,106 @@ def test_a_background_cluster_starts_while_the_caller_works_and_serves_run_jobs(
 def test_bad_worker_count_is_refused():
     with pytest.raises(ValueError, match="workers"):
         run_jobs(math.sqrt, [1.0], workers=0)
+
+
+# -- the journal: an interrupted batch resumes -----------------------------------------------
+
+
+def _logged_sqrt(job: dict) -> float:
+    """A job function that notes each call in the file ``job["log"]`` (one line: its x)."""
+    with open(job["log"], "a") as fh:
+        fh.write(f"{job['x']}\n")
+    return math.sqrt(job["x"])
+
+
+def _shaped(job: dict) -> dict:
+    """A job function returning a tuple, a numpy scalar and an infinity."""
+    import numpy as np
+
+    return {"pair": (job["x"], job["x"] + 1), "np": np.float64(job["x"]), "inf": math.inf}
+
+
+def _calls(log: Path) -> list[float]:
+    return [float(x) for x in log.read_text().split()] if log.exists() else []
+
+
+def test_a_journal_is_reused_failures_run_again_and_other_jobs_do_not_match(tmp_path):
+    from biped_codegen.parallel import Journal
+
+    log, journal = tmp_path / "calls.txt", tmp_path / "out.journal.jsonl"
+    jobs = [{"log": str(log), "x": x} for x in (4.0, -1.0, 9.0)]
+    first = run_jobs(_logged_sqrt, jobs, workers=2, journal=journal)
+    assert [o.value for o in first.outcomes] == [2.0, None, 3.0]
+    assert sorted(_calls(log)) == [-1.0, 4.0, 9.0]
+    lines = [json.loads(line) for line in journal.read_text().splitlines()]
+    assert len(lines) == 3 and {r["worker"] for r in lines} <= {o.worker for o in first.outcomes}
+
+    log.unlink()
+    progress: list[str] = []
+    more = [*jobs, {"log": str(log), "x": 16.0}]  # one job more, in a new batch
+    second = run_jobs(_logged_sqrt, more, workers=1, journal=journal, progress=progress.append)
+    assert sorted(_calls(log)) == [-1.0, 16.0]  # the failed and the new one, not 4 and 9
+    assert [o.value for o in second.outcomes] == [2.0, None, 3.0, 4.0]
+    assert second.outcomes[1].error.startswith("ValueError")
+    # the reused outcomes name the workers of the first batch (a cluster since closed)
+    assert [o.worker for o in second.outcomes[::2]] == [first.outcomes[0].worker,
+                                                        first.outcomes[2].worker]
+    assert f"resuming 2 of 4 runs from {journal}" in progress[0]
+    assert "4/4" in progress[-1]
+
+    log.unlink()
+    other = run_jobs(math.sqrt, [4.0, 9.0], workers=1, journal=journal)  # other fn, other jobs
+    changed = run_jobs(_logged_sqrt, [{"log": str(log), "x": 25.0}], workers=1, journal=journal)
+    assert [o.value for o in other.outcomes] == [2.0, 3.0]
+    assert [o.value for o in changed.outcomes] == [5.0] and _calls(log) == [25.0]
+    book = Journal(journal, _logged_sqrt)
+    book.close()
+    # sqrt 4, 9 and _logged_sqrt 4, 9, 16, 25 (not -1: it failed, twice)
+    assert book.unreadable == 0 and len(book.done) == 6
+
+
+def test_a_truncated_last_line_is_ignored_and_cut(tmp_path):
+    log, journal = tmp_path / "calls.txt", tmp_path / "out.journal.jsonl"
+    jobs = [{"log": str(log), "x": x} for x in (4.0, 9.0)]
+    run_jobs(_logged_sqrt, jobs[:1], workers=1, journal=journal)
+    whole = journal.read_text()
+    journal.write_text(whole + whole[:len(whole) // 2])  # killed while writing a second line
+    log.unlink()
+    progress: list[str] = []
+    again = run_jobs(_logged_sqrt, jobs, workers=1, journal=journal, progress=progress.append)
+    assert [o.value for o in again.outcomes] == [2.0, 3.0] and _calls(log) == [9.0]
+    assert f"resuming 1 of 2 runs from {journal}" in progress[0]
+    lines = journal.read_text().splitlines()
+    assert len(lines) == 2 and all(json.loads(line)["error"] is None for line in lines)
+
+
+def test_journalled_values_are_their_json_round_trip_fresh_or_resumed(tmp_path):
+    journal = tmp_path / "out.journal.jsonl"
+    fresh = run_jobs(_shaped, [{"x": 1.5}], workers=1, journal=journal)
+    resumed = run_jobs(_shaped, [{"x": 1.5}], workers=1, journal=journal)
+    want = {"pair": [1.5, 2.5], "np": 1.5, "inf": math.inf}
+    assert fresh.outcomes[0].value == want and type(fresh.outcomes[0].value["np"]) is float
+    assert resumed.outcomes[0].value == want
+    assert run_jobs(_shaped, [{"x": 1.5}], workers=1).outcomes[0].value["pair"] == (1.5, 2.5)
+
+
+def test_the_job_key_is_stable_and_names_the_whole_job():
+    from biped_codegen.parallel import job_key
+
+    a = {"name": "x", "t_max": 1.0, "disturbances": [{"type": "Push", "t": 2.0}]}
+    b = {"disturbances": [{"t": 2.0, "type": "Push"}], "t_max": 1.0, "name": "x"}
+    assert job_key(run_summary, a) == job_key(run_summary, b)  # key order does not matter
+    assert job_key(run_summary, a) != job_key(run_summary, {**a, "t_max": 1.5})
+    assert job_key(run_summary, a) != job_key(math.sqrt, a)
+    assert job_key(run_summary, a) != job_key(run_summary, a, {"source_hash": "other"})
+    assert job_key(run_summary, ("n", a)) == job_key(run_summary, ["n", a])
+
+
+REPORTS = ("push-sweep", "family", "plants", "montecarlo", "neighbourhood", "departures")
+
+
+@pytest.mark.parametrize("command", REPORTS)
+def test_every_report_names_its_journal_and_takes_fresh(command, capsys):
+    assert cli.main([command, "--help"]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert "--fresh" in out and "<out>.journal.jsonl" in out and "interrupted" in out

@@ -326,7 +326,17 @@ def test_bad_input_exits_2_before_any_run(args, word, tmp_path, capsys):
     rc = cli.main([*args, "--out", str(out), "--quiet"])
     err = capsys.readouterr().err
     assert rc == 2 and word in err and "Traceback" not in err, err
-    assert not out.exists()
+    assert not out.exists() and not (tmp_path / "out.journal.jsonl").exists()
+
+
+def test_fresh_deletes_the_journal_and_without_it_the_journal_is_kept(tmp_path, capsys):
+    journal = tmp_path / "out.journal.jsonl"
+    journal.write_text('{"key": "k", "fn": "f", "value": 1, "error": null, "worker": null}\n')
+    argv = ["neighbourhood", "--only", "bogus", "--out", str(tmp_path / "out"), "--quiet"]
+    assert cli.main(argv) == 2  # refused (an unknown setting) before any run
+    assert journal.exists()
+    assert cli.main([*argv, "--fresh"]) == 2
+    assert "--only" in capsys.readouterr().err and not journal.exists()
 
 
 @pytest.mark.parametrize("command", ["neighbourhood", "departures"])
@@ -372,6 +382,46 @@ def test_a_tiny_neighbourhood_end_to_end(tmp_path, capsys):
         assert r["lines"]["walk"] is False  # 0.3 s is not a walk
     md = (out / "neighbourhood.md").read_text()
     assert md in captured.out and "| `filter_s` | +10 % | 0.165 |" in md
+    assert not (tmp_path / "nb.journal.jsonl").exists()  # deleted once the folder is written
+
+
+def test_an_interrupted_neighbourhood_resumes_from_its_journal(tmp_path, capsys, monkeypatch):
+    from biped_codegen import regions
+    from biped_codegen.outputs import json_clean
+
+    out, journal = tmp_path / "nb", tmp_path / "nb.journal.jsonl"
+    argv = ["neighbourhood", "--only", "filter_s", "--scenario", "nominal",
+            "--set", "t_max=0.3", "--workers", "1", "--out", str(out)]
+    first: dict = {}
+
+    def full_disk(folder, stem, data, markdown):
+        first.update(data=json_clean(data), markdown=markdown)  # as it would be written
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(regions, "_save_report", full_disk)
+    assert cli.main(argv) == 2  # all 3 runs done, then the save fails
+    err = capsys.readouterr().err
+    assert "No space left" in err and f"kept in {journal}" in err and not out.exists()
+    lines = journal.read_text().splitlines()
+    assert len(lines) == 3
+    # as if killed while the third outcome was being written
+    journal.write_text("\n".join(lines[:2]) + "\n" + lines[2][:50])
+    monkeypatch.undo()
+    assert cli.main(argv) == 0
+    captured = capsys.readouterr()
+    assert f"resuming 2 of 3 runs from {journal}" in captured.err and "3/3 runs" in captured.err
+    assert not journal.exists()  # the folder is written: the journal is gone
+
+    def tables(markdown: str) -> list[str]:  # without the line "N runs in T s on K workers."
+        return [line for line in markdown.splitlines() if " runs in " not in line]
+
+    assert tables((out / "neighbourhood.md").read_text()) == tables(first["markdown"])
+    data = json.loads((out / "neighbourhood.json").read_text())
+
+    def runs(d: dict) -> list[dict]:
+        return [{k: v for k, v in r.items() if k != "worker"} for r in d["runs"]]
+
+    assert runs(data) == runs(first["data"])
 
 
 def test_a_tiny_departures_report_end_to_end(tmp_path, capsys):

@@ -4,10 +4,16 @@ acceptance lines kept over a family of perturbed runs (``family``), and state su
 with their uncertainty over random draws around case 1 (``montecarlo``). The three last run
 in parallel on a local Dask cluster, or on a cluster named by ``--scheduler``.
 
+The reports on the cluster (push-sweep, family, plants, montecarlo, neighbourhood,
+departures) keep each finished run in a journal beside their output folder,
+``<out>.journal.jsonl``, so that an interrupted report resumes where it stopped; it is deleted
+once the output is written (``--fresh`` starts over).
+
 Exit codes: 0 success (also when the simulated robot fell: the summary says so), 1 the
 compiled library is missing or stale (the message says ``make codegen``), 2 bad input (an
 unknown scenario, an invalid TOML file, a run folder that is not a saved run, an --out that
-cannot be written, an unreachable scheduler or a worker that fails the pre-flight check).
+cannot be written, an unreachable scheduler or a worker that fails the pre-flight check),
+130 a report interrupted (Ctrl-C; its journal kept).
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-EXIT_OK, EXIT_LIBRARY, EXIT_INPUT = 0, 1, 2
+EXIT_OK, EXIT_LIBRARY, EXIT_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 _EPILOG = """\
 examples:
@@ -41,7 +47,9 @@ scenario and overrides only the keys given.
 Parallel commands (push-sweep, family, montecarlo) start a local Dask cluster, one worker
 process per core; --scheduler tcp://HOST:PORT (or $BIPED_SCHEDULER) uses an existing cluster.
 A worker needs this package installed, `make codegen` done, a C compiler and a writable
-generated/; each is checked on every worker before any run.
+generated/; each is checked on every worker before any run. The reports on the cluster keep
+each finished run in OUT.journal.jsonl beside their --out folder: the same command run again
+after an interruption resumes from it (--fresh starts over); it is deleted once OUT is written.
 
 exit codes: 0 success (also if the robot fell: see the summary), 1 compiled library missing
 or stale (run `make codegen`), 2 bad input (also an unreachable scheduler or a bad worker).
@@ -309,13 +317,19 @@ _SET_HELP = ("a scenario override for every run, repeatable: KEY is a dotted pat
 
 
 def _cluster_args(p: argparse.ArgumentParser) -> None:
-    """--workers and --scheduler of the commands that run on the Dask runner."""
+    """--workers, --scheduler and --fresh of the commands that run on the Dask runner."""
     p.add_argument("--workers", metavar="N", type=int, default=None,
                    help="worker processes of the local cluster, >= 1 (default: the number "
                    "of cores; not used with --scheduler)")
     p.add_argument("--scheduler", metavar="ADDR", default=None,
                    help="run on the Dask cluster at ADDR (tcp://HOST:PORT; default: "
                    "$BIPED_SCHEDULER, else a local cluster)")
+    p.add_argument("--fresh", action="store_true",
+                   help="start over: delete the journal <out>.journal.jsonl first. Without "
+                   "it an interrupted run resumes from that journal (beside the output "
+                   "folder, deleted once the folder is written); only runs of the same "
+                   "settings (scenario, overrides, seed, draw) are reused, so changed "
+                   "settings run anew anyway")
 
 
 # -- output helpers --------------------------------------------------------------------------
@@ -544,18 +558,32 @@ def _stderr_progress(quiet: bool) -> Callable[[str], None]:
     return progress
 
 
-def _run_and_save(name: str, run: Callable[[], Any], out: Path,
-                  input_errors: tuple[type[Exception], ...]) -> tuple[Any, Any] | int:
-    """``run()`` then ``result.save(out)``: (result, what save returned), or the exit code
-    after printing the error (a missing/stale library, one of ``input_errors``, a cluster
-    that cannot run, an unwritable folder). ``out`` is checked before the run."""
+def _run_and_save(name: str, run: Callable[[Path], Any], out: Path,
+                  input_errors: tuple[type[Exception], ...],
+                  fresh: bool = False) -> tuple[Any, Any] | int:
+    """``run(journal)`` then ``result.save(out)``: (result, what save returned), or the exit
+    code after printing the error (a missing/stale library, one of ``input_errors``, a
+    cluster that cannot run, an unwritable folder, an interruption). ``out`` is checked
+    before the run. ``journal`` is ``<out>.journal.jsonl`` (:func:`~biped_codegen.parallel.
+    journal_path`), removed first when ``fresh`` and after a successful save."""
     from biped_codegen.compiled import LibraryError
-    from biped_codegen.parallel import ClusterError
+    from biped_codegen.parallel import ClusterError, journal_path
 
     if _refuse_out(out):
         return EXIT_INPUT
+    journal = journal_path(out)
+
+    def kept() -> str:
+        return (f"; the finished runs are kept in {journal}: the same command resumes from "
+                f"there (--fresh starts over)" if journal.exists() else "")
+
     try:
-        result = run()
+        if fresh:
+            journal.unlink(missing_ok=True)
+        result = run(journal)
+    except KeyboardInterrupt:
+        _err(f"{name}: interrupted{kept()}")
+        return EXIT_INTERRUPTED
     except LibraryError as exc:
         _err(str(exc))
         return EXIT_LIBRARY
@@ -566,10 +594,12 @@ def _run_and_save(name: str, run: Callable[[], Any], out: Path,
         _err(f"{name}: {exc}")
         return EXIT_INPUT
     try:
-        return result, result.save(out)
+        saved = result.save(out)
     except OSError as exc:
-        _err(f"cannot write the output folder {out}: {exc}")
+        _err(f"cannot write the output folder {out}: {exc}{kept()}")
         return EXIT_INPUT
+    journal.unlink(missing_ok=True)
+    return result, saved
 
 
 def _cmd_push_sweep(args: argparse.Namespace) -> int:
@@ -582,9 +612,10 @@ def _cmd_push_sweep(args: argparse.Namespace) -> int:
         _err(f"push-sweep: {exc}")
         return EXIT_INPUT
     progress = _stderr_progress(args.quiet)
-    done = _run_and_save("push-sweep", lambda: push_sweep(
+    done = _run_and_save("push-sweep", lambda journal: push_sweep(
         args.base, mags, args.phases, args.workers, progress=progress,
-        scheduler=args.scheduler), args.out, (SweepError, ScenarioError, ValueError))
+        scheduler=args.scheduler, journal=journal), args.out,
+        (SweepError, ScenarioError, ValueError), args.fresh)
     if isinstance(done, int):
         return done
     result, paths = done
@@ -606,9 +637,10 @@ def _cmd_family(args: argparse.Namespace) -> int:
         _err(f"family: {exc}")
         return EXIT_INPUT
     progress = _stderr_progress(args.quiet)
-    done = _run_and_save("family", lambda: run_family(
+    done = _run_and_save("family", lambda journal: run_family(
         overrides, args.workers, progress=progress, only=args.only,
-        scheduler=args.scheduler), args.out, (FamilyError, ValueError))
+        scheduler=args.scheduler, journal=journal), args.out, (FamilyError, ValueError),
+        args.fresh)
     if isinstance(done, int):
         return done
     result, path = done
@@ -629,10 +661,10 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
         _err(f"montecarlo: {exc}")
         return EXIT_INPUT
     progress = _stderr_progress(args.quiet)
-    done = _run_and_save("montecarlo", lambda: run_montecarlo(
+    done = _run_and_save("montecarlo", lambda journal: run_montecarlo(
         args.base, args.n, args.seed, ranges, overrides, scheduler=args.scheduler,
-        workers=args.workers, progress=progress, paired=args.paired), args.out,
-        (MonteCarloError, ValueError))
+        workers=args.workers, progress=progress, paired=args.paired, journal=journal),
+        args.out, (MonteCarloError, ValueError), args.fresh)
     if isinstance(done, int):
         return done
     result, paths = done
@@ -648,9 +680,9 @@ def _cmd_plants(args: argparse.Namespace) -> int:
     from biped_codegen import plants_report
 
     progress = _stderr_progress(args.quiet)
-    done = _run_and_save("plants", lambda: plants_report.run(
-        args.only, scheduler=args.scheduler, workers=args.workers, progress=progress),
-        args.out, (ValueError,))
+    done = _run_and_save("plants", lambda journal: plants_report.run(
+        args.only, scheduler=args.scheduler, workers=args.workers, progress=progress,
+        journal=journal), args.out, (ValueError,), args.fresh)
     if isinstance(done, int):
         return done
     result, paths = done
@@ -662,7 +694,7 @@ def _cmd_plants(args: argparse.Namespace) -> int:
 
 def _cmd_region_report(name: str, args: argparse.Namespace, run, n_runs) -> int:
     """The neighbourhood / departures commands: parse --set, run ``run(overrides,
-    progress)`` on the cluster, save, print the table and ``n_runs(result)``."""
+    progress, journal)`` on the cluster, save, print the table and ``n_runs(result)``."""
     from biped_codegen.overrides import parse_overrides
     from biped_codegen.regions import RegionsError
 
@@ -672,8 +704,8 @@ def _cmd_region_report(name: str, args: argparse.Namespace, run, n_runs) -> int:
         _err(f"{name}: {exc}")
         return EXIT_INPUT
     progress = _stderr_progress(args.quiet)
-    done = _run_and_save(name, lambda: run(overrides, progress), args.out,
-                         (RegionsError, ValueError))
+    done = _run_and_save(name, lambda journal: run(overrides, progress, journal), args.out,
+                         (RegionsError, ValueError), args.fresh)
     if isinstance(done, int):
         return done
     result, paths = done
@@ -686,18 +718,18 @@ def _cmd_region_report(name: str, args: argparse.Namespace, run, n_runs) -> int:
 def _cmd_neighbourhood(args: argparse.Namespace) -> int:
     from biped_codegen.regions import run_neighbourhood
 
-    return _cmd_region_report("neighbourhood", args, lambda overrides, progress: (
+    return _cmd_region_report("neighbourhood", args, lambda overrides, progress, journal: (
         run_neighbourhood(args.only, args.scenarios, overrides, workers=args.workers,
-                          scheduler=args.scheduler, progress=progress)),
+                          scheduler=args.scheduler, progress=progress, journal=journal)),
         lambda result: len(result.runs))
 
 
 def _cmd_departures(args: argparse.Namespace) -> int:
     from biped_codegen.regions import run_departures
 
-    return _cmd_region_report("departures", args, lambda overrides, progress: (
+    return _cmd_region_report("departures", args, lambda overrides, progress, journal: (
         run_departures(args.n, args.seed, args.only, overrides, workers=args.workers,
-                       scheduler=args.scheduler, progress=progress)),
+                       scheduler=args.scheduler, progress=progress, journal=journal)),
         lambda result: sum(len(r) for r in result.runs.values()))
 
 

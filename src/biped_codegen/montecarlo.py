@@ -416,12 +416,14 @@ def run_montecarlo(base: str, n: int, seed: int, ranges: Mapping[str, Any] | Non
                    overrides: Mapping[str, Any] | None = None, scheduler: str | None = None,
                    workers: int | None = None,
                    progress: Callable[[str], None] | None = None,
-                   paired: bool = False) -> MonteCarloResult:
+                   paired: bool = False, journal: Path | None = None) -> MonteCarloResult:
     """``n`` closed-loop runs of ``base`` (a named scenario) with draws from ``seed``, on the
     parallel runner (:func:`biped_codegen.parallel.run_jobs`). ``ranges`` replaces the default
     range of the factors it names; ``overrides`` ({dotted key: value}) apply to every run
     before the draws. ``paired``: each draw also runs without its push (extra jobs of the same
-    batch; a base without a Push raises). Every scenario is resolved before any run: a bad one
+    batch; a base without a Push raises). ``journal``: a file that keeps each run's outcome
+    and resumes an interrupted report (see :func:`~biped_codegen.parallel.run_jobs`). Every
+    scenario is resolved before any run: a bad one
     raises :class:`MonteCarloError` naming the key; a bad cluster :class:`ClusterError`."""
     from biped_codegen.compiled import load_model
     from biped_codegen.parallel import run_jobs, run_summary
@@ -470,7 +472,7 @@ def run_montecarlo(base: str, n: int, seed: int, ranges: Mapping[str, Any] | Non
     load_model()  # the client's own library first: LibraryError (make codegen) if missing
     t0 = time.perf_counter()
     batch = run_jobs(run_summary, [*scenarios, *twins], scheduler=scheduler, workers=workers,
-                     progress=progress, label="runs")
+                     progress=progress, label="runs", journal=journal)
     pushed, unpushed = batch.outcomes[:n], batch.outcomes[n:]
     runs = [_entry(i, v, sc, o.value, o.error, o.worker)
             for i, (v, sc, o) in enumerate(zip(draws, scenarios, pushed, strict=True))]

@@ -11,12 +11,18 @@ everything with a :class:`ClusterError` naming it and what to run. An unreachabl
 fails after :data:`CONNECT_TIMEOUT_S`, naming the address.
 
 A run that raises on a worker becomes a failed :class:`Outcome` with its message and the
-worker's address; the others go on. A worker needs: this package installed, ``make codegen``
-done in the checkout it imports, a C compiler, and a writable ``generated/``.
+worker's address; the others go on. With a ``journal`` (a JSON-lines file) every outcome is
+appended to it as it arrives, and a later call with the same jobs reuses the successful ones
+instead of running them again (:func:`run_jobs`), so an interrupted report resumes.
+
+A worker needs: this package installed, ``make codegen`` done in the checkout it imports, a C
+compiler, and a writable ``generated/``.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import os
 import shutil
@@ -25,7 +31,8 @@ import uuid
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import IO, Any
 
 from biped_codegen.progress import bar
 
@@ -283,41 +290,61 @@ class BackgroundClient:
 
 def run_jobs(fn: Callable[[Any], Any], jobs: Sequence[Any], scheduler: str | None = None,
              workers: int | None = None, progress: Callable[[str], None] | None = None,
-             label: str = "runs", client: Any = None) -> Batch:
+             label: str = "runs", client: Any = None, journal: Path | None = None) -> Batch:
     """Run ``fn(job)`` for every job on the cluster (:func:`open_client`, or ``client``, a
     client already open, e.g. :meth:`BackgroundClient.client`); ``fn`` must be a
     module-level function (sent by reference). ``progress`` gets bar lines: runs done/total,
-    failures, time left. Local clusters get ``min(workers, len(jobs))`` processes."""
+    failures, time left. Local clusters get ``min(workers, jobs to run)`` processes.
+
+    ``journal``: a JSON-lines file (see :class:`Journal`). Each outcome is appended to it as
+    it arrives (flushed and fsynced); the jobs whose :func:`job_key` has a successful outcome
+    there already are not run again, their outcomes are the journal's (failed ones are run
+    again). With a journal every value is its JSON round trip, fresh or resumed alike."""
     from contextlib import nullcontext
 
     from distributed import as_completed
 
     say = progress or (lambda _line: None)
     t0 = time.perf_counter()
-    n_local = min(_positive_workers(workers), max(len(jobs), 1))
-    opened = nullcontext(client) if client is not None else open_client(scheduler, n_local)
-    with opened as client:
-        n_workers = len(client.scheduler_info(n_workers=-1)["workers"]) \
-            if _has_n_workers_arg(client) else len(client.scheduler_info()["workers"])
-        where = scheduler_address(scheduler) or "local cluster"
-        tag = uuid.uuid4().hex[:8]
-        futures = {client.submit(_call, fn, job, key=f"{label}-{tag}-{i}", pure=False): i
-                   for i, job in enumerate(jobs)}
-        outcomes: list[Outcome | None] = [None] * len(jobs)
-        say(bar(0, len(jobs), f"{label} on {n_workers} workers ({where})", failed=0))
-        t_run, done, failed = time.perf_counter(), 0, 0
-        for fut in as_completed(futures):
-            i = futures[fut]
-            try:
-                value, error, addr = fut.result()
-            except Exception as exc:  # the worker died (KilledWorker) or the result was lost
-                value, error, addr = None, f"{type(exc).__name__}: {exc}", None
-            outcomes[i] = Outcome(value, error, addr)
-            done += 1
-            failed += error is not None
-            elapsed = time.perf_counter() - t_run
-            say(bar(done, len(jobs), f"{label}, {elapsed:.0f} s elapsed", failed=failed,
-                    eta_s=elapsed / done * (len(jobs) - done)))
+    outcomes: list[Outcome | None] = [None] * len(jobs)
+    book = Journal(journal, fn) if journal is not None else None
+    try:
+        keys = [book.key(job) for job in jobs] if book is not None else []
+        for i, key in enumerate(keys):
+            outcomes[i] = book.done.get(key) if book is not None else None
+        todo = [i for i, o in enumerate(outcomes) if o is None]
+        if book is not None and len(todo) < len(jobs):
+            say(f"resuming {len(jobs) - len(todo)} of {len(jobs)} {label} from {book.path}"
+                + (f" ({book.unreadable} unreadable lines ignored)" if book.unreadable else ""))
+        n_local = min(_positive_workers(workers), max(len(todo), 1))
+        opened = nullcontext(client) if client is not None else open_client(scheduler, n_local)
+        with opened as client:
+            n_workers = len(client.scheduler_info(n_workers=-1)["workers"]) \
+                if _has_n_workers_arg(client) else len(client.scheduler_info()["workers"])
+            where = scheduler_address(scheduler) or "local cluster"
+            tag = uuid.uuid4().hex[:8]
+            futures = {client.submit(_call, fn, jobs[i], key=f"{label}-{tag}-{i}", pure=False): i
+                       for i in todo}
+            resumed = len(jobs) - len(todo)
+            failed = 0
+            say(bar(resumed, len(jobs), f"{label} on {n_workers} workers ({where})", failed=0))
+            t_run, done = time.perf_counter(), 0
+            for fut in as_completed(futures):
+                i = futures[fut]
+                try:
+                    value, error, addr = fut.result()
+                except Exception as exc:  # the worker died (KilledWorker) or the result was lost
+                    value, error, addr = None, f"{type(exc).__name__}: {exc}", None
+                outcome = Outcome(value, error, addr)
+                outcomes[i] = book.record(keys[i], outcome) if book is not None else outcome
+                done += 1
+                failed += error is not None
+                elapsed = time.perf_counter() - t_run
+                say(bar(resumed + done, len(jobs), f"{label}, {elapsed:.0f} s elapsed",
+                        failed=failed, eta_s=elapsed / done * (len(todo) - done)))
+    finally:
+        if book is not None:
+            book.close()
     assert all(o is not None for o in outcomes)
     return Batch([o for o in outcomes if o is not None], n_workers, scheduler_address(scheduler),
                  time.perf_counter() - t0)
@@ -336,6 +363,110 @@ def run_summary(scenario: Mapping[str, Any]) -> dict[str, Any]:
     return run_scenario(dict(scenario)).summary
 
 
+# -- the journal -------------------------------------------------------------------------------
+
+
+def _plain(x: Any) -> Any:
+    """``json.dumps``'s fallback: numpy scalars and arrays to Python, sets sorted, else
+    TypeError (a value the journal cannot hold)."""
+    if hasattr(x, "tolist"):  # numpy scalar or array
+        return x.tolist()
+    if isinstance(x, set | frozenset):
+        return sorted(x, key=repr)
+    raise TypeError(f"{type(x).__name__} is not JSON data")
+
+
+def _fn_name(fn: Callable[[Any], Any]) -> str:
+    """``module.qualname`` of a job function."""
+    return f"{getattr(fn, '__module__', '')}.{getattr(fn, '__qualname__', repr(fn))}"
+
+
+def job_key(fn: Callable[[Any], Any], job: Any, library: Mapping[str, Any] | None = None,
+            ) -> str:
+    """The journal's key of ``fn(job)``: sha256 of the function's qualified name, the
+    compiled ``library``'s manifest entries (:data:`MANIFEST_KEYS`) and the job as sorted
+    JSON (tuples as lists). The same job gives the same key in every process."""
+    try:
+        text = json.dumps(job, sort_keys=True, default=_plain, separators=(",", ":"))
+    except (TypeError, ValueError):  # not JSON data: its repr (stable for plain values)
+        text = "repr:" + repr(job)
+    head = json.dumps([_fn_name(fn), dict(library or {})], sort_keys=True, default=str)
+    return hashlib.sha256(f"{head}\n{text}".encode()).hexdigest()
+
+
+class Journal:
+    """The outcomes of :func:`run_jobs` in a JSON-lines file, one line per outcome:
+    ``{"key", "fn", "value", "error", "worker"}``. Opening it reads the successful outcomes
+    already there (:attr:`done`, by key; failed ones are left out) and cuts a last line
+    without its newline (a write that was killed); lines that do not parse are ignored
+    (:attr:`unreadable`). :meth:`record` appends one outcome, flushed and fsynced."""
+
+    def __init__(self, path: Path, fn: Callable[[Any], Any]) -> None:
+        self.path = Path(path)
+        self.fn = _fn_name(fn)
+        self._fn = fn
+        self._library = _client_manifest()
+        self.done: dict[str, Outcome] = {}
+        self.unreadable = 0
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._created = not self.path.exists()
+        self._fh: IO[bytes] = open(self.path, "a+b")
+        self._read()
+
+    def key(self, job: Any) -> str:
+        """:func:`job_key` of this journal's function and the client's library."""
+        return job_key(self._fn, job, self._library)
+
+    def _read(self) -> None:
+        self._fh.seek(0)
+        data = self._fh.read()
+        if data and not data.endswith(b"\n"):  # killed mid-write: drop the partial line
+            data = data[:data.rfind(b"\n") + 1]
+            self._fh.truncate(len(data))
+        for line in data.decode("utf-8", errors="replace").splitlines():
+            if not line.strip():
+                continue
+            try:
+                rec = json.loads(line)
+                outcome = Outcome(rec["value"], rec["error"], rec["worker"])
+                key = rec["key"]
+                if not isinstance(key, str):
+                    raise TypeError("key")
+            except (ValueError, TypeError, KeyError):
+                self.unreadable += 1
+                continue
+            if outcome.error is None:
+                self.done[key] = outcome
+
+    def record(self, key: str, outcome: Outcome) -> Outcome:
+        """Append ``outcome`` of the job ``key``; returns it as the journal holds it (its
+        value's JSON round trip). A value that is not JSON data is kept as it is and its
+        outcome not journalled (it runs again on a resume)."""
+        try:
+            line = json.dumps({"key": key, "fn": self.fn, "value": outcome.value,
+                               "error": outcome.error, "worker": outcome.worker},
+                              default=_plain)
+        except (TypeError, ValueError):
+            return outcome
+        self._fh.write(line.encode() + b"\n")  # (append mode: at the end)
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+        return Outcome(json.loads(line)["value"], outcome.error, outcome.worker)
+
+    def close(self) -> None:
+        """Close the file; remove it if this journal created it and wrote nothing."""
+        self._fh.close()
+        if self._created and self.path.exists() and self.path.stat().st_size == 0:
+            self.path.unlink()
+
+
+def journal_path(out: str | Path) -> Path:
+    """The journal of a report written to the folder ``out``: ``<out>.journal.jsonl`` beside
+    it (the folder itself is replaced atomically at the end)."""
+    out = Path(out).resolve()
+    return out.with_name(out.name + ".journal.jsonl")
+
+
 def describe(batch: Batch) -> str:
     """``N runs on K workers (where) in T s, F failed``."""
     where = batch.scheduler or "local cluster"
@@ -343,5 +474,6 @@ def describe(batch: Batch) -> str:
             f"{batch.wall_s:.1f} s, {batch.failed} failed")
 
 
-__all__ = ["Batch", "ClusterError", "Outcome", "describe", "open_client", "preflight",
-           "run_jobs", "run_summary", "scheduler_address", "worker_check"]
+__all__ = ["Batch", "ClusterError", "Journal", "Outcome", "describe", "job_key", "journal_path",
+           "open_client", "preflight", "run_jobs", "run_summary", "scheduler_address",
+           "worker_check"]

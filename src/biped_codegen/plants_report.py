@@ -62,10 +62,11 @@ class PlantsReport:
 
 
 def run(names: Sequence[str] | None = None, scheduler: str | None = None,
-        workers: int | None = None, progress: Callable[[str], None] | None = None
-        ) -> PlantsReport:
+        workers: int | None = None, progress: Callable[[str], None] | None = None,
+        journal: Path | None = None) -> PlantsReport:
     """Run the report; one row per (scenario, plant) with the summary's contact figures.
-    Unknown names raise ValueError."""
+    Unknown names raise ValueError. ``journal`` keeps each run's outcome and resumes an
+    interrupted report (see :func:`~biped_codegen.parallel.run_jobs`)."""
     from biped_codegen.scenarios import SCENARIOS
 
     names = list(names or SCENARIOS)
@@ -73,7 +74,7 @@ def run(names: Sequence[str] | None = None, scheduler: str | None = None,
     if unknown:
         raise ValueError(f"--only: unknown scenario {unknown[0]!r} (see `biped scenarios`)")
     batch = run_jobs(run_summary, jobs(names), scheduler=scheduler, workers=workers,
-                     progress=progress, label="runs")
+                     progress=progress, label="runs", journal=journal)
     rows = []
     for i, outcome in enumerate(batch.outcomes):
         name, (label, _) = names[i // len(PLANTS)], PLANTS[i % len(PLANTS)]

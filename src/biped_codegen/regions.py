@@ -498,12 +498,15 @@ def run_neighbourhood(
     progress: Callable[[str], None] | None = None,
     t_max: float | None = None,
     step: float = STEP,
+    journal: Path | None = None,
 ) -> NeighbourhoodResult:
     """Run the neighbourhood: the defaults once and each tuned setting (:data:`TUNED`, or
     ``only``) at -``step`` and +``step`` (relative), one at a time, on each of ``scenarios``
     (default :data:`NEIGHBOURHOOD_SCENARIOS`), with ``overrides`` ({dotted key: value}, as
     ``--set``) on every run first: the neighbours are taken around the values they give.
-    ``t_max`` (s) caps each run. Every scenario is resolved before any run; bad input raises
+    ``t_max`` (s) caps each run; ``journal`` keeps each run's outcome and resumes an interrupted
+    report (see :func:`~biped_codegen.parallel.run_jobs`). Every scenario is resolved before
+    any run; bad input raises
     :class:`RegionsError` naming the option, a bad cluster
     :class:`~biped_codegen.parallel.ClusterError`."""
     from biped_codegen.compiled import load_model
@@ -518,7 +521,7 @@ def run_neighbourhood(
         f"settings without a neighbour)")
     t0 = time.perf_counter()
     batch = run_jobs(run_kept, plan.jobs, scheduler=scheduler, workers=workers, progress=say,
-                     label="runs")
+                     label="runs", journal=journal)
     runs = []
     for (nb, name), o in zip(plan.meta, batch.outcomes, strict=True):
         s = o.value if o.ok else None
@@ -793,11 +796,13 @@ def run_departures(
     progress: Callable[[str], None] | None = None,
     scenarios: Sequence[str] | None = None,
     t_max: float | None = None,
+    journal: Path | None = None,
 ) -> DeparturesResult:
     """Run the departures report: ``n`` draws from ``seed`` (montecarlo's draws and default
     ranges) of each of ``scenarios`` (default :data:`DEPARTURE_SCENARIOS`), with the defaults
     and with each departure (:func:`departure_rows`, or ``only``) at its paper value, all
-    with ``overrides`` first. The same draws in every row. ``t_max`` (s) caps each run. Bad
+    with ``overrides`` first. The same draws in every row. ``t_max`` (s) caps each run;
+    ``journal`` keeps each run's outcome and resumes an interrupted report. Bad
     input raises :class:`RegionsError` naming the option, before any run."""
     from biped_codegen.compiled import load_model
     from biped_codegen.montecarlo import survived
@@ -811,7 +816,7 @@ def run_departures(
         f"{len(plan.jobs)} runs")
     t0 = time.perf_counter()
     batch = run_jobs(run_kept, plan.jobs, scheduler=scheduler, workers=workers, progress=say,
-                     label="runs")
+                     label="runs", journal=journal)
     runs: dict[tuple[str, str], list[dict[str, Any]]] = {
         (row, sc): [] for row, _ in plan.rows for sc in plan.scenarios}
     for (row, sc, i, d), o in zip(plan.meta, batch.outcomes, strict=True):

@@ -241,6 +241,7 @@ def run_family(
     only: Sequence[str] | None = None,
     t_max: float | None = None,
     scheduler: str | None = None,
+    journal: Path | None = None,
 ) -> FamilyResult:
     """Run the family with ``overrides`` ({dotted scenario key: value}, e.g.
     ``{"controller.departures.w_torso_angle": 1000.0}``, as ``--set``) on top of each
@@ -248,7 +249,8 @@ def run_family(
     (default: all cores) or the cluster at ``scheduler``. ``only`` keeps the members whose
     label is listed; ``t_max`` (s) caps each run (default: the scenarios'). Every member's
     scenario is resolved before any run: a bad override raises :class:`FamilyError` naming
-    the key."""
+    the key. ``journal`` keeps each run's outcome and resumes an interrupted report (see
+    :func:`~biped_codegen.parallel.run_jobs`)."""
     from biped_codegen.parallel import run_jobs
     from biped_codegen.scenarios import ScenarioError, get_scenario
 
@@ -283,7 +285,7 @@ def run_family(
     t0 = time.perf_counter()
     say(f"family: {len(jobs)} runs ...")
     batch = run_jobs(_run, jobs, scheduler=scheduler, workers=workers, progress=say,
-                     label="runs")
+                     label="runs", journal=journal)
     rows = []
     for (group, label, _), out in zip(chosen, batch.outcomes, strict=True):
         s = out.value if out.ok else None

@@ -475,6 +475,7 @@ def push_sweep(
     workers: int | None = None,
     progress: Callable[[str], None] | None = None,
     scheduler: str | None = None,
+    journal: Path | None = None,
 ) -> SweepResult:
     """Run the push-recovery map of ``base`` (a name in SCENARIOS or a scenario dict).
 
@@ -486,7 +487,9 @@ def push_sweep(
     (:mod:`biped_codegen.parallel`). ``progress`` receives text lines (a bar as runs
     complete). Raises :class:`SweepError` (a ValueError) on bad arguments or a base without a
     steady cycle, :class:`~biped_codegen.parallel.ClusterError` when the cluster cannot run;
-    a run that raises becomes a record with its ``error``.
+    a run that raises becomes a record with its ``error``. ``journal`` keeps each pushed run's
+    outcome and resumes an interrupted sweep (see :func:`~biped_codegen.parallel.run_jobs`;
+    the reference runs again, and gives the same push times).
     """
     from biped_codegen.parallel import BackgroundClient
     from biped_codegen.scenarios import get_scenario
@@ -499,12 +502,13 @@ def push_sweep(
     get_scenario({**data, "name": name})  # ScenarioError (a ValueError) if invalid
     # the cluster starts while this process makes the reference run
     with BackgroundClient(scheduler, min(n_workers, len(mags) * n_phases)) as cluster:
-        return _sweep(name, data, mags, n_phases, n_workers, scheduler, progress, cluster)
+        return _sweep(name, data, mags, n_phases, n_workers, scheduler, progress, cluster,
+                      journal)
 
 
 def _sweep(name: str, data: dict[str, Any], mags: tuple[float, ...], n_phases: int,
            n_workers: int, scheduler: str | None, progress: Callable[[str], None] | None,
-           cluster: Any) -> SweepResult:
+           cluster: Any, journal: Path | None = None) -> SweepResult:
     """The reference run here, then the pushed runs on ``cluster`` (a BackgroundClient)."""
     from biped_codegen.parallel import run_jobs, run_summary
     from biped_codegen.scenarios import get_scenario, run_scenario
@@ -533,7 +537,7 @@ def _sweep(name: str, data: dict[str, Any], mags: tuple[float, ...], n_phases: i
             "type": "Push", "t": t_push, "dtheta3_deg": 0.0, "ddtheta3": m}]
         scenarios.append(run)
     batch = run_jobs(run_summary, scenarios, scheduler=scheduler, workers=n_workers,
-                     progress=say, label="runs", client=cluster.client())
+                     progress=say, label="runs", client=cluster.client(), journal=journal)
     records: list[dict[str, Any]] = []
     for (ph, t_push, m), out in zip(jobs, batch.outcomes, strict=True):
         if out.ok:
