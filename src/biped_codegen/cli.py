@@ -52,7 +52,8 @@ each finished run in OUT.journal.jsonl beside their --out folder: the same comma
 after an interruption resumes from it (--fresh starts over); it is deleted once OUT is written.
 
 exit codes: 0 success (also if the robot fell: see the summary), 1 compiled library missing
-or stale (run `make codegen`), 2 bad input (also an unreachable scheduler or a bad worker).
+or stale (run `make codegen`), 2 bad input (also an unreachable scheduler or a bad worker),
+130 a report interrupted (Ctrl-C; its journal kept).
 """
 
 
@@ -734,7 +735,8 @@ def _cmd_departures(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``biped``; returns the exit code (0 ok, 1 library, 2 bad input)."""
+    """Entry point of ``biped``; returns the exit code (0 ok, 1 library, 2 bad input, 130 a
+    report interrupted)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "bench":  # all further arguments belong to the bench module
         from biped_codegen import bench
