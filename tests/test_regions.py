@@ -329,14 +329,44 @@ def test_bad_input_exits_2_before_any_run(args, word, tmp_path, capsys):
     assert not out.exists() and not (tmp_path / "out.journal.jsonl").exists()
 
 
-def test_fresh_deletes_the_journal_and_without_it_the_journal_is_kept(tmp_path, capsys):
+_LINE = '{"key": "k", "fn": "f", "value": 1, "error": null, "worker": null}\n'
+
+
+def test_a_refused_command_keeps_the_journal_even_with_fresh(tmp_path, capsys):
     journal = tmp_path / "out.journal.jsonl"
-    journal.write_text('{"key": "k", "fn": "f", "value": 1, "error": null, "worker": null}\n')
+    journal.write_text(_LINE)
     argv = ["neighbourhood", "--only", "bogus", "--out", str(tmp_path / "out"), "--quiet"]
     assert cli.main(argv) == 2  # refused (an unknown setting) before any run
-    assert journal.exists()
-    assert cli.main([*argv, "--fresh"]) == 2
-    assert "--only" in capsys.readouterr().err and not journal.exists()
+    assert journal.read_text() == _LINE
+    assert cli.main([*argv, "--fresh"]) == 2  # still before any run: nothing is discarded
+    assert "--only" in capsys.readouterr().err and journal.read_text() == _LINE
+    assert list(tmp_path.iterdir()) == [journal]
+
+
+def test_fresh_starts_the_run_without_the_journal_and_a_save_removes_it(tmp_path):
+    journal = tmp_path / "out.journal.jsonl"
+    journal.write_text(_LINE)
+    seen = []
+
+    class Result:
+        def save(self, out):
+            out.mkdir()
+            return "saved"
+
+    def run(path):
+        seen.append(path.exists())  # the run starts without the old journal
+        path.write_text("")
+        return Result()
+
+    out = tmp_path / "out"
+    _, saved = cli._run_and_save("test", run, out, (ValueError,), fresh=True)
+    assert saved == "saved" and seen == [False]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # journal and aside gone
+    other = tmp_path / "again.journal.jsonl"  # without --fresh the run gets the journal
+    other.write_text(_LINE)
+    seen.clear()
+    cli._run_and_save("test", run, tmp_path / "again", (ValueError,))
+    assert seen == [True] and not other.exists()
 
 
 @pytest.mark.parametrize("command", ["neighbourhood", "departures"])

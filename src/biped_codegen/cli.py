@@ -326,7 +326,8 @@ def _cluster_args(p: argparse.ArgumentParser) -> None:
                    help="run on the Dask cluster at ADDR (tcp://HOST:PORT; default: "
                    "$BIPED_SCHEDULER, else a local cluster)")
     p.add_argument("--fresh", action="store_true",
-                   help="start over: delete the journal <out>.journal.jsonl first. Without "
+                   help="start over: discard the journal <out>.journal.jsonl (kept if the "
+                   "command is refused before any run). Without "
                    "it an interrupted run resumes from that journal (beside the output "
                    "folder, deleted once the folder is written); only runs of the same "
                    "settings (scenario, overrides, seed, draw) are reused, so changed "
@@ -566,7 +567,8 @@ def _run_and_save(name: str, run: Callable[[Path], Any], out: Path,
     code after printing the error (a missing/stale library, one of ``input_errors``, a
     cluster that cannot run, an unwritable folder, an interruption). ``out`` is checked
     before the run. ``journal`` is ``<out>.journal.jsonl`` (:func:`~biped_codegen.parallel.
-    journal_path`), removed first when ``fresh`` and after a successful save."""
+    journal_path`), discarded when ``fresh`` (kept if the command stops on its input before
+    any run) and removed after a successful save."""
     from biped_codegen.compiled import LibraryError
     from biped_codegen.parallel import ClusterError, journal_path
 
@@ -578,22 +580,35 @@ def _run_and_save(name: str, run: Callable[[Path], Any], out: Path,
         return (f"; the finished runs are kept in {journal}: the same command resumes from "
                 f"there (--fresh starts over)" if journal.exists() else "")
 
+    # --fresh: the old journal is set aside, and put back if the command stops on its input
+    # (or the library, or the cluster) before recording any run.
+    aside = journal.with_name(journal.name + ".discarded")
+    if fresh and journal.exists():
+        journal.replace(aside)
+
+    def put_back() -> None:
+        if aside.exists() and not journal.exists():
+            aside.replace(journal)
+
     try:
-        if fresh:
-            journal.unlink(missing_ok=True)
         result = run(journal)
     except KeyboardInterrupt:
+        aside.unlink(missing_ok=True)
         _err(f"{name}: interrupted{kept()}")
         return EXIT_INTERRUPTED
     except LibraryError as exc:
+        put_back()
         _err(str(exc))
         return EXIT_LIBRARY
     except ClusterError as exc:
+        put_back()
         _err(f"{name}: {exc}")
         return EXIT_INPUT
     except input_errors as exc:
+        put_back()
         _err(f"{name}: {exc}")
         return EXIT_INPUT
+    aside.unlink(missing_ok=True)
     try:
         saved = result.save(out)
     except OSError as exc:
