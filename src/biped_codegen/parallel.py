@@ -310,8 +310,8 @@ def run_jobs(fn: Callable[[Any], Any], jobs: Sequence[Any], scheduler: str | Non
     book = Journal(journal, fn) if journal is not None else None
     try:
         keys = [book.key(job) for job in jobs] if book is not None else []
-        for i, key in enumerate(keys):
-            outcomes[i] = book.done.get(key) if book is not None else None
+        if book is not None:
+            outcomes = [book.done.get(key) for key in keys]
         todo = [i for i, o in enumerate(outcomes) if o is None]
         if book is not None and len(todo) < len(jobs):
             say(f"resuming {len(jobs) - len(todo)} of {len(jobs)} {label} from {book.path}"
