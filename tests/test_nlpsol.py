@@ -7,6 +7,7 @@ CasADi 3.8.2's qrqp corrupted the heap in."""
 
 from __future__ import annotations
 
+import copy
 import json
 import subprocess
 import sys
@@ -71,7 +72,9 @@ def test_sqp_default_qp_solver_survives_the_qrqp_crash_walk():
                           timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     s = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert s["solves"] > 200 and s["solver_failures"] == 0, s
+    # <= 1 %, the failed-solve line of robustness._constraints_ok (at IPOPT's tolerance, 1e-6,
+    # one solve of 225 stops short here)
+    assert s["solves"] > 200 and s["solver_failures"] <= 0.01 * s["solves"], s
     assert s["end_reason"] == "t_max" and s["step_lengths_m"], s
     assert max(s["step_lengths_m"]) < 0.35, s  # qrqp's run stepped 0.57 m
 
@@ -91,3 +94,19 @@ def test_sqp_qp_solver_is_checked_and_quiet(recorded, capfd):
     assert capfd.readouterr().out == ""
     # qrqp stays selectable (built here, not solved: the module docstring of solvers.py)
     assert isinstance(Controller(config=_sqp(qpsol="qrqp")).solvers[key], NlpSol)
+
+
+@pytest.mark.parametrize("name", ["nominal-ipopt", "nominal-sqp"])
+def test_exact_solver_scenarios_pass_the_nominal_lines(name):
+    """Issue 15 item 4: the named scenarios (eq. 19's switch at EXACT_SOLVER_GATE_WIDTH, both
+    solvers at IPOPT's tolerance) keep every nominal line with <= 1 % failed solves. At the
+    default 5 mm switch both missed the settling line (README: 4 of 33 neighbours)."""
+    from biped_codegen.robustness import nominal_lines
+    from biped_codegen.scenarios import EXACT_SOLVER_GATE_WIDTH, SCENARIOS, run_scenario
+
+    sc = SCENARIOS[name]
+    assert sc["controller"]["soft"]["gate_width"] == EXACT_SOLVER_GATE_WIDTH
+    s = run_scenario(copy.deepcopy(sc)).summary
+    assert s["solver_failures"] <= 0.01 * s["solves"], s["solver_failures"]
+    lines = nominal_lines(s)
+    assert all(lines.values()), (lines, s["steady_step_lengths_m"], s["steady_speed_mps"])

@@ -29,6 +29,12 @@ from biped_codegen.poses import start_pose
 from biped_codegen.results import Result, summarize
 from biped_codegen.types import Phase
 
+#: eq. 19's switch width (m) of the scenarios with an exact NLP solver (IPOPT, sqpmethod): the
+#: default 5 mm is shorter than the 10-20 mm the swing foot moves in one control interval, so
+#: the exactly solved cost is nearly a step function of the plan (README, "The settling line
+#: and the solvers").
+EXACT_SOLVER_GATE_WIDTH = 0.02
+
 _CASE1 = [
     {"type": "ParameterMismatch", "mass_scale": 1.5, "inertia_scale": 1.5, "com_scale": 1.5},
     {"type": "JointFriction", "k1": 50.0, "k2": 6.0},
@@ -120,13 +126,17 @@ SCENARIOS: dict[str, dict[str, Any]] = {
     },
     "nominal-ipopt": {
         "description": "nominal walk with IPOPT (nlpsol: the least-squares objective, bounds as "
-        "bounds, Gauss-Newton Hessian, warm start) in every NMPC",
-        "controller": {"solver": {"method": "ipopt"}},
+        "bounds, Gauss-Newton Hessian, warm start) in every NMPC; eq. 19's switch "
+        f"{EXACT_SOLVER_GATE_WIDTH * 1e3:g} mm wide (an exactly solved cost needs it smooth "
+        "over one interval's foot travel: README)",
+        "controller": {"solver": {"method": "ipopt"},
+                       "soft": {"gate_width": EXACT_SOLVER_GATE_WIDTH}},
     },
     "nominal-sqp": {
         "description": "nominal walk with CasADi's sqpmethod (qpOASES QPs, Gauss-Newton Hessian, "
-        "line search) in every NMPC",
-        "controller": {"solver": {"method": "sqpmethod"}},
+        "line search) in every NMPC; eq. 19's switch as in nominal-ipopt",
+        "controller": {"solver": {"method": "sqpmethod"},
+                       "soft": {"gate_width": EXACT_SOLVER_GATE_WIDTH}},
     },
 }
 

@@ -52,9 +52,10 @@ IPOPT_TOL = 1e-6
 IPOPT_ACCEPTABLE_TOL = 1e-4
 IPOPT_MAX_ITER = 100
 IPOPT_MU_INIT = 1e-3
-#: sqpmethod's dual tolerance, line-search tries (its default 3 accepts rising steps here)
-#: and iteration limit.
-SQP_TOL_DU = 1e-4
+#: sqpmethod's dual tolerance (IPOPT's tolerance, so that both stop at the same
+#: stationarity), line-search tries (its default 3 accepts rising steps here) and iteration
+#: limit.
+SQP_TOL_DU = IPOPT_TOL
 SQP_MAX_ITER_LS = 30
 SQP_MAX_ITER = 100
 #: sqpmethod's QP solver (``controller.solver.options.qpsol``); not qrqp (module docstring).
