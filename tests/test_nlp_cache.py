@@ -5,6 +5,7 @@ new one. Run on a tiny CasADi function and a temporary copy of the model folder.
 
 from __future__ import annotations
 
+import math
 import shutil
 from pathlib import Path
 from types import SimpleNamespace
@@ -81,3 +82,29 @@ def test_restoring_the_inputs_finds_the_old_entry(model_copy, compiles):
     jit._build(model_copy, "grp", [tiny()])
     model_copy.manifest["library_sha256"] = sha
     assert jit._build(model_copy, "grp", [tiny()]) == first and len(compiles) == 2
+
+
+def mx_tiny(factor: float = 2.0) -> ca.Function:
+    x = ca.MX.sym("x", 2)
+    return ca.Function("tiny", [x], [factor * ca.sin(x)], ["x"], ["y"])
+
+
+def test_an_expanded_group_is_found_without_expanding_or_generating_c(model_copy, compiles,
+                                                                      monkeypatch):
+    """The key is computed from the functions as serialized, so a cached library of the
+    inlined prediction costs no expansion (seconds for the NMPCs) and no C generation."""
+    first = jit._build(model_copy, "grp", [mx_tiny()], expand=True)
+    assert len(compiles) == 1
+    assert jit._build(model_copy, "grp", [mx_tiny()], expand=False) != first  # not the same C
+    assert len(compiles) == 2
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("expanded or generated although cached")
+
+    monkeypatch.setattr(ca.Function, "expand", refuse)
+    monkeypatch.setattr(ca.CodeGenerator, "dump", refuse)
+    assert jit._build(model_copy, "grp", [mx_tiny()], expand=True) == first
+    assert len(compiles) == 2
+    (fn,) = jit.compile_all(model_copy, {"grp": [mx_tiny()]}).values()  # not expanded: new
+    assert len(compiles) == 2  # ... but that is the second entry, already built
+    assert fn([0.5, -1.0])[0][0] == pytest.approx(2.0 * math.sin(0.5))

@@ -97,10 +97,12 @@ def test_jacobian_modes_agree(model, dsp):
 
 
 def test_inline_expands_to_one_sx_graph(model):
-    fns = _problem(model, _cfg(prediction_dynamics="inline"), which=2).jit_functions()
-    assert all(f.is_a("SXFunction") for f in fns)
-    assert not any(f.is_a("SXFunction") for f in
-                   _problem(model, ControllerConfig(), which=2).jit_functions())
+    inline = _problem(model, _cfg(prediction_dynamics="inline"), which=2)
+    external = _problem(model, _cfg(prediction_dynamics="external"), which=2)
+    assert inline.jit_expand and not external.jit_expand
+    # jit expands them (only when not cached) to one SX graph
+    for f in inline.jit_functions():
+        assert f.expand(f.name(), {"cse": True}).is_a("SXFunction")
 
 
 def test_saved_casadi_functions_match_the_library(model):

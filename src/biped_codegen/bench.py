@@ -699,7 +699,7 @@ def bench_prediction(model: CompiledModel, cfg: Settings) -> dict[str, Any]:
         }
         if key in controllers:
             entry["instructions"] = {
-                f"{n}_{'dsp' if d else 'ssp'}": controllers[key].problems[(n, d)].jit_functions()[1]
+                f"{n}_{'dsp' if d else 'ssp'}": _compiled_resjac(controllers[key].problems[(n, d)])
                 .n_instructions() for n, d in controllers[key].problems}
         result["variants"][key] = entry
     # Costs, interleaved round by round over recorded problems.
@@ -923,6 +923,13 @@ CONTROLLER_RUNS: dict[str, tuple[str, dict | None]] = {
 }
 
 
+def _compiled_resjac(prob: Any) -> Any:
+    """The residual/Jacobian function as jit compiles it (expanded for the inlined
+    prediction)."""
+    f = prob.jit_functions()[1]
+    return f.expand(f.name(), {"cse": True}) if prob.jit_expand else f
+
+
 def nlp_cold_build(model: CompiledModel) -> dict[str, Any]:
     """Wall seconds of building the six NMPC libraries (functions and C solvers) of the
     default controller from nothing, in a temporary cache."""
@@ -933,9 +940,11 @@ def nlp_cold_build(model: CompiledModel) -> dict[str, Any]:
 
     with tempfile.TemporaryDirectory() as tmp:
         ctrl = Controller(model=model)  # the problems (the cache is warm here)
-        groups = {p.name: p.jit_functions() for p in ctrl.problems.values()}
+        probs = list(ctrl.problems.values())
+        groups = {p.name: p.jit_functions() for p in probs}
         t0 = time.perf_counter()
-        jit.compile_groups(model, groups, solvers=True, cache=Path(tmp))
+        jit.compile_groups(model, groups, solvers=True, cache=Path(tmp),
+                           expand=probs[0].jit_expand)
         wall = time.perf_counter() - t0
     return {"seconds": wall, "problems": len(groups), "cflags": list(jit.CFLAGS),
             "jobs": os.cpu_count()}

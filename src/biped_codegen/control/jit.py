@@ -5,9 +5,11 @@ Per problem, one C file: the CasADi-generated objective and residual/Jacobian fu
 followed (for the problems of the controller) by the whole Gauss-Newton solve emitted from
 :data:`GN_TEMPLATE` (iterations, the dense box QP, the Armijo line search), which calls the
 generated functions directly: one crossing into C per NMPC solve. The C is cached under
-``generated/nlp/`` by the hash of everything it depends on (the C text, with the template and
-the solver's constants, ``runtime.c``, the generated library's sha256, the compiler and its
-flags), so a configuration compiles once; :data:`LAST_BUILD` holds the last build's timings.
+``generated/nlp/`` by the hash of everything it depends on (the functions as CasADi serializes
+them, the template and the solver's constants, CasADi's version, ``runtime.c``, the generated
+library's sha256, the compiler and its flags: :func:`cache_key`), so a configuration compiles
+once, and a cached one is found without generating any C; :data:`LAST_BUILD` holds the last
+build's timings.
 """
 
 from __future__ import annotations
@@ -362,24 +364,44 @@ def solver_source(name: str, fns: list[ca.Function]) -> str:
     return text
 
 
-def _build(model: CompiledModel, name: str, fns: list[ca.Function], extra_c: str = "",
-           cache: Path | None = None) -> Path:
-    """C source (the functions, then ``extra_c``) -> shared library in the cache (skipped
-    when present); returns its path."""
+def cache_key(model: CompiledModel, fns: list[ca.Function], solver: bool = False,
+              expand: bool = False) -> str:
+    """The cache key of a group: the functions as CasADi serializes them (before any
+    expansion), whether they are expanded to SX with CSE, the solver template and its
+    constants (with ``solver``), CasADi's version (its code generator), ``runtime.c``, the
+    generated library's sha256, the compiler and its flags. No C is generated to compute it."""
+    from biped_codegen.control import solvers
+
+    h = hashlib.sha256()
+    for f in fns:
+        h.update(f.serialize().encode())
+    consts = " ".join(f"{k}={getattr(solvers, k)!r}" for k in SOLVER_CONSTANTS)
+    parts = [f"expand={expand}", f"solver={solver}", GN_TEMPLATE if solver else "",
+             consts if solver else "", ca.__version__,
+             (model.folder / "runtime.c").read_text(), model.manifest["library_sha256"],
+             os.environ.get("CC", "cc"), " ".join(CFLAGS)]
+    for part in parts:
+        h.update(b"\0" + part.encode())
+    return h.hexdigest()[:16]
+
+
+def _build(model: CompiledModel, name: str, fns: list[ca.Function], solver: bool = False,
+           cache: Path | None = None, expand: bool = False) -> Path:
+    """The group's shared library in the cache, keyed by :func:`cache_key`; on a miss the
+    functions (expanded to SX with CSE when ``expand``) are generated to C, followed by their
+    Gauss-Newton solver (with ``solver``), and compiled. Returns its path."""
     cache = Path(cache) if cache is not None else model.folder / "nlp"
     cache.mkdir(exist_ok=True)
+    lib = cache / f"{name}-{cache_key(model, fns, solver, expand)}.so"
+    if lib.exists():
+        return lib
+    if expand:
+        fns = [f.expand(f.name(), {"cse": True}) for f in fns]
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     for f in fns:
         gen.add(f)
-    text = gen.dump() + extra_c
-    runtime = (model.folder / "runtime.c").read_text()
+    text = gen.dump() + (solver_source(name, fns) if solver else "")
     cc = os.environ.get("CC", "cc")
-    key = hashlib.sha256(
-        (text + runtime + model.manifest["library_sha256"] + cc + " ".join(CFLAGS)).encode()
-    ).hexdigest()[:16]
-    lib = cache / f"{name}-{key}.so"
-    if lib.exists():
-        return lib
     with tempfile.TemporaryDirectory(dir=cache) as tmp:
         src = Path(tmp) / f"{name}.c"
         src.write_text(text)
@@ -431,16 +453,17 @@ def numpy_blas() -> tuple[str, tuple[int, int, int, int]]:
 
 
 def compile_groups(model: CompiledModel, groups: dict[str, list[ca.Function]],
-                   solvers: bool = False, cache: Path | None = None) -> dict[str, CompiledNlp]:
+                   solvers: bool = False, cache: Path | None = None,
+                   expand: bool = False) -> dict[str, CompiledNlp]:
     """Compile each group of functions (one C file each, in parallel); with ``solvers`` each
-    group is a problem's ``[objective, resjac]`` and gains its Gauss-Newton solver. Returns
-    {group name: CompiledNlp}. Outputs must be dense."""
+    group is a problem's ``[objective, resjac]`` and gains its Gauss-Newton solver; with
+    ``expand`` the functions are expanded to SX with CSE before C is generated (only when
+    the library is not cached). Returns {group name: CompiledNlp}. Outputs must be dense."""
     t0 = time.perf_counter()
-    extra = {name: solver_source(name, fns) if solvers else "" for name, fns in groups.items()}
     before = {name: _existing(model, cache) for name in groups}
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
         paths = dict(zip(groups, pool.map(
-            lambda kv: _build(model, kv[0], kv[1], extra[kv[0]], cache), groups.items()),
+            lambda kv: _build(model, kv[0], kv[1], solvers, cache, expand), groups.items()),
             strict=True))
     LAST_BUILD.update(seconds=time.perf_counter() - t0,
                       built=[n for n in groups if paths[n] not in before[n]],

@@ -314,6 +314,10 @@ class Problem:
                         [ca.densify(r), ca.densify(J), ca.densify(c), ca.densify(gc)],
                         ["U", "P"], ["r", "J", "c", "grad_c"]),
         ]
-        if prediction_options(self.cfg)["prediction_dynamics"] == "inline":  # one SX graph
-            fns = [f.expand(f.name(), {"cse": True}) for f in fns]
         return fns
+
+    @property
+    def jit_expand(self) -> bool:
+        """Whether :meth:`jit_functions` are expanded to one SX graph with CSE before C is
+        generated (the inlined prediction; done by ``jit`` only when not cached)."""
+        return prediction_options(self.cfg)["prediction_dynamics"] == "inline"

@@ -79,9 +79,10 @@ class Controller:
             from biped_codegen.control import jit
             from biped_codegen.control.solvers import gn_loop
 
+            probs = list(self.problems.values())
             compiled = jit.compile_groups(
-                self.model, {p.name: p.jit_functions() for p in self.problems.values()},
-                solvers=gn_loop(self.cfg.solver) == "c")
+                self.model, {p.name: p.jit_functions() for p in probs},
+                solvers=gn_loop(self.cfg.solver) == "c", expand=probs[0].jit_expand)
         self.solvers = {key: make_solver(prob, self.cfg.solver, self.cfg.soft.rho, compiled)
                         for key, prob in self.problems.items()}
         est = self.cfg.estimate
