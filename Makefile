@@ -43,15 +43,27 @@ family: codegen
 	$(VENV)/bin/biped family --out results/family
 
 # Survival and at-rest rates (95 % Wilson intervals) over 100 random draws around case 1, for
-# case 1, the push and the noise, in results/montecarlo/<base>/. On a cluster: SCHEDULER=tcp://...
+# case 1, the push and the noise, in results/montecarlo/<base>/; then the same bases on the
+# ground a real floor gives (issue 14's table): the hybrid plant with strict contact, n = 200,
+# in results/montecarlo/strict-<base>/, and MuJoCo, n = 50, in results/montecarlo/mujoco-<base>/.
+# On a cluster: SCHEDULER=tcp://...
 MC_N    ?= 100
 MC_SEED ?= 1
-MC     = $(VENV)/bin/biped montecarlo --n $(MC_N) --seed $(MC_SEED) \
+MC_STRICT_N ?= 200
+MC_MUJOCO_N ?= 50
+MC_BASES = slow-disturbance push noise
+MC     = $(VENV)/bin/biped montecarlo --seed $(MC_SEED) \
          $(if $(SCHEDULER),--scheduler $(SCHEDULER))
 montecarlo: codegen
-	$(MC) --base slow-disturbance --out results/montecarlo/slow-disturbance
-	$(MC) --base push --paired --out results/montecarlo/push
-	$(MC) --base noise --out results/montecarlo/noise
+	$(MC) --n $(MC_N) --base slow-disturbance --out results/montecarlo/slow-disturbance
+	$(MC) --n $(MC_N) --base push --paired --out results/montecarlo/push
+	$(MC) --n $(MC_N) --base noise --out results/montecarlo/noise
+	for b in $(MC_BASES); do \
+	  $(MC) --n $(MC_STRICT_N) --base $$b --set 'plant.contact_check="strict"' \
+	    --out results/montecarlo/strict-$$b || exit 1; \
+	  $(MC) --n $(MC_MUJOCO_N) --base $$b --set 'plant.engine="mujoco"' \
+	    --out results/montecarlo/mujoco-$$b || exit 1; \
+	done
 
 # Every named scenario on the hybrid plant (ideal and strict contact) and on MuJoCo, in
 # results/plants/ (plants.json, plants.md: the README's table).
