@@ -129,15 +129,17 @@ def pytest_terminal_summary(terminalreporter):
         terminalreporter.write_line(f"{name:<44} {err:9.2e}   (tol {tol:.0e})")
 
 
-def record_solves(name: str, t_max: float) -> list[tuple]:
+def record_solves(name: str, t_max: float, overrides: tuple[str, ...] = ()) -> list[tuple]:
     """(solver key, U0, P) of every NMPC solve of a closed-loop run of the named scenario for
-    ``t_max`` s (each solver's ``solve`` wrapped to record its arguments)."""
+    ``t_max`` s, with dotted ``overrides`` (each solver's ``solve`` wrapped to record its
+    arguments)."""
     import copy
 
     from biped_codegen.control.series import Controller
+    from biped_codegen.overrides import apply_overrides, parse_overrides
     from biped_codegen.scenarios import SCENARIOS, run_scenario
 
-    sc = copy.deepcopy(SCENARIOS[name])
+    sc = apply_overrides(copy.deepcopy(SCENARIOS[name]), parse_overrides(list(overrides)))
     sc.update(name=name, t_max=t_max)
     calls: list[tuple] = []
     real = Controller.solve_series

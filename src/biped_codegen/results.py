@@ -89,6 +89,7 @@ def _summarize(sc, plant, ctrl, end_reason: str, rest_since: float | None, wall:
         "solver_max_iter": ctrl.stats["max_iter"],
         "solves": ctrl.stats["solves"],
         "inner_loop_clipped": ctrl.stats["inner_clipped"],
+        "inner_loop_projected": ctrl.stats.get("inner_projected", 0),
         "control_step_ms": timing["control_step"],
         "nmpc_ms": {k: val for k, val in timing.items() if k != "control_step"},
         "solver": sc.controller.solver.method,

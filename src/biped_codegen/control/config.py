@@ -313,6 +313,15 @@ class Contact(Group):
                                  "that -(toe - cop_margin) Fy <= u1 + tau_hat_1 <= (heel - "
                                  "cop_margin) Fy at the nominal model's base load Fy (with "
                                  "enabled)")
+    landing_cone: bool = opt(False, doc="the swing NMPC lands the foot with |xdot_e| <= "
+                             "mu_plan (-ydot_e) within landing_height of the ground (the "
+                             "touchdown impulse in the cone; with enabled)")
+    landing_height: float = opt(0.01, lo=0, lo_open=True, hi=0.1,
+                                doc="height below which landing_cone applies, m")
+    inner_projection: bool = opt(False, doc="at every sensor sample, the inner loop's torques "
+                                 "projected onto the contact rows (normal force, friction "
+                                 "cone, CoP, rear foot) at the measured state: a small QP "
+                                 "(control/projection.py; with enabled)")
 
 
 GROUPS: dict[str, type[Group]] = {

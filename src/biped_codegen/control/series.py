@@ -19,6 +19,7 @@ from biped_codegen.control import monolithic, stance, swing, torso
 from biped_codegen.control.config import ControllerConfig
 from biped_codegen.control.filter import MeasurementFilter
 from biped_codegen.control.nlp import Layout, Problem
+from biped_codegen.control.projection import ContactProjection
 from biped_codegen.control.solvers import make_solver
 from biped_codegen.control.support import alpha
 from biped_codegen.joints import R
@@ -38,6 +39,9 @@ def _relabel_joint_torque(tau: np.ndarray) -> np.ndarray:
 SERIES = (("stance", stance.JOINTS, stance.terms), ("swing", swing.JOINTS, swing.terms),
           ("torso", torso.JOINTS, torso.terms))
 MONOLITHIC = (("monolithic", monolithic.JOINTS, monolithic.terms),)
+
+#: Sample gaps shorter than this (s) are not the sensor period (repeated or event samples).
+SAMPLE_GAP_MIN_S = 1e-6
 
 
 class Controller:
@@ -85,6 +89,10 @@ class Controller:
                 solvers=gn_loop(self.cfg.solver) == "c", expand=probs[0].jit_expand)
         self.solvers = {key: make_solver(prob, self.cfg.solver, self.cfg.soft.rho, compiled)
                         for key, prob in self.problems.items()}
+        c = self.cfg.contact
+        self._projection = ContactProjection(
+            self.model, self._p, foot, c, self.cfg.paper.limits.torque) \
+            if c.enabled and c.inner_projection else None
         est = self.cfg.estimate
         mf = est.measurement_filter
         self.mfilter = None if mf is None else MeasurementFilter(
@@ -109,7 +117,7 @@ class Controller:
         self._unload = False  # this step's NMPCs unload the rear foot (DSP)
         self._observer_started = False
         self.stats = {"solves": 0, "failures": 0, "max_iter": 0, "inner_clipped": 0,
-                      "inner_ankle_clipped": 0, "touchdown_resolves": 0,
+                      "inner_ankle_clipped": 0, "inner_projected": 0, "touchdown_resolves": 0,
                       "times": {name: [] for name in self.order}, "step_times": []}
         self.tau_hat = np.zeros(5)  # the estimate the NMPCs plan with, joint torques (N m)
         self.u_prev = np.zeros(5)  # the torques applied last, for the rate term (N m)
@@ -119,6 +127,8 @@ class Controller:
         self._u_plan = np.zeros(5)
         self._tau_ref = np.zeros(5)
         self._inner_steps: int | None = None
+        self._last_sample_t: float | None = None  # the inner loop's last sample time, s
+        self._sample_period = 0.0  # the sensor period measured by the inner loop, s
         if self.observer is not None:
             self.observer.reset()
         if self.mfilter is not None:
@@ -161,6 +171,11 @@ class Controller:
         unload = want and self.cfg.contact.enabled and self.cfg.contact.liftoff_unload
         self._unload = unload  # read by solve_series (its signature stays the verb's)
         u = self.solve_series(meas, theta, dtheta, dsp)
+        if self._projection is not None:  # the interval's first torques, before a sample
+            u, changed = self._projection.project(theta, dtheta, u, self.tau_hat, dsp,
+                                                  unloading=unload,
+                                                  hold_s=self._sample_period)
+            self.stats["inner_projected"] += int(changed)
         self._unload = False
         self.lift_off = want and (not unload or self.rear_load(theta, dtheta, u)
                                   <= self.cfg.contact.liftoff_max_load)
@@ -296,10 +311,11 @@ class Controller:
     @property
     def inner(self):
         """The 1 kHz inner loop for ``Plant.step(..., inner=)``, or None (observer_loop =
-        "control", or no observer, and no re-solve at a touchdown)."""
+        "control", or no observer, and neither a re-solve at a touchdown nor the contact
+        projection)."""
         resolve = self.cfg.contact.enabled and self.cfg.contact.touchdown_resolve
         if (self.observer is None or self.cfg.estimate.observer_loop != "sample") \
-                and not resolve:
+                and not resolve and self._projection is None:
             return None
         return self._inner_step
 
@@ -326,6 +342,12 @@ class Controller:
     def _inner_step(self, sample) -> np.ndarray:
         """u = u_plan - R^-T (T_hat(t) - T_hat at the plan), within the actuator limits;
         with contact.touchdown_resolve a touchdown inside the interval re-solves."""
+        t = float(sample.t[-1])
+        if self._last_sample_t is not None and t - self._last_sample_t > SAMPLE_GAP_MIN_S:
+            # the hold until the next sample, for the projection: the longest gap seen (an
+            # event sample makes a shorter one)
+            self._sample_period = max(self._sample_period, t - self._last_sample_t)
+        self._last_sample_t = t
         if self.mfilter is not None:
             sample = self.mfilter.update(sample)
             self._filtered = (sample.theta[-1].copy(), sample.dtheta[-1].copy())
@@ -347,6 +369,12 @@ class Controller:
         c = self.cfg.contact
         if c.enabled and c.inner_ankle_clip:
             u = self._clip_ankle(sample, u, tau_j)
+        if self._projection is not None:
+            u, changed = self._projection.project(
+                sample.theta[-1], sample.dtheta[-1], u, tau_j,
+                Phase.parse(int(sample.phase[-1])) is Phase.DSP, unloading=self._unload,
+                hold_s=self._sample_period)
+            self.stats["inner_projected"] += int(changed)
         lo, hi = self.cfg.paper.limits.torque
         clipped = np.clip(u, lo, hi)
         self.stats["inner_clipped"] += int(np.any(clipped != u))

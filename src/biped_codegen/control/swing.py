@@ -137,9 +137,25 @@ def vertical_speed(ctx: Context, k: int, f: Foot) -> Terms:
                     / cfg.soft.scale_speed])
 
 
+def landing_cone(ctx: Context, k: int, f: Foot) -> Terms:
+    """``contact.landing_cone`` (issue 14): where the foot is ahead and within
+    ``landing_height`` of the ground, its horizontal speed at most mu_plan times its downward
+    speed, |xdot_e| <= mu_plan max(-ydot_e, 0) (soft, m/s): the touchdown's impulse, which stops
+    the foot, then points into the friction cone (exactly so for an isotropic effective mass
+    at the tip; the leg's is larger along its axis, which is near vertical at a landing)."""
+    c = ctx.cfg.contact
+    if not (c.enabled and c.landing_cone):
+        return Terms()
+    near = f.ahead * sigmoid((c.landing_height - f.ye) / ctx.cfg.soft.gate_width)
+    down = ca.fmax(-f.dye, 0.0)
+    scale = ctx.cfg.soft.scale_speed
+    return Terms(v=[near * (f.dxe - c.mu_plan * down) / scale,
+                    near * (-f.dxe - c.mu_plan * down) / scale])
+
+
 #: The SSP terms of each prediction step, in the order they are summed.
 SSP_TERMS = (foot_height, lift_or_set_down, past_step, height_range, forward_speed,
-             vertical_speed)
+             vertical_speed, landing_cone)
 
 
 def terms(ctx: Context) -> Terms:

@@ -1,0 +1,157 @@
+"""The inner loop's torques made contact-consistent: a small QP at every sensor sample
+(``controller.contact.inner_projection``, issue 14; off by default).
+
+At a measured state the nominal model's ground forces are affine in the joint torques (eq. 1
+and eq. 3 are linear in them), so the contact rows of :mod:`biped_codegen.control.contact`
+become linear inequalities in u. The QP returns the torques nearest to the inner loop's
+(the torque change plus the change of the base foot's force it causes, in the least-squares
+sense: N m and N, :data:`FORCE_WEIGHT`) that keep, under u + the estimate,
+
+* the base foot's Fy >= ``normal_margin`` and |Fx| <= ``mu_plan`` Fy;
+* the CoP ``cop_margin`` inside the sole: -(toe - m) Fy <= tau1 <= (heel - m) Fy;
+* in DSP the rear foot's lam_y >= ``normal_margin`` (not while it is unloaded for lift-off)
+  and |lam_x| <= ``mu_plan`` lam_y;
+
+within the actuator limits, at the measured state and at the end of the hold until the next
+sensor sample (the state there by one Taylor step of the nominal model): the forces change
+within a hold, and a row that holds only at its start is broken before the next sample can
+act. The rows are soft with an exact (linear) penalty on slack variables, so the QP always
+has a solution and the rows hold exactly wherever they can; where no torque satisfies them
+all (the robot has already passed what its feet can hold) it returns the least violation.
+The NMPCs' soft rows plan within the ground over the horizon; this enforces it at every
+sample, where the 20 ms hold of the plan and the estimate's change would otherwise leave it.
+Solved by CasADi's qpOASES interface: a dense QP of 5 torques and at most 16 slacks.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+
+import casadi as ca
+import numpy as np
+
+from biped_codegen.compiled import CompiledModel
+from biped_codegen.control.config import Contact
+
+#: Cost per unit of slack (N, or N m for the CoP rows), linear: an exact penalty, so that the
+#: rows hold exactly wherever they can (their multipliers, N m per N, stay far below it), and
+#: a small quadratic term that keeps the QP strictly convex.
+SLACK_WEIGHT = 1e4
+SLACK_CURVATURE = 1e-6
+#: Cost of a change of the base foot's force (N) against a torque change of 1 N m: the
+#: projection moves the CoP with the ankle and the hip rather than buying ankle budget with a
+#: vertical push (a larger Fy allows a larger ankle torque, and the knee could give it).
+FORCE_WEIGHT = 1.0
+#: The torque step (N m) over which the affine maps of the forces are read.
+PROBE_NM = 1.0
+#: Number of rows: base foot (normal, two friction, two CoP), rear foot (normal, two friction).
+N_BASE, N_REAR = 5, 3
+
+
+class ContactProjection:
+    """``project(theta, dtheta, u, tau_j, dsp, unloading, hold_s) -> (u, changed)`` (N m)."""
+
+    def __init__(self, model: CompiledModel, p: np.ndarray, foot: tuple[float, float],
+                 contact: Contact, limits: tuple[float, float]) -> None:
+        self.model, self.p = model, p
+        self.heel, self.toe = foot
+        self.c = contact
+        self.lo, self.hi = limits
+        self._qp = {(dsp, hold): self._build((N_BASE + (N_REAR if dsp else 0))
+                                             * (2 if hold else 1))
+                    for dsp in (False, True) for hold in (False, True)}
+
+    @staticmethod
+    def _build(m: int) -> ca.Function:
+        n = 5 + m
+        h = ca.Sparsity.dense(n, n)
+        a = ca.Sparsity.dense(m, n)
+        with contextlib.redirect_stdout(io.StringIO()):  # qpOASES' banner at every build
+            return ca.conic("contact_projection", "qpoases", {"h": h, "a": a},
+                            {"printLevel": "none", "error_on_fail": False})
+
+    def forces(self, theta: np.ndarray, dtheta: np.ndarray, q: np.ndarray,
+               dsp: bool) -> np.ndarray:
+        """(Fx, Fy) of the base foot and, in DSP, (lam_x, lam_y) of the rear foot (N) under
+        the joint torques q (N m), by the nominal model."""
+        if dsp:
+            acc, lam = self.model.dsp_dynamics(theta, dtheta, q, self.p)
+            lam = np.asarray(lam, dtype=float).ravel()
+        else:
+            acc, lam = self.model.forward_dynamics(theta, dtheta, q, self.p), None
+        acc = np.asarray(acc, dtype=float).ravel()
+        f = np.asarray(self.model.base_reaction(theta, dtheta, acc, self.p, lam),
+                       dtype=float).ravel()
+        return np.concatenate((f, lam)) if dsp else f
+
+    def rows(self, f: np.ndarray, tau1: float, dsp: bool, unloading: bool) -> np.ndarray:
+        """The contact rows g <= 0 at forces f and total ankle torque tau1 (N, N m)."""
+        c = self.c
+        mu, nm, m = c.mu_plan, c.normal_margin, c.cop_margin
+        fx, fy = f[0], f[1]
+        g = [nm - fy, fx - mu * fy, -fx - mu * fy,
+             tau1 - (self.heel - m) * fy, -(self.toe - m) * fy - tau1]
+        if dsp:
+            lx, ly = f[2], f[3]
+            g += [-np.inf if unloading else nm - ly,  # no lower bound while unloaded
+                  lx - mu * ly, -lx - mu * ly]
+        return np.asarray(g, dtype=float)
+
+    def all_rows(self, theta: np.ndarray, dtheta: np.ndarray, q: np.ndarray, dsp: bool,
+                 unloading: bool, hold_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """(the rows at the state and at the end of the hold, the base foot's (Fx, Fy) at the
+        state) under the joint torques q held for ``hold_s`` seconds (the state at its end
+        by one Taylor step of the nominal model of the phase)."""
+        f = self.forces(theta, dtheta, q, dsp)
+        g = [self.rows(f, q[0], dsp, unloading)]
+        if hold_s > 0.0:
+            if dsp:
+                acc = np.asarray(self.model.dsp_dynamics(theta, dtheta, q, self.p)[0],
+                                 dtype=float).ravel()
+            else:
+                acc = np.asarray(self.model.forward_dynamics(theta, dtheta, q, self.p),
+                                 dtype=float).ravel()
+            th1 = theta + hold_s * dtheta + 0.5 * hold_s ** 2 * acc
+            g.append(self.rows(self.forces(th1, dtheta + hold_s * acc, q, dsp), q[0], dsp,
+                               unloading))
+        return np.concatenate(g), f[:2]
+
+    def project(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray,
+                tau_j: np.ndarray, dsp: bool, unloading: bool = False, hold_s: float = 0.0
+                ) -> tuple[np.ndarray, bool]:
+        """The torques nearest to ``u`` whose forces under u + ``tau_j`` (the estimate, joint
+        torques) keep the contact rows, at the state and, with ``hold_s`` > 0, at the end of
+        the hold until the next sample (s); (u, whether it changed)."""
+        theta = np.asarray(theta, dtype=float)
+        dtheta = np.asarray(dtheta, dtype=float)
+        u = np.clip(np.asarray(u, dtype=float), self.lo, self.hi)
+        q0 = u + tau_j
+        g0, f0 = self.all_rows(theta, dtheta, q0, dsp, unloading, hold_s)
+        live = np.isfinite(g0)  # a row switched off (the unloaded rear foot) is -inf
+        if np.all(g0[live] <= 0.0):
+            return u, False
+        # g(delta) = g0 + G delta: affine at the state (forces and tau1 are linear in the
+        # torques), and to first order at the end of the hold
+        G = np.zeros((g0.size, 5))
+        F = np.empty((2, 5))  # d(Fx, Fy)/du of the base foot, N per N m
+        for i in range(5):
+            dq = np.zeros(5)
+            dq[i] = PROBE_NM
+            g, f = self.all_rows(theta, dtheta, q0 + dq, dsp, unloading, hold_s)
+            G[live, i] = (g[live] - g0[live]) / PROBE_NM
+            F[:, i] = (f - f0) / PROBE_NM
+        g0 = np.where(live, g0, -1.0)
+        m = g0.size
+        H = np.diag(np.concatenate((np.ones(5), np.full(m, SLACK_CURVATURE))))
+        H[:5, :5] += FORCE_WEIGHT * F.T @ F
+        grad = np.concatenate((np.zeros(5), np.full(m, SLACK_WEIGHT)))
+        A = np.hstack((G, -np.eye(m)))
+        lbx = np.concatenate((self.lo - u, np.zeros(m)))
+        ubx = np.concatenate((self.hi - u, np.full(m, np.inf)))
+        sol = self._qp[(dsp, hold_s > 0.0)](h=H, g=grad, a=A, lba=np.full(m, -np.inf),
+                                            uba=-g0, lbx=lbx, ubx=ubx)
+        delta = np.asarray(sol["x"], dtype=float).ravel()[:5]
+        if not np.all(np.isfinite(delta)):
+            return u, False
+        return np.clip(u + delta, self.lo, self.hi), bool(np.any(np.abs(delta) > 1e-9))
