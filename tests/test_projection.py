@@ -11,7 +11,7 @@ import pytest
 from biped_codegen.compiled import load_model
 from biped_codegen.control import Controller, ControllerConfig
 from biped_codegen.control.config import Contact
-from biped_codegen.control.projection import FORCE_WEIGHT, ContactProjection
+from biped_codegen.control.projection import FORCE_WEIGHT, TORSO_WEIGHT, ContactProjection
 from biped_codegen.params import default_params
 from biped_codegen.poses import start_pose
 from biped_codegen.types import Phase, Samples
@@ -40,12 +40,14 @@ def test_a_cop_past_the_toe_is_moved_onto_the_sole(proj, dsp):
     assert changed
     assert np.max(_rows(proj, theta, dtheta, v, tau, dsp)) <= 1e-3  # every row holds
     assert np.all(np.abs(v) <= 300.0)
-    # the nearest such torques (torque change plus base-force change, N m and N; a convex
-    # problem, so no feasible neighbour may be nearer)
+    # the nearest such torques (torque change plus the base force's and the torso
+    # acceleration's changes; a convex problem, so no feasible neighbour may be nearer)
     def cost(w):
         df = (proj.forces(theta, dtheta, w + tau, dsp)[:2]
               - proj.forces(theta, dtheta, u0 + tau, dsp)[:2])
-        return np.sum((w - u0) ** 2) + FORCE_WEIGHT * np.sum(df ** 2)
+        da = (proj._torso_accel(theta, dtheta, w + tau, dsp)
+              - proj._torso_accel(theta, dtheta, u0 + tau, dsp))
+        return np.sum((w - u0) ** 2) + FORCE_WEIGHT * np.sum(df ** 2) + TORSO_WEIGHT * da ** 2
 
     rng = np.random.default_rng(0)
     feasible = 0

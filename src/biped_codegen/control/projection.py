@@ -4,8 +4,9 @@
 At a measured state the nominal model's ground forces are affine in the joint torques (eq. 1
 and eq. 3 are linear in them), so the contact rows of :mod:`biped_codegen.control.contact`
 become linear inequalities in u. The QP returns the torques nearest to the inner loop's
-(the torque change plus the change of the base foot's force it causes, in the least-squares
-sense: N m and N, :data:`FORCE_WEIGHT`) that keep, under u + the estimate,
+(the torque change plus the changes of the base foot's force and of the torso's angular
+acceleration it causes, in the least-squares sense: N m, N and rad/s^2, :data:`FORCE_WEIGHT`,
+:data:`TORSO_WEIGHT`) that keep, under u + the estimate,
 
 * the base foot's Fy >= ``normal_margin`` and |Fx| <= ``mu_plan`` Fy;
 * the CoP ``cop_margin`` inside the sole: -(toe - m) Fy <= tau1 <= (heel - m) Fy;
@@ -43,6 +44,11 @@ SLACK_CURVATURE = 1e-6
 #: projection moves the CoP with the ankle and the hip rather than buying ankle budget with a
 #: vertical push (a larger Fy allows a larger ankle torque, and the knee could give it).
 FORCE_WEIGHT = 1.0
+#: Cost of a change of the torso's angular acceleration (rad/s^2) against a torque change of
+#: 1 N m: the torques the projection moves are mostly the stance leg's, whose reaction would
+#: otherwise tip the torso. Both weights were chosen over 100 configurations of the strict
+#: nominal (docs/experiments.md, session 8); the evidence for them is weak.
+TORSO_WEIGHT = 1000.0
 #: The torque step (N m) over which the affine maps of the forces are read.
 PROBE_NM = 1.0
 #: Number of rows: base foot (normal, two friction, two CoP), rear foot (normal, two friction).
@@ -84,6 +90,15 @@ class ContactProjection:
         f = np.asarray(self.model.base_reaction(theta, dtheta, acc, self.p, lam),
                        dtype=float).ravel()
         return np.concatenate((f, lam)) if dsp else f
+
+    def _torso_accel(self, theta: np.ndarray, dtheta: np.ndarray, q: np.ndarray,
+                     dsp: bool) -> float:
+        """theta3'' under q (rad/s^2), by the nominal model of the phase."""
+        if dsp:
+            acc = self.model.dsp_dynamics(theta, dtheta, q, self.p)[0]
+        else:
+            acc = self.model.forward_dynamics(theta, dtheta, q, self.p)
+        return float(np.asarray(acc, dtype=float).ravel()[2])
 
     def rows(self, f: np.ndarray, tau1: float, dsp: bool, unloading: bool) -> np.ndarray:
         """The contact rows g <= 0 at forces f and total ankle torque tau1 (N, N m)."""
@@ -135,16 +150,19 @@ class ContactProjection:
         # torques), and to first order at the end of the hold
         G = np.zeros((g0.size, 5))
         F = np.empty((2, 5))  # d(Fx, Fy)/du of the base foot, N per N m
+        a0 = self._torso_accel(theta, dtheta, q0, dsp)
+        a3 = np.empty(5)  # d(theta3'')/du, rad/s^2 per N m
         for i in range(5):
             dq = np.zeros(5)
             dq[i] = PROBE_NM
             g, f = self.all_rows(theta, dtheta, q0 + dq, dsp, unloading, hold_s)
             G[live, i] = (g[live] - g0[live]) / PROBE_NM
             F[:, i] = (f - f0) / PROBE_NM
+            a3[i] = (self._torso_accel(theta, dtheta, q0 + dq, dsp) - a0) / PROBE_NM
         g0 = np.where(live, g0, -1.0)
         m = g0.size
         H = np.diag(np.concatenate((np.ones(5), np.full(m, SLACK_CURVATURE))))
-        H[:5, :5] += FORCE_WEIGHT * F.T @ F
+        H[:5, :5] += FORCE_WEIGHT * F.T @ F + TORSO_WEIGHT * np.outer(a3, a3)
         grad = np.concatenate((np.zeros(5), np.full(m, SLACK_WEIGHT)))
         A = np.hstack((G, -np.eye(m)))
         lbx = np.concatenate((self.lo - u, np.zeros(m)))
