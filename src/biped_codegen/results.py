@@ -90,6 +90,7 @@ def _summarize(sc, plant, ctrl, end_reason: str, rest_since: float | None, wall:
         "solves": ctrl.stats["solves"],
         "inner_loop_clipped": ctrl.stats["inner_clipped"],
         "inner_loop_projected": ctrl.stats.get("inner_projected", 0),
+        "inner_projection_failures": ctrl.stats.get("projection_failures", 0),
         "control_step_ms": timing["control_step"],
         "nmpc_ms": {k: val for k, val in timing.items() if k != "control_step"},
         "solver": sc.controller.solver.method,

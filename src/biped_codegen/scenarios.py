@@ -324,6 +324,14 @@ def merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+SCENARIOS["nominal-contact-projected"] = merge(SCENARIOS["nominal-contact"], {
+    "description": "nominal-contact with the contact rows enforced at every sensor sample "
+    "(controller.contact.inner_projection): the ground is not asked for more than it gives, "
+    "and the robot falls instead (issue 14, work in progress)",
+    "controller": {"contact": {"inner_projection": True}},
+})
+
+
 def get_scenario(name_or_config: str | Mapping[str, Any] | Scenario | Path) -> Scenario:
     """A Scenario from a name in SCENARIOS, a dict, or a TOML file path."""
     if isinstance(name_or_config, Scenario):

@@ -64,6 +64,7 @@ class ContactProjection:
         self.heel, self.toe = foot
         self.c = contact
         self.lo, self.hi = limits
+        self.failures = 0  # QPs that did not solve
         self._qp = {(dsp, hold): self._build((N_BASE + (N_REAR if dsp else 0))
                                              * (2 if hold else 1))
                     for dsp in (False, True) for hold in (False, True)}
@@ -167,9 +168,10 @@ class ContactProjection:
         A = np.hstack((G, -np.eye(m)))
         lbx = np.concatenate((self.lo - u, np.zeros(m)))
         ubx = np.concatenate((self.hi - u, np.full(m, np.inf)))
-        sol = self._qp[(dsp, hold_s > 0.0)](h=H, g=grad, a=A, lba=np.full(m, -np.inf),
-                                            uba=-g0, lbx=lbx, ubx=ubx)
+        qp = self._qp[(dsp, hold_s > 0.0)]
+        sol = qp(h=H, g=grad, a=A, lba=np.full(m, -np.inf), uba=-g0, lbx=lbx, ubx=ubx)
         delta = np.asarray(sol["x"], dtype=float).ravel()[:5]
-        if not np.all(np.isfinite(delta)):
+        if not (qp.stats().get("success", False) and np.all(np.isfinite(delta))):
+            self.failures += 1  # counted (the controller's stats), the torques left as given
             return u, False
         return np.clip(u + delta, self.lo, self.hi), bool(np.any(np.abs(delta) > 1e-9))

@@ -117,7 +117,8 @@ class Controller:
         self._unload = False  # this step's NMPCs unload the rear foot (DSP)
         self._observer_started = False
         self.stats = {"solves": 0, "failures": 0, "max_iter": 0, "inner_clipped": 0,
-                      "inner_ankle_clipped": 0, "inner_projected": 0, "touchdown_resolves": 0,
+                      "inner_ankle_clipped": 0, "inner_projected": 0, "projection_failures": 0,
+                      "touchdown_resolves": 0,
                       "times": {name: [] for name in self.order}, "step_times": []}
         self.tau_hat = np.zeros(5)  # the estimate the NMPCs plan with, joint torques (N m)
         self.u_prev = np.zeros(5)  # the torques applied last, for the rate term (N m)
@@ -129,6 +130,8 @@ class Controller:
         self._inner_steps: int | None = None
         self._last_sample_t: float | None = None  # the inner loop's last sample time, s
         self._sample_period = 0.0  # the sensor period measured by the inner loop, s
+        if self._projection is not None:
+            self._projection.failures = 0
         if self.observer is not None:
             self.observer.reset()
         if self.mfilter is not None:
@@ -176,6 +179,8 @@ class Controller:
                                                   unloading=unload,
                                                   hold_s=self._sample_period)
             self.stats["inner_projected"] += int(changed)
+            self.stats["projection_failures"] = self._projection.failures
+            self.stats["projection_failures"] = self._projection.failures
         self._unload = False
         self.lift_off = want and (not unload or self.rear_load(theta, dtheta, u)
                                   <= self.cfg.contact.liftoff_max_load)
@@ -375,6 +380,7 @@ class Controller:
                 Phase.parse(int(sample.phase[-1])) is Phase.DSP, unloading=self._unload,
                 hold_s=self._sample_period)
             self.stats["inner_projected"] += int(changed)
+            self.stats["projection_failures"] = self._projection.failures
         lo, hi = self.cfg.paper.limits.torque
         clipped = np.clip(u, lo, hi)
         self.stats["inner_clipped"] += int(np.any(clipped != u))
