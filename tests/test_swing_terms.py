@@ -129,3 +129,26 @@ def test_step_length_memory_averages_the_last_steps():
         meas = plant.step(u, lift_off=ctrl.lift_off)
         assert plant.fall is None
     assert len(bases) == 4
+
+
+def test_capture_gate_holds_eq19_until_the_sole_can_hold_the_capture_point():
+    """contact.capture_gate: eq. 19's set-down weight acts only once x_e >= x_cap - (toe - m);
+    before that the foot is not pulled down, past it the weight is the paper's."""
+    from biped_codegen.control.support import w2_swing
+
+    base = ControllerConfig.from_dict({"contact": {"enabled": True}})
+    gated = ControllerConfig.from_dict({"contact": {"enabled": True, "capture_gate": True}})
+    com_x, dcom_x, com_y, ye = 0.1, 0.6, 0.9, 0.02
+    x_cap = com_x + dcom_x / math.sqrt(default_params().gravity / com_y)
+    reach = x_cap - (0.2 - base.contact.cop_margin)  # toe 0.2 m in evaluate()
+    assert reach > 0.05
+    w2 = float(w2_swing(com_x, base.paper, 0.2))
+    def sig(x):
+        return 0.5 * (1.0 + math.tanh(0.5 * x / base.soft.gate_width))
+
+    for xe, gate in ((reach - 0.03, 0.0), (reach + 0.03, 1.0)):
+        y = outputs(xe, ye, com_x=com_x, dcom_x=dcom_x, com_y=com_y)
+        assert sig(xe - reach) == pytest.approx(gate, abs=3e-3)
+        diff = evaluate(gated, y, 0.2)[0] - evaluate(base, y, 0.2)[0]
+        assert diff == pytest.approx((sig(xe - reach) - 1.0) * sig(xe) * w2 * ye, rel=1e-9,
+                                     abs=1e-12)

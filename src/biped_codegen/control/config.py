@@ -318,6 +318,9 @@ class Contact(Group):
                              "touchdown impulse in the cone; with enabled)")
     landing_height: float = opt(0.01, lo=0, lo_open=True, hi=0.1,
                                 doc="height below which landing_cone applies, m")
+    capture_gate: bool = opt(False, doc="eq. 19's set-down weight only once the swing foot "
+                             "is far enough ahead for its sole to hold the capture point, x_e "
+                             ">= x_cap - (toe - cop_margin) (with enabled)")
     inner_projection: bool = opt(False, doc="at every sensor sample, the inner loop's torques "
                                  "projected onto the contact rows (normal force, friction "
                                  "cone, CoP, rear foot) at the measured state: a small QP "

@@ -66,9 +66,24 @@ def joint_ranges(ctx: Context, k: int) -> Terms:
     return Terms(v=soft_range(q[3], lim.q4, scale) + soft_range(q[4], lim.q5, scale))
 
 
+def capture_point(ctx: Context, k: int) -> ca.MX:
+    """The linear inverted pendulum's capture point x_CoM + xdot_CoM / omega, omega =
+    sqrt(g / y_CoM), base-relative (m), at prediction step k."""
+    y = ctx.y[k]
+    omega = ca.sqrt(ctx.data["p"][P_GRAVITY] / ca.fmax(y[nlp.Y_COM_Y], 0.1))
+    return y[nlp.Y_COM_X] + y[nlp.Y_DCOM_X] / omega
+
+
 def foot_height(ctx: Context, k: int, f: Foot) -> Terms:
-    """Eq. 13, second sum, with eq. 19's weight: w2^Sw y_e once the foot is ahead."""
-    return Terms(c=f.ahead * w2_swing(ctx.y[k][nlp.Y_COM_X], ctx.cfg.paper, ctx.toe) * f.ye)
+    """Eq. 13, second sum, with eq. 19's weight: w2^Sw y_e once the foot is ahead. With
+    ``contact.capture_gate`` only once the foot is far enough ahead that its sole can hold the
+    capture point: x_e >= x_cap - (toe - cop_margin)."""
+    ahead = f.ahead
+    c = ctx.cfg.contact
+    if c.enabled and c.capture_gate:
+        reach = capture_point(ctx, k) - (ctx.toe - c.cop_margin)
+        ahead = ahead * sigmoid((f.xe - reach) / ctx.cfg.soft.gate_width)
+    return Terms(c=ahead * w2_swing(ctx.y[k][nlp.Y_COM_X], ctx.cfg.paper, ctx.toe) * f.ye)
 
 
 def lift_or_set_down(ctx: Context, k: int, f: Foot) -> Terms:
@@ -83,13 +98,11 @@ def past_step(ctx: Context, k: int, f: Foot) -> Terms:
     """Departure: +past_step_weight y_e once the foot is past past_step_fraction L (eq. 18's
     step length), and with capture_point_landing no earlier than the capture point
     x_CoM + xdot_CoM / omega, omega = sqrt(g / y_CoM)."""
-    cfg, y = ctx.cfg, ctx.y[k]
+    cfg = ctx.cfg
     dep = cfg.departures
     x_land = dep.past_step_fraction * ctx.data["step_length"]
-    omega = ca.sqrt(ctx.data["p"][P_GRAVITY] / ca.fmax(y[nlp.Y_COM_Y], 0.1))
-    x_cap = y[nlp.Y_COM_X] + y[nlp.Y_DCOM_X] / omega
     if dep.capture_point_landing:
-        x_land = ca.fmax(x_land, x_cap)
+        x_land = ca.fmax(x_land, capture_point(ctx, k))
     return Terms(c=dep.past_step_weight * sigmoid((f.xe - x_land) / cfg.soft.gate_width) * f.ye)
 
 
