@@ -45,8 +45,8 @@ def test_a_cop_past_the_toe_is_moved_onto_the_sole(proj, dsp):
     def cost(w):
         df = (proj.forces(theta, dtheta, w + tau, dsp)[:2]
               - proj.forces(theta, dtheta, u0 + tau, dsp)[:2])
-        da = (proj._torso_accel(theta, dtheta, w + tau, dsp)
-              - proj._torso_accel(theta, dtheta, u0 + tau, dsp))
+        da = (proj.all_rows(theta, dtheta, w + tau, dsp, False, 0.0)[2]
+              - proj.all_rows(theta, dtheta, u0 + tau, dsp, False, 0.0)[2])
         return np.sum((w - u0) ** 2) + FORCE_WEIGHT * np.sum(df ** 2) + TORSO_WEIGHT * da ** 2
 
     rng = np.random.default_rng(0)

@@ -55,6 +55,22 @@ PROBE_NM = 1.0
 N_BASE, N_REAR = 5, 3
 
 
+def dynamics_and_forces(model: CompiledModel, p: np.ndarray, theta: np.ndarray,
+                        dtheta: np.ndarray, q: np.ndarray, dsp: bool
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """(theta'' (5,), rad/s^2; forces, N) under the joint torques q (N m) by the nominal
+    model of the phase: the base foot's (Fx, Fy), and in DSP the rear foot's (lam_x, lam_y)
+    after them."""
+    if dsp:
+        acc, lam = model.dsp_dynamics(theta, dtheta, q, p)
+        lam = np.asarray(lam, dtype=float).ravel()
+    else:
+        acc, lam = model.forward_dynamics(theta, dtheta, q, p), None
+    acc = np.asarray(acc, dtype=float).ravel()
+    f = np.asarray(model.base_reaction(theta, dtheta, acc, p, lam), dtype=float).ravel()
+    return acc, (np.concatenate((f, lam)) if dsp else f)
+
+
 class ContactProjection:
     """``project(theta, dtheta, u, tau_j, dsp, unloading, hold_s) -> (u, changed)`` (N m)."""
 
@@ -82,24 +98,7 @@ class ContactProjection:
                dsp: bool) -> np.ndarray:
         """(Fx, Fy) of the base foot and, in DSP, (lam_x, lam_y) of the rear foot (N) under
         the joint torques q (N m), by the nominal model."""
-        if dsp:
-            acc, lam = self.model.dsp_dynamics(theta, dtheta, q, self.p)
-            lam = np.asarray(lam, dtype=float).ravel()
-        else:
-            acc, lam = self.model.forward_dynamics(theta, dtheta, q, self.p), None
-        acc = np.asarray(acc, dtype=float).ravel()
-        f = np.asarray(self.model.base_reaction(theta, dtheta, acc, self.p, lam),
-                       dtype=float).ravel()
-        return np.concatenate((f, lam)) if dsp else f
-
-    def _torso_accel(self, theta: np.ndarray, dtheta: np.ndarray, q: np.ndarray,
-                     dsp: bool) -> float:
-        """theta3'' under q (rad/s^2), by the nominal model of the phase."""
-        if dsp:
-            acc = self.model.dsp_dynamics(theta, dtheta, q, self.p)[0]
-        else:
-            acc = self.model.forward_dynamics(theta, dtheta, q, self.p)
-        return float(np.asarray(acc, dtype=float).ravel()[2])
+        return dynamics_and_forces(self.model, self.p, theta, dtheta, q, dsp)[1]
 
     def rows(self, f: np.ndarray, tau1: float, dsp: bool, unloading: bool) -> np.ndarray:
         """The contact rows g <= 0 at forces f and total ankle torque tau1 (N, N m)."""
@@ -115,23 +114,17 @@ class ContactProjection:
         return np.asarray(g, dtype=float)
 
     def all_rows(self, theta: np.ndarray, dtheta: np.ndarray, q: np.ndarray, dsp: bool,
-                 unloading: bool, hold_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """(the rows at the state and at the end of the hold, the base foot's (Fx, Fy) at the
-        state) under the joint torques q held for ``hold_s`` seconds (the state at its end
-        by one Taylor step of the nominal model of the phase)."""
-        f = self.forces(theta, dtheta, q, dsp)
+                 unloading: bool, hold_s: float) -> tuple[np.ndarray, np.ndarray, float]:
+        """(the rows at the state and at the end of the hold, the base foot's (Fx, Fy) and
+        the torso's theta3'' (rad/s^2) at the state) under the joint torques q held for
+        ``hold_s`` seconds (the state at its end by one Taylor step of the nominal model)."""
+        acc, f = dynamics_and_forces(self.model, self.p, theta, dtheta, q, dsp)
         g = [self.rows(f, q[0], dsp, unloading)]
         if hold_s > 0.0:
-            if dsp:
-                acc = np.asarray(self.model.dsp_dynamics(theta, dtheta, q, self.p)[0],
-                                 dtype=float).ravel()
-            else:
-                acc = np.asarray(self.model.forward_dynamics(theta, dtheta, q, self.p),
-                                 dtype=float).ravel()
             th1 = theta + hold_s * dtheta + 0.5 * hold_s ** 2 * acc
             g.append(self.rows(self.forces(th1, dtheta + hold_s * acc, q, dsp), q[0], dsp,
                                unloading))
-        return np.concatenate(g), f[:2]
+        return np.concatenate(g), f[:2], float(acc[2])
 
     def project(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray,
                 tau_j: np.ndarray, dsp: bool, unloading: bool = False, hold_s: float = 0.0
@@ -143,7 +136,7 @@ class ContactProjection:
         dtheta = np.asarray(dtheta, dtype=float)
         u = np.clip(np.asarray(u, dtype=float), self.lo, self.hi)
         q0 = u + tau_j
-        g0, f0 = self.all_rows(theta, dtheta, q0, dsp, unloading, hold_s)
+        g0, f0, a0 = self.all_rows(theta, dtheta, q0, dsp, unloading, hold_s)
         live = np.isfinite(g0)  # a row switched off (the unloaded rear foot) is -inf
         if np.all(g0[live] <= 0.0):
             return u, False
@@ -151,15 +144,14 @@ class ContactProjection:
         # torques), and to first order at the end of the hold
         G = np.zeros((g0.size, 5))
         F = np.empty((2, 5))  # d(Fx, Fy)/du of the base foot, N per N m
-        a0 = self._torso_accel(theta, dtheta, q0, dsp)
         a3 = np.empty(5)  # d(theta3'')/du, rad/s^2 per N m
         for i in range(5):
             dq = np.zeros(5)
             dq[i] = PROBE_NM
-            g, f = self.all_rows(theta, dtheta, q0 + dq, dsp, unloading, hold_s)
+            g, f, a = self.all_rows(theta, dtheta, q0 + dq, dsp, unloading, hold_s)
             G[live, i] = (g[live] - g0[live]) / PROBE_NM
             F[:, i] = (f - f0) / PROBE_NM
-            a3[i] = (self._torso_accel(theta, dtheta, q0 + dq, dsp) - a0) / PROBE_NM
+            a3[i] = (a - a0) / PROBE_NM
         g0 = np.where(live, g0, -1.0)
         m = g0.size
         H = np.diag(np.concatenate((np.ones(5), np.full(m, SLACK_CURVATURE))))

@@ -19,7 +19,7 @@ from biped_codegen.control import monolithic, stance, swing, torso
 from biped_codegen.control.config import ControllerConfig
 from biped_codegen.control.filter import MeasurementFilter
 from biped_codegen.control.nlp import Layout, Problem
-from biped_codegen.control.projection import ContactProjection
+from biped_codegen.control.projection import ContactProjection, dynamics_and_forces
 from biped_codegen.control.solvers import make_solver
 from biped_codegen.control.support import alpha
 from biped_codegen.joints import R
@@ -175,11 +175,7 @@ class Controller:
         self._unload = unload  # read by solve_series (its signature stays the verb's)
         u = self.solve_series(meas, theta, dtheta, dsp)
         if self._projection is not None:  # the interval's first torques, before a sample
-            u, changed = self._projection.project(theta, dtheta, u, self.tau_hat, dsp,
-                                                  unloading=unload,
-                                                  hold_s=self._sample_period)
-            self.stats["inner_projected"] += int(changed)
-            self.stats["projection_failures"] = self._projection.failures
+            u = self._project(theta, dtheta, u, self.tau_hat, dsp, unload)
             self.stats["projection_failures"] = self._projection.failures
         self._unload = False
         self.lift_off = want and (not unload or self.rear_load(theta, dtheta, u)
@@ -375,16 +371,22 @@ class Controller:
         if c.enabled and c.inner_ankle_clip:
             u = self._clip_ankle(sample, u, tau_j)
         if self._projection is not None:
-            u, changed = self._projection.project(
-                sample.theta[-1], sample.dtheta[-1], u, tau_j,
-                Phase.parse(int(sample.phase[-1])) is Phase.DSP, unloading=self._unload,
-                hold_s=self._sample_period)
-            self.stats["inner_projected"] += int(changed)
-            self.stats["projection_failures"] = self._projection.failures
+            u = self._project(sample.theta[-1], sample.dtheta[-1], u, tau_j,
+                              Phase.parse(int(sample.phase[-1])) is Phase.DSP, self._unload)
         lo, hi = self.cfg.paper.limits.torque
         clipped = np.clip(u, lo, hi)
         self.stats["inner_clipped"] += int(np.any(clipped != u))
         return clipped
+
+    def _project(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray,
+                 tau_j: np.ndarray, dsp: bool, unloading: bool) -> np.ndarray:
+        """u through the contact projection (held until the next sample), counted."""
+        u, changed = self._projection.project(theta, dtheta, u, tau_j, dsp,
+                                              unloading=unloading,
+                                              hold_s=self._sample_period)
+        self.stats["inner_projected"] += int(changed)
+        self.stats["projection_failures"] = self._projection.failures
+        return u
 
     def _clip_ankle(self, sample, u: np.ndarray, tau_j: np.ndarray) -> np.ndarray:
         """u with u1 clipped so that the CoP stays on the nominal sole (contact.
@@ -392,15 +394,9 @@ class Controller:
         foot's vertical force the nominal model predicts at the sample under u + tau_j (N)."""
         theta = np.asarray(sample.theta[-1], dtype=float)
         dtheta = np.asarray(sample.dtheta[-1], dtype=float)
-        q = u + tau_j
-        if Phase.parse(int(sample.phase[-1])) is Phase.DSP:
-            acc, lam = self.model.dsp_dynamics(theta, dtheta, q, self._p)
-            lam = np.asarray(lam, dtype=float).ravel()
-        else:
-            acc, lam = self.model.forward_dynamics(theta, dtheta, q, self._p), None
-        acc = np.asarray(acc, dtype=float).ravel()
-        fy = max(float(np.asarray(
-            self.model.base_reaction(theta, dtheta, acc, self._p, lam)).ravel()[1]), 0.0)
+        dsp = Phase.parse(int(sample.phase[-1])) is Phase.DSP
+        fy = max(float(dynamics_and_forces(self.model, self._p, theta, dtheta, u + tau_j,
+                                           dsp)[1][1]), 0.0)
         m = self.cfg.contact.cop_margin
         lo1 = -max(self.params.toe - m, 0.0) * fy - tau_j[0]
         hi1 = max(self.params.heel - m, 0.0) * fy - tau_j[0]
