@@ -321,6 +321,22 @@ class Contact(Group):
     capture_gate: bool = opt(False, doc="eq. 19's set-down weight only once the swing foot "
                              "is far enough ahead for its sole to hold the capture point, x_e "
                              ">= x_cap - (toe - cop_margin) (with enabled)")
+    capture_stepping: bool = opt(False, doc="the swing NMPC places the foot capture_offset "
+                                 "behind the capture point instead of eqs. 17-19 (with "
+                                 "enabled)")
+    capture_offset: float = opt(0.04, lo=-0.2, hi=0.3, doc="with capture_stepping: the foot "
+                                "lands this far behind the capture point x_CoM + xdot/omega "
+                                "(0 once stopping), m")
+    swing_clearance: float = opt(0.04, lo=0, lo_open=True, hi=0.2, doc="with "
+                                 "capture_stepping: the swing foot's height on its way, m")
+    swing_gain: float = opt(10.0, lo=0, lo_open=True, doc="with capture_stepping: the "
+                            "swing foot's speed target per m of distance to its target, 1/s")
+    swing_speed_max: float = opt(1.5, lo=0, lo_open=True, doc="with capture_stepping: the "
+                                 "largest horizontal speed target of the swing foot, m/s")
+    landing_speed: float = opt(0.2, lo=0, doc="with capture_stepping: the downward speed "
+                               "target at the landing point, m/s")
+    capture_weight: float = opt(500.0, lo=0, doc="with capture_stepping: weight of the swing "
+                                "foot's speed targets, per (m/s)^2")
     inner_projection: bool = opt(False, doc="at every sensor sample, the inner loop's torques "
                                  "projected onto the contact rows (normal force, friction "
                                  "cone, CoP, rear foot) at the measured state: a small QP "

@@ -69,7 +69,10 @@ def joint_ranges(ctx: Context, k: int) -> Terms:
 def capture_point(ctx: Context, k: int) -> ca.MX:
     """The linear inverted pendulum's capture point x_CoM + xdot_CoM / omega, omega =
     sqrt(g / y_CoM), base-relative (m), at prediction step k."""
-    y = ctx.y[k]
+    return _capture_point_of(ctx, ctx.y[k])
+
+
+def _capture_point_of(ctx: Context, y: ca.MX) -> ca.MX:
     omega = ca.sqrt(ctx.data["p"][P_GRAVITY] / ca.fmax(y[nlp.Y_COM_Y], 0.1))
     return y[nlp.Y_COM_X] + y[nlp.Y_DCOM_X] / omega
 
@@ -166,9 +169,46 @@ def landing_cone(ctx: Context, k: int, f: Foot) -> Terms:
                     near * (-f.dxe - c.mu_plan * down) / scale])
 
 
+def capture_target(ctx: Context, k: int, f: Foot) -> ca.MX:
+    """``contact.capture_stepping``: where the swing foot is to land, base-relative (m):
+    ``capture_offset`` behind the capture point while walking on, at it once stopping (a foot
+    at the capture point brings the linear inverted pendulum to rest over it)."""
+    return capture_point(ctx, k) - ctx.cfg.contact.capture_offset * (1.0 - f.stopping)
+
+
+def capture_step(ctx: Context, k: int, f: Foot) -> Terms:
+    """``contact.capture_stepping`` (issue 14), in place of eqs. 17-19: speed targets that
+    carry the swing foot to :func:`capture_target` x_t, sqrt(w) (xdot_e - v_x) and
+    sqrt(w) (ydot_e - v_y), w = ``capture_weight``:
+
+    * v_x = clip(g (x_t - x_e), -v_max, v_max) min(y_e / (h/2), 1): toward the target, not
+      while the foot is still at the ground behind the stance foot (g ``swing_gain``, v_max
+      ``swing_speed_max``, h ``swing_clearance``);
+    * v_y = g (y_ref - y_e) - v_land (1 - y_ref / h), y_ref = clip(x_t - x_e, 0, h): up to
+      the clearance, down a 45 degree glide path to the target, and onto the ground there at
+      ``landing_speed`` v_land (the prediction knows no ground);
+    * the target's own speed is added to v_x, so the foot reaches a moving target."""
+    c = ctx.cfg.contact
+    h, g = c.swing_clearance, c.swing_gain
+    target = capture_target(ctx, k, f)
+    gap = target - f.xe
+    # the target's own speed over the step before (from the measured state at k = 0)
+    before = capture_point(ctx, k - 1) if k > 0 else _capture_point_of(ctx, ctx.y0)
+    moving = (capture_point(ctx, k) - before) / ctx.dt
+    lifted = ca.fmax(ca.fmin(ca.fmax(f.ye / (0.5 * h), 0.0), 1.0), f.ahead)
+    vx = ca.fmin(ca.fmax(moving + g * gap, -c.swing_speed_max), c.swing_speed_max) * lifted
+    y_ref = ca.fmin(ca.fmax(gap, 0.0), h)
+    vy = g * (y_ref - f.ye) - c.landing_speed * (1.0 - y_ref / h)
+    w = math.sqrt(c.capture_weight)
+    return Terms([w * (f.dxe - vx), w * (f.dye - vy)])
+
+
 #: The SSP terms of each prediction step, in the order they are summed.
 SSP_TERMS = (foot_height, lift_or_set_down, past_step, height_range, forward_speed,
              vertical_speed, landing_cone)
+
+#: With ``contact.capture_stepping``: the foot placed by the capture point (eqs. 17-19 off).
+CAPTURE_TERMS = (lift_or_set_down, height_range, capture_step, landing_cone)
 
 
 def terms(ctx: Context) -> Terms:
@@ -182,6 +222,7 @@ def terms(ctx: Context) -> Terms:
                 total = total + stance.speed_tracking(ctx, k)
             continue
         f = foot(ctx, k)
-        for term in SSP_TERMS:
+        c = ctx.cfg.contact
+        for term in (CAPTURE_TERMS if c.enabled and c.capture_stepping else SSP_TERMS):
             total = total + term(ctx, k, f)
     return total
