@@ -326,7 +326,12 @@ class Contact(Group):
                                  "enabled)")
     capture_offset: float = opt(0.04, lo=-0.2, hi=0.3, doc="with capture_stepping: the foot "
                                 "lands this far behind the capture point x_CoM + xdot/omega "
-                                "(0 once stopping), m")
+                                ", m")
+    min_step: float = opt(0.05, lo=0, hi=0.5, doc="with capture_stepping: the foot lands "
+                          "at least this far ahead of the stance ankle, m")
+    stop_offset: float = opt(0.08, lo=-0.2, hi=0.3, doc="with capture_stepping: the last "
+                             "foot lands this far behind the capture point (braking then "
+                             "stops the CoM over its sole), m")
     swing_clearance: float = opt(0.04, lo=0, lo_open=True, hi=0.2, doc="with "
                                  "capture_stepping: the swing foot's height on its way, m")
     swing_gain: float = opt(10.0, lo=0, lo_open=True, doc="with capture_stepping: the "

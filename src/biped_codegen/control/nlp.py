@@ -69,7 +69,8 @@ class Layout:
     def fields(self) -> dict[str, int]:
         # unload: 1 while the rear foot is unloaded for lift-off (DSP); rear_load0: its load
         # at the measured state under the last torques (N), where the unload ramp starts
-        extra = {"unload": 1, "rear_load0": 1} if self.contact else {}
+        # stop_stage (capture_stepping): 0 walking, 1 the last step, 2 the last step landed
+        extra = {"unload": 1, "rear_load0": 1, "stop_stage": 1} if self.contact else {}
         return {
             "x0": 10,  # measured theta, dtheta
             "plan": 5 * self.horizon,  # torque plan, column k = interval k (N m)
@@ -90,7 +91,8 @@ class Layout:
         out = np.zeros(self.size)
         i = 0
         for name, n in self.fields.items():
-            v = np.asarray(values.get(name, 0.0) if name in ("unload", "rear_load0")
+            v = np.asarray(values.get(name, 0.0) if name in ("unload", "rear_load0",
+                                                             "stop_stage")
                            else values[name], dtype=float)
             out[i : i + n] = v.ravel(order="F")
             i += n

@@ -23,7 +23,7 @@ from biped_codegen.control.projection import ContactProjection, dynamics_and_for
 from biped_codegen.control.solvers import make_solver
 from biped_codegen.control.support import alpha
 from biped_codegen.joints import R
-from biped_codegen.params import CONTROL_DT, Params, default_params
+from biped_codegen.params import CONTROL_DT, P_GRAVITY, Params, default_params
 from biped_codegen.relabel import relabel, relabel_held
 from biped_codegen.types import Measurement, Phase, Samples
 
@@ -114,6 +114,7 @@ class Controller:
             maxlen=self.cfg.experimental.step_length_memory)
         self.lift_off = False
         self._arrived = False  # the stopping mode was reached (departures.stay_stopped)
+        self._stop_stage = 0  # contact.capture_stepping: 1 the last step, 2 it has landed
         self._unload = False  # this step's NMPCs unload the rear foot (DSP)
         self._observer_started = False
         self.stats = {"solves": 0, "failures": 0, "max_iter": 0, "inner_clipped": 0,
@@ -170,6 +171,7 @@ class Controller:
         self.on_touchdown(meas, theta, phase)
         self.update_estimate(meas, samples)
         dsp = phase is Phase.DSP
+        self.update_stop_stage(meas, theta, dtheta)
         want = self.decide_lift_off(meas, theta, dsp)
         unload = want and self.cfg.contact.enabled and self.cfg.contact.liftoff_unload
         self._unload = unload  # read by solve_series (its signature stays the verb's)
@@ -220,6 +222,8 @@ class Controller:
             self.tau_hat = _relabel_joint_torque(self.tau_hat)
             self._steps = meas.steps
             self._step_history.append(max(abs(meas.base_x - self._base_x), MIN_STEP_LENGTH))
+            if self._stop_stage == 1:
+                self._stop_stage = 2  # the last step has landed
             self.step_length = float(np.mean(self._step_history))  # L of eq. 18
         self._base_x = meas.base_x
 
@@ -260,7 +264,7 @@ class Controller:
         data = dict(x0=np.concatenate((theta, dtheta)), p=self._p, tau_hat=self.tau_hat,
                     rear_rel=rear_rel, s_offset=meas.base_x - self._com0,
                     step_length=self.step_length, u_prev=self.u_prev,
-                    unload=float(self._unload),
+                    unload=float(self._unload), stop_stage=float(self._stop_stage),
                     rear_load0=self.rear_load(theta, dtheta, self.u_prev) if (
                         self._unload and dsp) else 0.0)
         n = self.cfg.paper.horizon
@@ -282,6 +286,23 @@ class Controller:
         self.u_prev = u.copy()
         return u
 
+    def update_stop_stage(self, meas: Measurement, theta: np.ndarray,
+                          dtheta: np.ndarray) -> None:
+        """``contact.capture_stepping``: the last step begins (stage 1) once the measured
+        capture point x_CoM + xdot_CoM / omega (omega^2 = g / y_CoM, nominal model) has passed
+        the CoM's goal, ``paper.distance`` ahead of the start; stage 2 (set at the next
+        touchdown) holds from then on. Not while held (:meth:`hold`)."""
+        c = self.cfg.contact
+        if not (c.enabled and c.capture_stepping) or self._stop_stage or (
+                self._walk_com0 is not None):
+            return
+        com = self.model.points(theta, self._p)["com"]
+        dcom = self.model.com_velocity(theta, dtheta, self._p)
+        omega = math.sqrt(self._p[P_GRAVITY] / max(float(com[1]), 0.1))
+        xcap = float(com[0] + meas.base_x + dcom[0] / omega)
+        if xcap >= self._com0 + self.cfg.paper.distance:
+            self._stop_stage = 1
+
     def decide_lift_off(self, meas: Measurement, theta: np.ndarray, dsp: bool) -> bool:
         """Ask the plant to end DSP? With ``liftoff_rule = "com-past-ankle"``: once the CoM is
         past the front ankle, unless stopping (alpha < 1/2, within ~2 cm of the goal, with
@@ -299,7 +320,7 @@ class Controller:
         stopping_rule = dep.set_down_weight > 0
         if stopping_rule and dep.stay_stopped and a < 0.5:
             self._arrived = True  # the walk has ended: no lift-off from here on
-        if self._arrived and self._walk_com0 is None:
+        if (self._arrived or self._stop_stage == 2) and self._walk_com0 is None:
             return False
         return bool(com_rel >= ahead) and (a >= 0.5 or not stopping_rule)
 

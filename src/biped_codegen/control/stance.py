@@ -34,12 +34,16 @@ def speed_target(ctx: Context, k: int):
       t_k), t_k = (k + 1) dt, with a = omega^2 (x_CoM - x_CoP) over the CoP's range: the
       base sole (heel - m .. toe - m from the ankle), back to the rear ankle in DSP;
       omega^2 = g / y_CoM, all at the measured state;
-    * ``contact.speed_accel_max`` A: the same with the rates also within [-A, A].
+    * ``contact.speed_accel_max`` A: the same with the rates also within [-A, A];
+    * ``contact.capture_stepping``: 0 once the last step has landed (the controller's stop
+      stage 2): the CoM is braked to rest over the new foot.
     """
     cfg, y = ctx.cfg, ctx.y[k]
+    c = cfg.contact
     travelled = y[nlp.Y_COM_X] + ctx.data["s_offset"]
     target = alpha(travelled, cfg.paper) * cfg.paper.speed
-    c = cfg.contact
+    if c.enabled and c.capture_stepping:  # once the last step has landed: brake to rest
+        target = target * (1.0 - ca.fmax(ctx.data["stop_stage"] - 1.0, 0.0))
     A = c.speed_accel_max
     if not c.enabled or (not c.speed_reachable and not math.isfinite(A)):
         return target

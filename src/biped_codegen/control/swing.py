@@ -169,11 +169,25 @@ def landing_cone(ctx: Context, k: int, f: Foot) -> Terms:
                     near * (-f.dxe - c.mu_plan * down) / scale])
 
 
+def stop_stage(ctx: Context) -> tuple[ca.MX, ca.MX]:
+    """(last, landed) from the controller's stop stage (``contact.capture_stepping``): 1, 0
+    during the last step; 0, 1 once it has landed; 0, 0 walking on."""
+    stage = ctx.data["stop_stage"]
+    return ca.fmin(stage, 1.0) - ca.fmax(stage - 1.0, 0.0), ca.fmax(stage - 1.0, 0.0)
+
+
 def capture_target(ctx: Context, k: int, f: Foot) -> ca.MX:
-    """``contact.capture_stepping``: where the swing foot is to land, base-relative (m):
-    ``capture_offset`` behind the capture point while walking on, at it once stopping (a foot
-    at the capture point brings the linear inverted pendulum to rest over it)."""
-    return capture_point(ctx, k) - ctx.cfg.contact.capture_offset * (1.0 - f.stopping)
+    """``contact.capture_stepping``: where the swing foot is to land, base-relative (m).
+    Walking on: ``capture_offset`` behind the capture point x_cap (the linear inverted
+    pendulum then carries the CoM over the new foot), at least ``min_step`` ahead of the
+    stance ankle (slow starts otherwise close the feet). The last step (the controller's stop
+    stage 1, from when the measured x_cap passed the CoM's goal): ``stop_offset`` behind
+    x_cap, so that braking with the CoP toward the toe stops the CoM over the new sole."""
+    c = ctx.cfg.contact
+    xcap = capture_point(ctx, k)
+    last, _ = stop_stage(ctx)
+    offset = c.capture_offset + last * (c.stop_offset - c.capture_offset)
+    return ca.fmax(xcap - offset, c.min_step)
 
 
 def capture_step(ctx: Context, k: int, f: Foot) -> Terms:
@@ -187,14 +201,16 @@ def capture_step(ctx: Context, k: int, f: Foot) -> Terms:
     * v_y = g (y_ref - y_e) - v_land (1 - y_ref / h), y_ref = clip(x_t - x_e, 0, h): up to
       the clearance, down a 45 degree glide path to the target, and onto the ground there at
       ``landing_speed`` v_land (the prediction knows no ground);
-    * the target's own speed is added to v_x, so the foot reaches a moving target."""
+    * the target's own speed is added to v_x, so the foot reaches a moving target;
+    * once the last step has landed (stop stage 2), a foot in the air is set down where it
+      is."""
     c = ctx.cfg.contact
     h, g = c.swing_clearance, c.swing_gain
-    target = capture_target(ctx, k, f)
-    gap = target - f.xe
+    _, landed = stop_stage(ctx)
+    gap = (1.0 - landed) * (capture_target(ctx, k, f) - f.xe)  # landed: down where it is
     # the target's own speed over the step before (from the measured state at k = 0)
     before = capture_point(ctx, k - 1) if k > 0 else _capture_point_of(ctx, ctx.y0)
-    moving = (capture_point(ctx, k) - before) / ctx.dt
+    moving = (1.0 - landed) * (capture_point(ctx, k) - before) / ctx.dt
     lifted = ca.fmax(ca.fmin(ca.fmax(f.ye / (0.5 * h), 0.0), 1.0), f.ahead)
     vx = ca.fmin(ca.fmax(moving + g * gap, -c.swing_speed_max), c.swing_speed_max) * lifted
     y_ref = ca.fmin(ca.fmax(gap, 0.0), h)
