@@ -331,6 +331,14 @@ SCENARIOS["nominal-contact-projected"] = merge(SCENARIOS["nominal-contact"], {
     "controller": {"contact": {"inner_projection": True}},
 })
 
+SCENARIOS["nominal-capture"] = merge(SCENARIOS["nominal-contact-projected"], {
+    "description": "nominal-contact-projected with the swing foot placed by the capture point "
+    "(controller.contact.capture_stepping) and landed inside the friction cone "
+    "(landing_cone): the nominal walk on the strict ground (issue 14)",
+    "controller": {"contact": {"capture_stepping": True, "landing_cone": True}},
+    "t_max": 8.0,
+})
+
 
 def get_scenario(name_or_config: str | Mapping[str, Any] | Scenario | Path) -> Scenario:
     """A Scenario from a name in SCENARIOS, a dict, or a TOML file path."""

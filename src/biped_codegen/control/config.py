@@ -324,23 +324,29 @@ class Contact(Group):
     capture_stepping: bool = opt(False, doc="the swing NMPC places the foot capture_offset "
                                  "behind the capture point instead of eqs. 17-19 (with "
                                  "enabled)")
-    capture_offset: float = opt(0.04, lo=-0.2, hi=0.3, doc="with capture_stepping: the foot "
+    capture_offset: float = opt(0.055, lo=-0.2, hi=0.3, doc="with capture_stepping: the foot "
                                 "lands this far behind the capture point x_CoM + xdot/omega "
                                 ", m")
     min_step: float = opt(0.05, lo=0, hi=0.5, doc="with capture_stepping: the foot lands "
                           "at least this far ahead of the stance ankle, m")
+    max_step: float = opt(math.inf, lo=0, lo_open=True, infinite=True, doc="with "
+                          "capture_stepping: the foot lands at most this far ahead of the "
+                          "stance ankle, m")
     stop_offset: float = opt(0.08, lo=-0.2, hi=0.3, doc="with capture_stepping: the last "
                              "foot lands this far behind the capture point (braking then "
                              "stops the CoM over its sole), m")
-    swing_clearance: float = opt(0.04, lo=0, lo_open=True, hi=0.2, doc="with "
+    swing_clearance: float = opt(0.045, lo=0, lo_open=True, hi=0.2, doc="with "
                                  "capture_stepping: the swing foot's height on its way, m")
-    swing_gain: float = opt(10.0, lo=0, lo_open=True, doc="with capture_stepping: the "
+    swing_gain: float = opt(7.5, lo=0, lo_open=True, doc="with capture_stepping: the "
                             "swing foot's speed target per m of distance to its target, 1/s")
-    swing_speed_max: float = opt(1.5, lo=0, lo_open=True, doc="with capture_stepping: the "
+    swing_speed_max: float = opt(1.8, lo=0, lo_open=True, doc="with capture_stepping: the "
                                  "largest horizontal speed target of the swing foot, m/s")
-    landing_speed: float = opt(0.2, lo=0, doc="with capture_stepping: the downward speed "
+    swing_accel_max: float = opt(20.0, lo=0, lo_open=True, infinite=True, doc="with "
+                                 "capture_stepping: the swing foot's speed target reached "
+                                 "from its measured speed at most this fast, m/s^2")
+    landing_speed: float = opt(0.6, lo=0, doc="with capture_stepping: the downward speed "
                                "target at the landing point, m/s")
-    capture_weight: float = opt(500.0, lo=0, doc="with capture_stepping: weight of the swing "
+    capture_weight: float = opt(400.0, lo=0, doc="with capture_stepping: weight of the swing "
                                 "foot's speed targets, per (m/s)^2")
     inner_projection: bool = opt(False, doc="at every sensor sample, the inner loop's torques "
                                  "projected onto the contact rows (normal force, friction "

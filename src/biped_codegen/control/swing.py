@@ -182,12 +182,14 @@ def capture_target(ctx: Context, k: int, f: Foot) -> ca.MX:
     pendulum then carries the CoM over the new foot), at least ``min_step`` ahead of the
     stance ankle (slow starts otherwise close the feet). The last step (the controller's stop
     stage 1, from when the measured x_cap passed the CoM's goal): ``stop_offset`` behind
-    x_cap, so that braking with the CoP toward the toe stops the CoM over the new sole."""
+    x_cap, so that braking with the CoP toward the toe stops the CoM over the new sole. At
+    most ``max_step`` ahead: a runaway capture point does not keep the foot in the air."""
     c = ctx.cfg.contact
     xcap = capture_point(ctx, k)
     last, _ = stop_stage(ctx)
     offset = c.capture_offset + last * (c.stop_offset - c.capture_offset)
-    return ca.fmax(xcap - offset, c.min_step)
+    target = ca.fmax(xcap - offset, c.min_step)
+    return ca.fmin(target, c.max_step) if math.isfinite(c.max_step) else target
 
 
 def capture_step(ctx: Context, k: int, f: Foot) -> Terms:
@@ -201,7 +203,9 @@ def capture_step(ctx: Context, k: int, f: Foot) -> Terms:
     * v_y = g (y_ref - y_e) - v_land (1 - y_ref / h), y_ref = clip(x_t - x_e, 0, h): up to
       the clearance, down a 45 degree glide path to the target, and onto the ground there at
       ``landing_speed`` v_land (the prediction knows no ground);
-    * the target's own speed is added to v_x, so the foot reaches a moving target;
+    * the target's own speed is added to v_x, so the foot reaches a moving target; v_x is
+      reached from the measured tip speed at most at ``swing_accel_max`` (the swing's
+      reaction on the stance leg and torso);
     * once the last step has landed (stop stage 2), a foot in the air is set down where it
       is."""
     c = ctx.cfg.contact
@@ -213,6 +217,9 @@ def capture_step(ctx: Context, k: int, f: Foot) -> Terms:
     moving = (1.0 - landed) * (capture_point(ctx, k) - before) / ctx.dt
     lifted = ca.fmax(ca.fmin(ca.fmax(f.ye / (0.5 * h), 0.0), 1.0), f.ahead)
     vx = ca.fmin(ca.fmax(moving + g * gap, -c.swing_speed_max), c.swing_speed_max) * lifted
+    if math.isfinite(c.swing_accel_max):  # reached from the measured tip speed at that rate
+        v0, reach = ctx.y0[nlp.Y_DTIP_X], c.swing_accel_max * (k + 1) * ctx.dt
+        vx = ca.fmin(ca.fmax(vx, v0 - reach), v0 + reach)
     y_ref = ca.fmin(ca.fmax(gap, 0.0), h)
     vy = g * (y_ref - f.ye) - c.landing_speed * (1.0 - y_ref / h)
     w = math.sqrt(c.capture_weight)
