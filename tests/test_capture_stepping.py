@@ -92,8 +92,8 @@ def test_capture_step_targets_are_the_documented_ones(stage, xe, ye, max_step):
 
 def test_the_target_moves_with_the_capture_point_and_a_slow_start_keeps_min_step():
     """A faster CoM moves the target ahead by the change of x_cap; a CoM at rest over the
-    stance ankle still gets a step of min_step."""
-    cfg = cfg_of()
+    stance ankle still gets a step of min_step (no acceleration limit here)."""
+    cfg = cfg_of(swing_accel_max=math.inf)
     y0 = outputs(0.0, 0.04)
     slow, fast = outputs(0.0, 0.04, dcom_x=0.29), outputs(0.0, 0.04, dcom_x=0.31)
     r_slow, r_fast = residuals(cfg, slow, y0), residuals(cfg, fast, y0)
@@ -113,9 +113,9 @@ def test_the_target_moves_with_the_capture_point_and_a_slow_start_keeps_min_step
 
 def test_the_swing_acceleration_limit_bounds_the_speed_target():
     """With swing_accel_max the speed target is within a t_k of the measured tip speed."""
-    y0 = outputs(-0.15, 0.03, dxe=0.0)
-    y = outputs(-0.15, 0.03)
-    free, limited = cfg_of(), cfg_of(swing_accel_max=5.0)
+    y0 = outputs(-0.3, 0.03, dxe=0.0)
+    y = outputs(-0.3, 0.03)
+    free, limited = cfg_of(swing_accel_max=math.inf), cfg_of(swing_accel_max=5.0)
     w = math.sqrt(free.contact.capture_weight)
     assert -residuals(free, y, y0)[0] / w == pytest.approx(free.contact.swing_speed_max)
     for k in (0, 2):
@@ -201,3 +201,37 @@ def test_without_capture_stepping_there_is_no_stop_stage():
     ctrl.on_touchdown(meas(theta, np.zeros(5), Phase.DSP), theta, Phase.DSP)
     ctrl.update_stop_stage(meas(theta, np.ones(5), base_x=1.0), theta, np.ones(5))
     assert ctrl._stop_stage == 0
+
+
+# -- the closed loop on the strict ground --------------------------------------------------------
+def _run(name: str, *overrides: str) -> dict:
+    import copy
+
+    from biped_codegen.overrides import apply_overrides, parse_overrides
+    from biped_codegen.scenarios import SCENARIOS, run_scenario
+
+    sc = apply_overrides(copy.deepcopy(SCENARIOS[name]), parse_overrides(list(overrides)))
+    return run_scenario({**sc, "name": name}).summary
+
+
+def test_nominal_capture_walks_on_the_strict_ground():
+    """`nominal-capture` on the hybrid plant with strict contact (the first violation ends the
+    run): every nominal line holds, limits as printed included, with no contact violation,
+    the friction ratio within mu_plan, and every lift-off from a rear foot below 1 N."""
+    from biped_codegen import robustness
+
+    s = _run("nominal-capture")
+    assert s["contact_check"] == "strict" and not s["fell"], s["fall_reason"]
+    assert robustness.nominal_lines(s) == dict.fromkeys(
+        ("walk", "rest", "speed_and_settling", "constraints", "constraints_as_printed"), True)
+    assert all(v == 0 for v in s["contact_violations"].values())
+    assert s["max_friction_ratio"] <= 0.6 + 1e-6  # mu_plan, below the ground's 0.8
+    assert s["max_liftoff_rear_load_n"] <= 1.0 and s["liftoff_refusals"] == 0
+
+
+def test_without_capture_stepping_the_same_settings_fall():
+    """The same scenario with eqs. 17-19 placing the foot instead falls on the strict
+    ground: the capture point is what makes it walk."""
+    s = _run("nominal-capture", "controller.contact.capture_stepping=false",
+             "controller.solver.compile_nlp=false")  # the Python loop: no C build
+    assert s["fell"] and s["distance_m"] < 1.0
