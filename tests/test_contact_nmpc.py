@@ -326,3 +326,46 @@ def test_nominal_contact_lifts_off_on_the_strict_ground():
     plain = copy.deepcopy(SCENARIOS["nominal"])
     plain.update(name="nominal", t_max=0.1, plant={"contact_check": "strict"})
     assert run_scenario(plain).summary["fall_time_s"] < 0.001  # what the rows change
+
+
+def test_a_refused_lift_off_offset_lowers_the_unloading_target_and_shifts_the_cone():
+    """While unloading with unload_offset d (the load the ground carried beyond the model at
+    refused lift-offs): lam_y is asked to be at most unload_target - d, and the cone rows
+    hold |lam_x| <= mu (lam_y + d), the load the ground is taken to carry."""
+    mu = ControllerConfig().contact.mu_plan
+
+    def rows(lam, offset):
+        ctx = _ctx(0.0, 500.0, lam=lam, dsp=True)
+        ctx.data.update(unload=1.0, unload_offset=offset)
+        return [float(v) for v in contact.rear_foot(ctx, 0).v]
+
+    # lam_y = -3 N by the model: above the target -5 N with d = 5, at it with d = 3
+    assert rows((0.0, -3.0), 5.0)[1] > 0 and rows((0.0, -3.0), 3.0)[1] == pytest.approx(0.0)
+    # lam_x = 1 N at lam_y = -3 N: inside the cone once d = 5 (held 2 N), outside with d = 0
+    assert max(rows((mu * 2.0 - 0.1, -3.0), 5.0)[2:]) <= 0
+    assert max(rows((mu * 2.0 - 0.1, -3.0), 0.0)[2:]) > 0
+    # not unloading: the offset is not used
+    ctx = _ctx(0.0, 500.0, lam=(0.0, 30.0), dsp=True)
+    ctx.data.update(unload=0.0, unload_offset=50.0)
+    assert max(float(v) for v in contact.rear_foot(ctx, 0).v) <= 0
+
+
+def test_refused_lift_offs_raise_the_offset_up_to_its_cap(monkeypatch):
+    """Each control step in DSP after a lift-off request (refused: still in DSP) raises the
+    offset by refusal_step, at most refusal_max; out of DSP or not unloading it is 0, and the
+    projection gets the same value."""
+    cfg = ControllerConfig.from_dict({**PY, "contact": {
+        "enabled": True, "liftoff_unload": True, "inner_projection": True,
+        "refusal_step": 2.0, "refusal_max": 5.0}})
+    ctrl = Controller(P, cfg)
+    ctrl.lift_off = True
+    seen = []
+    for dsp, unload in ((True, True), (True, True), (True, True), (True, True), (False, True),
+                        (True, True), (True, False)):
+        ctrl.update_refusal_offset(dsp, unload)
+        seen.append(ctrl._refusal_offset)
+        assert ctrl._projection.rear_offset == ctrl._refusal_offset
+    assert seen == [2.0, 4.0, 5.0, 5.0, 0.0, 2.0, 0.0]
+    ctrl.lift_off = False  # no request at the last step: nothing refused
+    ctrl.update_refusal_offset(True, True)
+    assert ctrl._refusal_offset == 0.0

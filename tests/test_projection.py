@@ -110,3 +110,18 @@ def test_the_inner_loop_projects_only_when_asked():
     assert off.inner is None  # no observer, no re-solve: no inner loop at all
     u = on._inner_step(_sample(theta, Phase.DSP))
     assert on.stats["inner_projected"] == 1 and u[0] > -250.0 + 10.0
+
+
+def test_the_rear_offset_shifts_the_unloaded_rear_cone(proj):
+    """While unloading, the rear cone rows hold |lam_x| <= mu (lam_y + rear_offset): the load
+    the ground carried beyond the model at refused lift-offs; loaded, the offset is unused."""
+    mu = C.mu_plan
+    f = np.array([0.0, 500.0, mu * 2.0 - 0.1, -3.0])  # lam_x at lam_y = -3 N by the model
+    try:
+        for offset, unloading, inside in ((5.0, True, True), (0.0, True, False),
+                                          (5.0, False, False)):
+            proj.rear_offset = offset
+            g = proj.rows(f, 0.0, True, unloading)
+            assert bool(max(g[6:]) <= 0) is inside
+    finally:
+        proj.rear_offset = 0.0

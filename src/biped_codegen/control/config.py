@@ -298,6 +298,10 @@ class Contact(Group):
     unload_rate: float = opt(math.inf, lo=0, lo_open=True, infinite=True, doc="the rear "
                              "load's target falls from its measured value at this rate while "
                              "unloading, N/s (inf: at once)")
+    refusal_step: float = opt(0.0, lo=0, hi=100.0, doc="with liftoff_unload: each refused "
+                              "lift-off (still in DSP after the request) lowers the rear load "
+                              "the unloading plans for by this much, N (0: off)")
+    refusal_max: float = opt(50.0, lo=0, hi=500.0, doc="the largest such offset, N")
     unload_friction_scale: float = opt(0.1, lo=0, lo_open=True, doc="soft scale of the rear "
                                        "foot's friction rows while unloading, N")
     speed_accel_max: float = opt(math.inf, lo=0, lo_open=True, infinite=True,

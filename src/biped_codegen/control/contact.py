@@ -83,8 +83,9 @@ def cop_on_sole(ctx: Context, k: int) -> Terms:
 
 def rear_foot(ctx: Context, k: int) -> Terms:
     """DSP: the rear foot's lam_y >= normal_margin and |lam_x| <= mu_plan lam_y (soft, N);
-    while unloading (flag ``unload``) lam_y within [0, unload_target] instead. Nothing in
-    SSP."""
+    while unloading (flag ``unload``) lam_y at most unload_target instead, both lowered by
+    ``unload_offset`` (the load the ground carried beyond the model at refused lift-offs,
+    ``contact.refusal_step``), which the cone rows then add to lam_y. Nothing in SSP."""
     if not ctx.dsp:
         return Terms()
     c = ctx.cfg.contact
@@ -93,14 +94,16 @@ def rear_foot(ctx: Context, k: int) -> Terms:
     s = (1.0 - unload) * ctx.cfg.soft.scale_force + unload * c.unload_scale
     # the cone must hold as the load vanishes: a tighter scale for the friction rows then
     sf = (1.0 - unload) * ctx.cfg.soft.scale_force + unload * c.unload_friction_scale
-    target = c.unload_target
+    # refused lift-offs: the ground carries `offset` more than the model says
+    offset = unload * ctx.data["unload_offset"] if "unload_offset" in ctx.data else 0.0
+    target = c.unload_target - offset
     if math.isfinite(c.unload_rate) and "rear_load0" in ctx.data:  # ramped down from its load
-        target = ca.fmax(c.unload_target,
-                         ctx.data["rear_load0"] - c.unload_rate * (k + 1) * ctx.dt)
+        target = ca.fmax(target, ctx.data["rear_load0"] - c.unload_rate * (k + 1) * ctx.dt)
     v = []
     for _, lam in _forces(ctx, k):
+        held = lam[1] + offset
         v += [(lower - lam[1]) / s, unload * (lam[1] - target) / s,
-              (lam[0] - c.mu_plan * lam[1]) / sf, (-lam[0] - c.mu_plan * lam[1]) / sf]
+              (lam[0] - c.mu_plan * held) / sf, (-lam[0] - c.mu_plan * held) / sf]
     return Terms(v=v)
 
 

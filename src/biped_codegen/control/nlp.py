@@ -70,7 +70,10 @@ class Layout:
         # unload: 1 while the rear foot is unloaded for lift-off (DSP); rear_load0: its load
         # at the measured state under the last torques (N), where the unload ramp starts
         # stop_stage (capture_stepping): 0 walking, 1 the last step, 2 the last step landed
-        extra = {"unload": 1, "rear_load0": 1, "stop_stage": 1} if self.contact else {}
+        # unload_offset: how much more than the nominal model the rear foot carries (N), from
+        # the lift-offs the ground refused (contact.refusal_step)
+        extra = ({"unload": 1, "rear_load0": 1, "stop_stage": 1, "unload_offset": 1}
+                 if self.contact else {})
         return {
             "x0": 10,  # measured theta, dtheta
             "plan": 5 * self.horizon,  # torque plan, column k = interval k (N m)
@@ -92,7 +95,7 @@ class Layout:
         i = 0
         for name, n in self.fields.items():
             v = np.asarray(values.get(name, 0.0) if name in ("unload", "rear_load0",
-                                                             "stop_stage")
+                                                             "stop_stage", "unload_offset")
                            else values[name], dtype=float)
             out[i : i + n] = v.ravel(order="F")
             i += n

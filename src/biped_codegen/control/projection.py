@@ -81,6 +81,9 @@ class ContactProjection:
         self.c = contact
         self.lo, self.hi = limits
         self.failures = 0  # QPs that did not solve
+        #: while unloading: how much more than the model the rear foot carries (N), the
+        #: controller's estimate from refused lift-offs (contact.refusal_step)
+        self.rear_offset = 0.0
         self._qp = {(dsp, hold): self._build((N_BASE + (N_REAR if dsp else 0))
                                              * (2 if hold else 1))
                     for dsp in (False, True) for hold in (False, True)}
@@ -109,8 +112,9 @@ class ContactProjection:
              tau1 - (self.heel - m) * fy, -(self.toe - m) * fy - tau1]
         if dsp:
             lx, ly = f[2], f[3]
+            held = ly + (self.rear_offset if unloading else 0.0)
             g += [-np.inf if unloading else nm - ly,  # no lower bound while unloaded
-                  lx - mu * ly, -lx - mu * ly]
+                  lx - mu * held, -lx - mu * held]
         return np.asarray(g, dtype=float)
 
     def all_rows(self, theta: np.ndarray, dtheta: np.ndarray, q: np.ndarray, dsp: bool,

@@ -115,6 +115,7 @@ class Controller:
         self.lift_off = False
         self._arrived = False  # the stopping mode was reached (departures.stay_stopped)
         self._stop_stage = 0  # contact.capture_stepping: 1 the last step, 2 it has landed
+        self._refusal_offset = 0.0  # the rear load beyond the model at refused lift-offs, N
         self._unload = False  # this step's NMPCs unload the rear foot (DSP)
         self._observer_started = False
         self.stats = {"solves": 0, "failures": 0, "max_iter": 0, "inner_clipped": 0,
@@ -174,12 +175,14 @@ class Controller:
         self.update_stop_stage(meas, theta, dtheta)
         want = self.decide_lift_off(meas, theta, dsp)
         unload = want and self.cfg.contact.enabled and self.cfg.contact.liftoff_unload
-        self._unload = unload  # read by solve_series (its signature stays the verb's)
+        self.update_refusal_offset(dsp, unload)
+        # read by solve_series (its signature stays the verb's) and, over the interval, by
+        # the inner loop's projection: an unloaded rear foot keeps no lower bound there
+        self._unload = unload
         u = self.solve_series(meas, theta, dtheta, dsp)
         if self._projection is not None:  # the interval's first torques, before a sample
             u = self._project(theta, dtheta, u, self.tau_hat, dsp, unload)
             self.stats["projection_failures"] = self._projection.failures
-        self._unload = False
         self.lift_off = want and (not unload or self.rear_load(theta, dtheta, u)
                                   <= self.cfg.contact.liftoff_max_load)
         self.plan[:, :-1] = self.plan[:, 1:].copy()  # warm start of the next interval
@@ -265,6 +268,7 @@ class Controller:
                     rear_rel=rear_rel, s_offset=meas.base_x - self._com0,
                     step_length=self.step_length, u_prev=self.u_prev,
                     unload=float(self._unload), stop_stage=float(self._stop_stage),
+                    unload_offset=self._refusal_offset,
                     rear_load0=self.rear_load(theta, dtheta, self.u_prev) if (
                         self._unload and dsp) else 0.0)
         n = self.cfg.paper.horizon
@@ -302,6 +306,19 @@ class Controller:
         xcap = float(com[0] + meas.base_x + dcom[0] / omega)
         if xcap >= self._com0 + self.cfg.paper.distance:
             self._stop_stage = 1
+
+    def update_refusal_offset(self, dsp: bool, unload: bool) -> None:
+        """``contact.refusal_step``: a lift-off asked at the last step and still in DSP was
+        refused, the rear foot carrying more than the nominal model predicts; each one raises
+        the offset the unloading plans for by ``refusal_step`` (at most ``refusal_max``). Back
+        to 0 out of DSP or when not unloading."""
+        c = self.cfg.contact
+        if not (dsp and unload):
+            self._refusal_offset = 0.0
+        elif self.lift_off and c.refusal_step > 0:
+            self._refusal_offset = min(self._refusal_offset + c.refusal_step, c.refusal_max)
+        if self._projection is not None:
+            self._projection.rear_offset = self._refusal_offset
 
     def decide_lift_off(self, meas: Measurement, theta: np.ndarray, dsp: bool) -> bool:
         """Ask the plant to end DSP? With ``liftoff_rule = "com-past-ankle"``: once the CoM is
@@ -356,6 +373,7 @@ class Controller:
         meas = Measurement(float(sample.t[-1]), theta, dtheta, phase, base_x, rear_x, sample,
                            int(sample.steps[-1]))
         self.on_touchdown(meas, theta, phase)
+        self._unload = False  # a new double support: its rear foot is not being unloaded
         u = self.solve_series(meas, theta, dtheta, dsp=phase is Phase.DSP)
         self.stats["touchdown_resolves"] += 1
         self._u_plan, self._tau_ref, self._inner_steps = u.copy(), self.tau_hat.copy(), \
