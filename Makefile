@@ -45,7 +45,9 @@ family: codegen
 # Survival and at-rest rates (95 % Wilson intervals) over 100 random draws around case 1, for
 # case 1, the push and the noise, in results/montecarlo/<base>/; then the same bases on the
 # ground a real floor gives (issue 14's table): the hybrid plant with strict contact, n = 200,
-# in results/montecarlo/strict-<base>/, and MuJoCo, n = 50, in results/montecarlo/mujoco-<base>/.
+# in results/montecarlo/strict-<base>/, and MuJoCo, n = 50, in results/montecarlo/mujoco-<base>/;
+# last, `nominal-capture` (the walk on the strict ground) with the plant's links scaled by
+# 0.9-1.1 (docs/ranges/model-error.toml), n = 100, in results/montecarlo/capture-model-error/.
 # On a cluster: SCHEDULER=tcp://...
 MC_N    ?= 100
 MC_SEED ?= 1
@@ -64,6 +66,9 @@ montecarlo: codegen
 	  $(MC) --n $(MC_MUJOCO_N) --base $$b --set 'plant.engine="mujoco"' \
 	    --out results/montecarlo/mujoco-$$b || exit 1; \
 	done
+	$(MC) --n $(MC_N) --base nominal-capture --config docs/ranges/model-error.toml \
+	  --set 'disturbances=[{type="ParameterMismatch",mass_scale=1.0,inertia_scale=1.0,com_scale=1.0}]' \
+	  --out results/montecarlo/capture-model-error
 
 # Every named scenario on the hybrid plant (ideal and strict contact) and on MuJoCo, in
 # results/plants/ (plants.json, plants.md: the README's table).
