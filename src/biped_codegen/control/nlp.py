@@ -58,6 +58,15 @@ Y_COM_X, Y_COM_Y, Y_DCOM_X, Y_DCOM_Y, Y_HIP_X, Y_HIP_Y = range(6)
 Y_TIP_X, Y_TIP_Y, Y_DTIP_X, Y_DTIP_Y = range(6, 10)
 
 
+#: The parameter fields with controller.contact on, each 0 when not given to Layout.pack:
+#: unload, 1 while the rear foot is unloaded for lift-off (DSP); rear_load0, its load at the
+#: measured state under the last torques (N), where the unload ramp starts; stop_stage
+#: (capture_stepping), 0 walking, 1 the last step, 2 the last step landed; unload_offset, how
+#: much more than the nominal model the rear foot carries (N), from the lift-offs the ground
+#: refused (contact.refusal_step).
+CONTACT_FIELDS = {"unload": 1, "rear_load0": 1, "stop_stage": 1, "unload_offset": 1}
+
+
 @dataclass(frozen=True)
 class Layout:
     """Offsets of the packed NLP parameter vector."""
@@ -67,13 +76,7 @@ class Layout:
 
     @property
     def fields(self) -> dict[str, int]:
-        # unload: 1 while the rear foot is unloaded for lift-off (DSP); rear_load0: its load
-        # at the measured state under the last torques (N), where the unload ramp starts
-        # stop_stage (capture_stepping): 0 walking, 1 the last step, 2 the last step landed
-        # unload_offset: how much more than the nominal model the rear foot carries (N), from
-        # the lift-offs the ground refused (contact.refusal_step)
-        extra = ({"unload": 1, "rear_load0": 1, "stop_stage": 1, "unload_offset": 1}
-                 if self.contact else {})
+        extra = CONTACT_FIELDS if self.contact else {}
         return {
             "x0": 10,  # measured theta, dtheta
             "plan": 5 * self.horizon,  # torque plan, column k = interval k (N m)
@@ -94,8 +97,7 @@ class Layout:
         out = np.zeros(self.size)
         i = 0
         for name, n in self.fields.items():
-            v = np.asarray(values.get(name, 0.0) if name in ("unload", "rear_load0",
-                                                             "stop_stage", "unload_offset")
+            v = np.asarray(values.get(name, 0.0) if name in CONTACT_FIELDS
                            else values[name], dtype=float)
             out[i : i + n] = v.ravel(order="F")
             i += n

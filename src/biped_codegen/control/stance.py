@@ -14,7 +14,7 @@ import casadi as ca
 
 from biped_codegen.control import nlp
 from biped_codegen.control.nlp import Context, Terms, joint_angles_mx, soft_range
-from biped_codegen.control.support import alpha, band
+from biped_codegen.control.support import alpha, band, stop_stage
 from biped_codegen.params import P_GRAVITY
 
 JOINTS = (0, 1)
@@ -43,7 +43,7 @@ def speed_target(ctx: Context, k: int):
     travelled = y[nlp.Y_COM_X] + ctx.data["s_offset"]
     target = alpha(travelled, cfg.paper) * cfg.paper.speed
     if c.enabled and c.capture_stepping:  # once the last step has landed: brake to rest
-        target = target * (1.0 - ca.fmax(ctx.data["stop_stage"] - 1.0, 0.0))
+        target = target * (1.0 - stop_stage(ctx.data["stop_stage"])[1])
     A = c.speed_accel_max
     if not c.enabled or (not c.speed_reachable and not math.isfinite(A)):
         return target

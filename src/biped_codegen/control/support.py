@@ -34,3 +34,11 @@ def sigmoid(x):
     """1 / (1 + exp(-x)) written as (1 + tanh(x / 2)) / 2: no overflow in it or its
     derivative for large |x|."""
     return 0.5 * (1.0 + ca.tanh(0.5 * x))
+
+
+def stop_stage(stage) -> tuple:
+    """(last, landed) from the controller's stop stage (``contact.capture_stepping``, the NLP
+    parameter ``stop_stage``): 1, 0 during the last step; 0, 1 once it has landed; 0, 0
+    walking on."""
+    landed = ca.fmax(stage - 1.0, 0.0)
+    return ca.fmin(stage, 1.0) - landed, landed

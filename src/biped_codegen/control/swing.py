@@ -20,7 +20,7 @@ import casadi as ca
 
 from biped_codegen.control import nlp, stance
 from biped_codegen.control.nlp import Context, Terms, joint_angles_mx, soft_range
-from biped_codegen.control.support import alpha, sigmoid, w2_swing
+from biped_codegen.control.support import alpha, sigmoid, stop_stage, w2_swing
 from biped_codegen.params import P_GRAVITY
 
 JOINTS = (3, 4)
@@ -169,13 +169,6 @@ def landing_cone(ctx: Context, k: int, f: Foot) -> Terms:
                     near * (-f.dxe - c.mu_plan * down) / scale])
 
 
-def stop_stage(ctx: Context) -> tuple[ca.MX, ca.MX]:
-    """(last, landed) from the controller's stop stage (``contact.capture_stepping``): 1, 0
-    during the last step; 0, 1 once it has landed; 0, 0 walking on."""
-    stage = ctx.data["stop_stage"]
-    return ca.fmin(stage, 1.0) - ca.fmax(stage - 1.0, 0.0), ca.fmax(stage - 1.0, 0.0)
-
-
 def capture_target(ctx: Context, k: int, f: Foot) -> ca.MX:
     """``contact.capture_stepping``: where the swing foot is to land, base-relative (m).
     Walking on: ``capture_offset`` behind the capture point x_cap (the linear inverted
@@ -186,7 +179,7 @@ def capture_target(ctx: Context, k: int, f: Foot) -> ca.MX:
     most ``max_step`` ahead: a runaway capture point does not keep the foot in the air."""
     c = ctx.cfg.contact
     xcap = capture_point(ctx, k)
-    last, _ = stop_stage(ctx)
+    last, _ = stop_stage(ctx.data["stop_stage"])
     offset = c.capture_offset + last * (c.stop_offset - c.capture_offset)
     target = ca.fmax(xcap - offset, c.min_step)
     return ca.fmin(target, c.max_step) if math.isfinite(c.max_step) else target
@@ -210,7 +203,7 @@ def capture_step(ctx: Context, k: int, f: Foot) -> Terms:
       is."""
     c = ctx.cfg.contact
     h, g = c.swing_clearance, c.swing_gain
-    _, landed = stop_stage(ctx)
+    _, landed = stop_stage(ctx.data["stop_stage"])
     gap = (1.0 - landed) * (capture_target(ctx, k, f) - f.xe)  # landed: down where it is
     # the target's own speed over the step before (from the measured state at k = 0)
     before = capture_point(ctx, k - 1) if k > 0 else _capture_point_of(ctx, ctx.y0)
