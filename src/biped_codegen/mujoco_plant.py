@@ -324,7 +324,7 @@ class MujocoPlant(PlantBase):
                 self._log.event(t0, "lift-off", cause="controller", rear_load=float(load))
         self._u_held = u.copy()
         self._touched_down_this_interval = False
-        states, us, inner_samples = [], [], []
+        states, us, readings, inner_samples = [], [], [], []
         mj, m, d = self._mj, self.mj_model, self.mj_data
         for k in range(self._n_interval):
             self._apply()
@@ -341,12 +341,13 @@ class MujocoPlant(PlantBase):
             if (k + 1) % self._n_sample == 0:
                 states.append(self._state)
                 us.append(self._u_held.copy())
+                readings.append(self._force_reading())
                 if inner is not None:
-                    sample = self._make_samples([self._state], [self._u_held])
+                    sample = self._make_samples([self._state], [self._u_held], readings[-1:])
                     inner_samples.append(sample)
                     self._u_held = Plant._vec("inner-loop torque", inner(sample))
         if inner is None or not inner_samples:
-            samples = self._make_samples(states, us) if states else None
+            samples = self._make_samples(states, us, readings) if states else None
         else:
             from biped_codegen.plant import concat_samples
 
@@ -662,15 +663,32 @@ class MujocoPlant(PlantBase):
                                 d.xpos[self._foot_body[o], xz], d.subtree_com[self._root, xz]])
 
     # -- outputs ---------------------------------------------------------------------------------
-    def _make_samples(self, states: list[PlantState], us: list[np.ndarray]) -> Samples:
+    def _make_samples(self, states: list[PlantState], us: list[np.ndarray],
+                      readings: list[np.ndarray] | None = None) -> Samples:
+        """Samples of ``states``; with ``plant.force_sensors`` the feet's readings taken
+        with them (``readings``; None: read now, for a sample of the current state)."""
         th = np.array([s.theta for s in states]).reshape(-1, 5)
         dth = np.array([s.dtheta for s in states]).reshape(-1, 5)
         for dd in self.disturbances:
             th, dth = dd.corrupt(th, dth, self._rng)
+        force = None
+        if self.config.force_sensors:
+            force = np.array(readings if readings is not None
+                             else [self._force_reading()] * len(states)).reshape(-1, 5)
         return Samples(t=np.array([s.t for s in states]), theta=th, dtheta=dth,
                        u=np.array(us).reshape(-1, 5),
                        phase=np.array([int(s.phase) for s in states], dtype=int),
-                       steps=np.array([s.steps for s in states], dtype=int))
+                       steps=np.array([s.steps for s in states], dtype=int), force=force)
+
+    def _force_reading(self) -> np.ndarray:
+        """The feet's sensors now (Samples.force): the ground's (Fx, Fy) on the base foot and
+        on the rear foot in DSP (0 in SSP), N, from the contact forces of the last MuJoCo
+        step, and the ankle torque tau1 the base sole transmits (u1 plus the constant
+        torque's and the friction's ankle shares), N m."""
+        b, o = self._base, 1 - self._base
+        rear = self._force[o] if self._phase is Phase.DSP else np.zeros(2)
+        tau1 = self._u_held[0] + self.tau_ext[0] + self._ankle_friction()
+        return np.concatenate((self._force[b], rear, [tau1]))
 
     def _measurement(self, samples: Samples | None) -> Measurement:
         s = self._state

@@ -187,8 +187,10 @@ def concat_samples(parts: list[Samples]) -> Samples:
     if not parts:
         return Samples(np.zeros(0), np.zeros((0, 5)), np.zeros((0, 5)), np.zeros((0, 5)),
                        np.zeros(0, dtype=int), np.zeros(0, dtype=int))
+    force = None if any(p.force is None for p in parts) else np.concatenate(
+        [p.force for p in parts])
     return Samples(*(np.concatenate([getattr(p, f) for p in parts])
-                     for f in ("t", "theta", "dtheta", "u", "phase", "steps")))
+                     for f in ("t", "theta", "dtheta", "u", "phase", "steps")), force=force)
 
 
 #: Settings only the hybrid plant has, with their defaults (MuJoCo resolves contacts and
@@ -231,6 +233,8 @@ class PlantConfig:
     event_samples: bool = False  # with an inner loop: one more sensor sample at each contact
     # event (touchdown, rear touchdown, lift-off), so the inner loop reads the post-event state
     # at the event instead of at the next 1 kHz sample (an event-triggered control step)
+    force_sensors: bool = False  # the feet's force/torque sensors: every sensor sample carries
+    # the ground's forces on the feet and the base sole's ankle torque (Samples.force)
     mujoco_timestep: float = 0.0005  # s, the MuJoCo plant's integration step
     foot_mass: float = 0.1  # kg, each foot body of the MuJoCo plant (the paper's: massless)
 
@@ -242,7 +246,7 @@ class PlantConfig:
         if not (self.rear_contact_depth > 0 and math.isfinite(self.rear_contact_depth)):
             raise ValueError(f"PlantConfig.rear_contact_depth must be > 0, got "
                              f"{self.rear_contact_depth}")
-        for name in ("contacts", "falls", "rear_touchdown", "event_samples"):
+        for name in ("contacts", "falls", "rear_touchdown", "event_samples", "force_sensors"):
             value = getattr(self, name)
             if not isinstance(value, bool):
                 raise ValueError(f"plant.{name}: expected true or false, got {value!r}")
@@ -1101,6 +1105,10 @@ class Plant(PlantBase):
         dth = np.array([s.dtheta for s in states]).reshape(-1, 5)
         for d in self.disturbances:
             th, dth = d.corrupt(th, dth, self._rng)
+        force = None
+        if self.config.force_sensors:
+            force = np.array([self._force_reading(s, u) for s, u in zip(states, us,
+                                                                       strict=True)])
         return Samples(
             t=np.array([s.t for s in states]),
             theta=th,
@@ -1108,7 +1116,27 @@ class Plant(PlantBase):
             u=np.array(us).reshape(-1, 5),
             phase=np.array([int(s.phase) for s in states], dtype=int),
             steps=np.array([s.steps for s in states], dtype=int),
+            force=None if force is None else force.reshape(-1, 5),
         )
+
+    def _force_reading(self, s: PlantState, u: np.ndarray) -> np.ndarray:
+        """The feet's sensors at ``s`` under the actuator torques u (N m): (Fx, Fy) of the
+        base foot, (lam_x, lam_y) of the rear foot (0 in SSP), N, and the ankle torque tau1
+        the base sole transmits (u1, the constant torque's and the friction's ankle shares),
+        N m. Exact: no sensor noise."""
+        x = np.concatenate((s.theta, s.dtheta))[:, None]
+        held = self._u_held
+        try:
+            self._u_held = np.asarray(u, dtype=float)
+            acc, lam = self._accel(s, x)
+        finally:
+            self._u_held = held
+        base_f = np.asarray(self.model.base_reaction(s.theta, s.dtheta, acc[0], self.p_true,
+                                                     lam[0]), dtype=float).ravel()
+        tau1 = float(u[0]) + self.tau_ext[0] + (
+            float(np.asarray(self._friction_ankle(x)).ravel()[0]) if self._has_friction
+            else 0.0)
+        return np.concatenate((base_f, lam[0], [tau1]))
 
     def _measurement(self, samples: Samples) -> Measurement:
         s = self._state

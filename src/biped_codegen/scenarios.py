@@ -339,6 +339,14 @@ SCENARIOS["nominal-capture"] = merge(SCENARIOS["nominal-contact-projected"], {
     "t_max": 8.0,
 })
 
+SCENARIOS["nominal-sensed"] = merge(SCENARIOS["nominal-capture"], {
+    "description": "nominal-capture with the feet's force/torque sensors "
+    "(plant.force_sensors) read by every contact row (controller.contact.force_feedback): "
+    "the rows hold on the forces the ground gives, not on the nominal model's (issue 14)",
+    "plant": {"force_sensors": True},
+    "controller": {"contact": {"force_feedback": True}},
+})
+
 
 def get_scenario(name_or_config: str | Mapping[str, Any] | Scenario | Path) -> Scenario:
     """A Scenario from a name in SCENARIOS, a dict, or a TOML file path."""

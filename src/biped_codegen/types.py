@@ -44,6 +44,12 @@ class Samples:
     disturbance says so); ``u`` (K, 5) the actuator torques applied, N m; ``phase`` (K,) and
     ``steps`` (K,) the labelling in force at each sample (``steps`` grows at each touchdown,
     where the legs swap their labels).
+
+    ``force`` (K, 5) or None: the feet's force/torque sensors, where the plant has them
+    (``plant.force_sensors``): the ground's force on the base foot (Fx, Fy), on the rear
+    foot in DSP (lam_x, lam_y; 0 in SSP), N, and the torque the base sole transmits at the
+    ankle, tau1 (N m; the CoP is -tau1 / Fy), each under the torques ``u`` held into the
+    sample.
     """
 
     t: np.ndarray
@@ -52,6 +58,7 @@ class Samples:
     u: np.ndarray
     phase: np.ndarray
     steps: np.ndarray
+    force: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.t)

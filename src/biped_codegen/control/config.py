@@ -356,6 +356,11 @@ class Contact(Group):
                                  "projected onto the contact rows (normal force, friction "
                                  "cone, CoP, rear foot) at the measured state: a small QP "
                                  "(control/projection.py; with enabled)")
+    force_feedback: bool = opt(False, doc="the contact rows read the feet's force/torque "
+                               "sensors (Samples.force, plant.force_sensors): each force and "
+                               "the ankle torque is the last reading plus the nominal model's "
+                               "change from it, in the NMPCs, the projection and the lift-off "
+                               "decision (with enabled)")
 
 
 GROUPS: dict[str, type[Group]] = {

@@ -17,7 +17,10 @@ The terms, per prediction step k, at the ground forces of the start of interval 
 
 The swing and torso NMPCs keep the base foot's rows too: their torques change its reaction.
 The forces are the nominal model's (``base_reaction``: (Fx, Fy), Fy positive up; lam: the
-force on the rear foot) with the estimate added to the torques, as in the prediction.
+force on the rear foot) with the estimate added to the torques, as in the prediction. With
+``contact.force_feedback`` the feet's sensors correct them: each force and tau1 is the model's
+plus the bias of the last reading (``force_bias``, held over the horizon), so the rows hold on
+the forces the ground gives, not on the ones the nominal model predicts.
 """
 
 from __future__ import annotations
@@ -35,10 +38,18 @@ P_MASSES = slice(param_index("m1"), param_index("m5") + 1)
 
 
 def _forces(ctx: Context, k: int) -> Iterator[tuple[ca.MX, ca.MX]]:
-    """(base, rear) forces of interval k where they are checked: its start, and its end."""
-    yield ctx.forces[k]
+    """(base, rear) forces of interval k where they are checked: its start, and its end;
+    with ``force_feedback`` each plus the sensors' bias (``force_bias``: the last reading
+    minus the model's forces there, N)."""
+    bias = ctx.data.get("force_bias") if ctx.cfg.contact.force_feedback else None
+    ends = [ctx.forces[k]]
     if ctx.cfg.contact.interval_ends and ctx.forces_end:
-        yield ctx.forces_end[k]
+        ends.append(ctx.forces_end[k])
+    for base, rear in ends:
+        if bias is None:
+            yield base, rear
+        else:
+            yield base + bias[0:2], (rear + bias[2:4] if ctx.dsp else rear)
 
 
 def normal_force(ctx: Context, k: int) -> Terms:
@@ -66,8 +77,13 @@ def friction_cone(ctx: Context, k: int) -> Terms:
 
 
 def ankle_torque(ctx: Context, k: int) -> ca.MX:
-    """tau1 over interval k: the planned u1 plus the estimate's ankle share (N m)."""
-    return ctx.torques[0, k] + ctx.data["tau_hat"][0]
+    """tau1 over interval k: the planned u1 plus the estimate's ankle share (N m); with
+    ``force_feedback`` plus the sensors' bias (the last reading of tau1 minus the same sum
+    under the torques held into it)."""
+    tau1 = ctx.torques[0, k] + ctx.data["tau_hat"][0]
+    if ctx.cfg.contact.force_feedback and "force_bias" in ctx.data:
+        tau1 = tau1 + ctx.data["force_bias"][4]
+    return tau1
 
 
 def cop_on_sole(ctx: Context, k: int) -> Terms:

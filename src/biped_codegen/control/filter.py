@@ -83,4 +83,4 @@ class MeasurementFilter:
             theta[k, j], dtheta[k, j] = th_f[j], w_f[j]
             self._last = (t[k], theta[k].copy(), dtheta[k].copy(), phase[k], steps[k])
         return Samples(t=samples.t, theta=theta, dtheta=dtheta, u=samples.u,
-                       phase=samples.phase, steps=samples.steps)
+                       phase=samples.phase, steps=samples.steps, force=samples.force)

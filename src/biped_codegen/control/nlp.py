@@ -63,8 +63,11 @@ Y_TIP_X, Y_TIP_Y, Y_DTIP_X, Y_DTIP_Y = range(6, 10)
 #: measured state under the last torques (N), where the unload ramp starts; stop_stage
 #: (capture_stepping), 0 walking, 1 the last step, 2 the last step landed; unload_offset, how
 #: much more than the nominal model the rear foot carries (N), from the lift-offs the ground
-#: refused (contact.refusal_step).
-CONTACT_FIELDS = {"unload": 1, "rear_load0": 1, "stop_stage": 1, "unload_offset": 1}
+#: refused (contact.refusal_step); force_bias (contact.force_feedback), the feet's last
+#: sensor reading minus the nominal model's forces there: base (Fx, Fy), rear (lam_x, lam_y),
+#: N, and the ankle torque tau1, N m.
+CONTACT_FIELDS = {"unload": 1, "rear_load0": 1, "stop_stage": 1, "unload_offset": 1,
+                  "force_bias": 5}
 
 
 @dataclass(frozen=True)

@@ -103,8 +103,14 @@ class ContactProjection:
         the joint torques q (N m), by the nominal model."""
         return dynamics_and_forces(self.model, self.p, theta, dtheta, q, dsp)[1]
 
-    def rows(self, f: np.ndarray, tau1: float, dsp: bool, unloading: bool) -> np.ndarray:
-        """The contact rows g <= 0 at forces f and total ankle torque tau1 (N, N m)."""
+    def rows(self, f: np.ndarray, tau1: float, dsp: bool, unloading: bool,
+             bias: np.ndarray | None = None) -> np.ndarray:
+        """The contact rows g <= 0 at forces f and total ankle torque tau1 (N, N m), each
+        plus ``bias`` (base Fx, Fy, rear lam_x, lam_y, tau1: the sensors' correction of the
+        model, contact.force_feedback) when given."""
+        if bias is not None:
+            f = f + (bias[:4] if dsp else bias[:2])
+            tau1 = tau1 + bias[4]
         c = self.c
         mu, nm, m = c.mu_plan, c.normal_margin, c.cop_margin
         fx, fy = f[0], f[1]
@@ -118,29 +124,33 @@ class ContactProjection:
         return np.asarray(g, dtype=float)
 
     def all_rows(self, theta: np.ndarray, dtheta: np.ndarray, q: np.ndarray, dsp: bool,
-                 unloading: bool, hold_s: float) -> tuple[np.ndarray, np.ndarray, float]:
+                 unloading: bool, hold_s: float, bias: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, float]:
         """(the rows at the state and at the end of the hold, the base foot's (Fx, Fy) and
         the torso's theta3'' (rad/s^2) at the state) under the joint torques q held for
-        ``hold_s`` seconds (the state at its end by one Taylor step of the nominal model)."""
+        ``hold_s`` seconds (the state at its end by one Taylor step of the nominal model);
+        the forces corrected by ``bias`` (see :meth:`rows`)."""
         acc, f = dynamics_and_forces(self.model, self.p, theta, dtheta, q, dsp)
-        g = [self.rows(f, q[0], dsp, unloading)]
+        g = [self.rows(f, q[0], dsp, unloading, bias)]
         if hold_s > 0.0:
             th1 = theta + hold_s * dtheta + 0.5 * hold_s ** 2 * acc
             g.append(self.rows(self.forces(th1, dtheta + hold_s * acc, q, dsp), q[0], dsp,
-                               unloading))
+                               unloading, bias))
         return np.concatenate(g), f[:2], float(acc[2])
 
     def project(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray,
-                tau_j: np.ndarray, dsp: bool, unloading: bool = False, hold_s: float = 0.0
-                ) -> tuple[np.ndarray, bool]:
+                tau_j: np.ndarray, dsp: bool, unloading: bool = False, hold_s: float = 0.0,
+                bias: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
         """The torques nearest to ``u`` whose forces under u + ``tau_j`` (the estimate, joint
         torques) keep the contact rows, at the state and, with ``hold_s`` > 0, at the end of
-        the hold until the next sample (s); (u, whether it changed)."""
+        the hold until the next sample (s); with ``bias`` (5,) the forces and tau1 are the
+        model's plus it (the feet's sensors, contact.force_feedback); (u, whether it
+        changed)."""
         theta = np.asarray(theta, dtype=float)
         dtheta = np.asarray(dtheta, dtype=float)
         u = np.clip(np.asarray(u, dtype=float), self.lo, self.hi)
         q0 = u + tau_j
-        g0, f0, a0 = self.all_rows(theta, dtheta, q0, dsp, unloading, hold_s)
+        g0, f0, a0 = self.all_rows(theta, dtheta, q0, dsp, unloading, hold_s, bias)
         live = np.isfinite(g0)  # a row switched off (the unloaded rear foot) is -inf
         if np.all(g0[live] <= 0.0):
             return u, False
@@ -152,7 +162,7 @@ class ContactProjection:
         for i in range(5):
             dq = np.zeros(5)
             dq[i] = PROBE_NM
-            g, f, a = self.all_rows(theta, dtheta, q0 + dq, dsp, unloading, hold_s)
+            g, f, a = self.all_rows(theta, dtheta, q0 + dq, dsp, unloading, hold_s, bias)
             G[live, i] = (g[live] - g0[live]) / PROBE_NM
             F[:, i] = (f - f0) / PROBE_NM
             a3[i] = (a - a0) / PROBE_NM

@@ -117,6 +117,9 @@ class Controller:
         self._stop_stage = 0  # contact.capture_stepping: 1 the last step, 2 it has landed
         self._refusal_offset = 0.0  # the rear load beyond the model at refused lift-offs, N
         self._unload = False  # this step's NMPCs unload the rear foot (DSP)
+        #: contact.force_feedback: the feet's last reading minus the nominal model's forces
+        #: there (base Fx, Fy, rear lam_x, lam_y, N; tau1, N m)
+        self.force_bias = np.zeros(5)
         self._observer_started = False
         self.stats = {"solves": 0, "failures": 0, "max_iter": 0, "inner_clipped": 0,
                       "inner_ankle_clipped": 0, "inner_projected": 0, "projection_failures": 0,
@@ -172,6 +175,8 @@ class Controller:
         self.on_touchdown(meas, theta, phase)
         self.update_estimate(meas, samples)
         dsp = phase is Phase.DSP
+        if len(samples):
+            self.update_force_bias(theta, dtheta, samples, self.tau_hat)
         self.update_stop_stage(meas, theta, dtheta)
         want = self.decide_lift_off(meas, theta, dsp)
         unload = want and self.cfg.contact.enabled and self.cfg.contact.liftoff_unload
@@ -268,7 +273,7 @@ class Controller:
                     rear_rel=rear_rel, s_offset=meas.base_x - self._com0,
                     step_length=self.step_length, u_prev=self.u_prev,
                     unload=float(self._unload), stop_stage=float(self._stop_stage),
-                    unload_offset=self._refusal_offset,
+                    unload_offset=self._refusal_offset, force_bias=self.force_bias,
                     rear_load0=self.rear_load(theta, dtheta, self.u_prev) if (
                         self._unload and dsp) else 0.0)
         n = self.cfg.paper.horizon
@@ -345,7 +350,33 @@ class Controller:
         """The rear foot's vertical reaction in DSP (N) that the nominal model predicts at
         (theta, dtheta) under u + the estimate (N m)."""
         _, lam = self.model.dsp_dynamics(theta, dtheta, u + self.tau_hat, self._p)
-        return float(np.asarray(lam).ravel()[1])
+        return float(np.asarray(lam).ravel()[1]) + self.force_bias[3]
+
+    def update_force_bias(self, theta: np.ndarray, dtheta: np.ndarray, samples: Samples,
+                          tau_j: np.ndarray) -> None:
+        """``contact.force_feedback``: ``force_bias`` from the last sample's force reading,
+        minus the nominal model's forces at (theta, dtheta) (rad, rad/s: the sample as the
+        controller sees it) under the torques held into it plus ``tau_j`` (the estimate,
+        joint torques, N m), and its tau1 minus u1 + tau_j[0]. The rear entries are 0 in
+        SSP. Nothing without force_feedback."""
+        c = self.cfg.contact
+        if not (c.enabled and c.force_feedback):
+            return
+        if samples.force is None:
+            raise RuntimeError(
+                "controller.contact.force_feedback reads the feet's force sensors, and the "
+                "samples carry none: set plant.force_sensors = true (or turn "
+                "controller.contact.force_feedback off)")
+        dsp = Phase.parse(int(samples.phase[-1])) is Phase.DSP
+        q = np.asarray(samples.u[-1], dtype=float) + tau_j
+        f = dynamics_and_forces(self.model, self._p, theta, dtheta, q, dsp)[1]
+        model = np.zeros(5)
+        model[: f.size] = f
+        model[4] = q[0]
+        bias = np.asarray(samples.force[-1], dtype=float) - model
+        if not dsp:
+            bias[2:4] = 0.0
+        self.force_bias = bias
 
     @property
     def inner(self):
@@ -373,6 +404,7 @@ class Controller:
         meas = Measurement(float(sample.t[-1]), theta, dtheta, phase, base_x, rear_x, sample,
                            int(sample.steps[-1]))
         self.on_touchdown(meas, theta, phase)
+        self.update_force_bias(theta, dtheta, sample, self.tau_hat)  # in the new labels
         self._unload = False  # a new double support: its rear foot is not being unloaded
         u = self.solve_series(meas, theta, dtheta, dsp=phase is Phase.DSP)
         self.stats["touchdown_resolves"] += 1
@@ -405,6 +437,7 @@ class Controller:
                 self._tau_ref = _relabel_joint_torque(self._tau_ref)
                 self._inner_steps = int(sample.steps[-1])
         tau_j = np.linalg.solve(R.T, t_hat)  # the estimate at this sample, joint torques
+        self.update_force_bias(sample.theta[-1], sample.dtheta[-1], sample, tau_j)
         u = self._u_plan - (tau_j - self._tau_ref)
         c = self.cfg.contact
         if c.enabled and c.inner_ankle_clip:
@@ -420,9 +453,10 @@ class Controller:
     def _project(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray,
                  tau_j: np.ndarray, dsp: bool, unloading: bool) -> np.ndarray:
         """u through the contact projection (held until the next sample), counted."""
-        u, changed = self._projection.project(theta, dtheta, u, tau_j, dsp,
-                                              unloading=unloading,
-                                              hold_s=self._sample_period)
+        c = self.cfg.contact
+        u, changed = self._projection.project(
+            theta, dtheta, u, tau_j, dsp, unloading=unloading, hold_s=self._sample_period,
+            bias=self.force_bias if c.force_feedback else None)
         self.stats["inner_projected"] += int(changed)
         self.stats["projection_failures"] = self._projection.failures
         return u
