@@ -47,7 +47,8 @@ family: codegen
 # ground a real floor gives (issue 14's table): the hybrid plant with strict contact, n = 200,
 # in results/montecarlo/strict-<base>/, and MuJoCo, n = 50, in results/montecarlo/mujoco-<base>/;
 # last, `nominal-capture` (the walk on the strict ground) with the plant's links scaled by
-# 0.9-1.1 (docs/ranges/model-error.toml), n = 100, in results/montecarlo/capture-model-error/.
+# 0.9-1.1 (docs/ranges/model-error.toml), n = 100, in results/montecarlo/capture-model-error/,
+# and the same for `nominal-sensed` (the feet's force sensors read) in .../sensed-model-error/.
 # On a cluster: SCHEDULER=tcp://...
 MC_N    ?= 100
 MC_SEED ?= 1
@@ -69,6 +70,9 @@ montecarlo: codegen
 	$(MC) --n $(MC_N) --base nominal-capture --config docs/ranges/model-error.toml \
 	  --set 'disturbances=[{type="ParameterMismatch",mass_scale=1.0,inertia_scale=1.0,com_scale=1.0}]' \
 	  --out results/montecarlo/capture-model-error
+	$(MC) --n $(MC_N) --base nominal-sensed --config docs/ranges/model-error.toml \
+	  --set 'disturbances=[{type="ParameterMismatch",mass_scale=1.0,inertia_scale=1.0,com_scale=1.0}]' \
+	  --out results/montecarlo/sensed-model-error
 
 # Every named scenario on the hybrid plant (ideal and strict contact) and on MuJoCo, in
 # results/plants/ (plants.json, plants.md: the README's table).

@@ -21,6 +21,9 @@ has a solution and the rows hold exactly wherever they can; where no torque sati
 all (the robot has already passed what its feet can hold) it returns the least violation.
 The NMPCs' soft rows plan within the ground over the horizon; this enforces it at every
 sample, where the 20 ms hold of the plan and the estimate's change would otherwise leave it.
+With ``contact.force_feedback`` the forces and tau1 of every row are the model's plus the
+bias the feet's sensors give (the last reading minus the model's forces under the torques held
+into it): the rows hold on the forces the ground gives, to first order in the torque change.
 Solved by CasADi's qpOASES interface: a dense QP of 5 torques and at most 16 slacks.
 """
 
