@@ -709,10 +709,12 @@ class Plant(PlantBase):
         return PlantState(float(t), x[:5].copy(), x[5:].copy(), s.phase, s.base_x, s.rear_x,
                           s.steps)
 
-    def _accel(self, s: PlantState, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(theta'' (n, 5), rear-foot force lambda (n, 2)) of the true plant at the states X."""
+    def _accel(self, s: PlantState, X: np.ndarray, u: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """(theta'' (n, 5), rear-foot force lambda (n, 2)) of the true plant at the states X
+        under the actuator torques u (N m; default: those held)."""
         th, dth = X[:5].T, X[5:].T
-        u_act = self._u_held + self.tau_ext
+        u_act = (self._u_held if u is None else u) + self.tau_ext
         if s.phase is Phase.SSP:
             acc = self._ssp_acc(th, dth, u_act, self.p_true, self.fric)[0]
             return acc, np.zeros((X.shape[1], 2))
@@ -1125,12 +1127,7 @@ class Plant(PlantBase):
         the base sole transmits (u1, the constant torque's and the friction's ankle shares),
         N m. Exact: no sensor noise."""
         x = np.concatenate((s.theta, s.dtheta))[:, None]
-        held = self._u_held
-        try:
-            self._u_held = np.asarray(u, dtype=float)
-            acc, lam = self._accel(s, x)
-        finally:
-            self._u_held = held
+        acc, lam = self._accel(s, x, np.asarray(u, dtype=float))
         base_f = np.asarray(self.model.base_reaction(s.theta, s.dtheta, acc[0], self.p_true,
                                                      lam[0]), dtype=float).ravel()
         tau1 = float(u[0]) + self.tau_ext[0] + (
