@@ -183,3 +183,34 @@ def test_mujoco_reads_the_contact_forces_it_logs():
     tau1 = -plant.log.last("cop") * log[1]
     assert force[-1, 4] == pytest.approx(tau1, rel=0.01)
     assert abs(force[-1, 4] - u[0]) > 1.0  # the constant torque and the friction
+
+
+
+def test_the_bias_is_read_with_the_estimate_the_next_torques_are_referred_to():
+    """The inner loop reads the bias with its estimate at the sample; the control step reads
+    it again with the NMPCs' low-passed tau_hat, which the interval's first torques (held
+    until the first sample) are referred to. A row's prediction is then the reading plus
+    the model's change under the change of the applied torques."""
+    from biped_codegen.control.projection import dynamics_and_forces
+    from biped_codegen.joints import R
+    from biped_codegen.observer import Observer
+
+    def bias_with(meas, tau):
+        out = meas.samples.force[-1].copy()
+        q = meas.samples.u[-1] + tau
+        out[:4] -= dynamics_and_forces(load_model(), P.vector(), meas.theta, meas.dtheta, q,
+                                       True)[1]
+        out[4] -= q[0]
+        return out
+
+    cfg = ControllerConfig.from_dict({**PY, "contact": {"enabled": True,
+                                                        "force_feedback": True}})
+    ctrl = Controller(P, cfg, observer=Observer(P))
+    plant = _plant(CASE1)
+    ctrl.reset(start=(start_pose(P), np.zeros(5)))
+    meas = plant.step(ctrl.step(plant.step(np.zeros(5), inner=ctrl.inner)), inner=ctrl.inner)
+    latest = np.linalg.solve(R.T, ctrl.observer.estimate)
+    assert np.max(np.abs(latest - ctrl.tau_hat)) > 5.0  # the two estimates differ here
+    np.testing.assert_allclose(ctrl.force_bias, bias_with(meas, latest), atol=1e-9)
+    ctrl.step(meas)
+    np.testing.assert_allclose(ctrl.force_bias, bias_with(meas, ctrl.tau_hat), atol=1e-9)
