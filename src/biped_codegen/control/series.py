@@ -348,7 +348,8 @@ class Controller:
 
     def rear_load(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray) -> float:
         """The rear foot's vertical reaction in DSP (N) that the nominal model predicts at
-        (theta, dtheta) under u + the estimate (N m)."""
+        (theta, dtheta) under u + the estimate (N m), plus the sensors' bias (0 without
+        contact.force_feedback)."""
         _, lam = self.model.dsp_dynamics(theta, dtheta, u + self.tau_hat, self._p)
         return float(np.asarray(lam).ravel()[1]) + self.force_bias[3]
 
