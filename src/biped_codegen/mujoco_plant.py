@@ -567,6 +567,11 @@ class MujocoPlant(PlantBase):
         # sum f: a generalized force Q on theta is the joint torque R^-T Q, whose first is sum Q)
         return float(f.sum()) if self._fric_space == "generalized" else float(f[0])
 
+    def _ankle_torque(self, u1: float) -> float:
+        """tau1, the ankle torque the base sole transmits under the ankle motor's u1 (N m):
+        u1 plus the constant torque's and the friction's ankle shares."""
+        return u1 + self.tau_ext[0] + self._ankle_friction()
+
     def _check(self) -> bool:
         """Update the validity record at a MuJoCo step; True when the run ends (a fall)."""
         cfg, v, d = self.config, self.validity, self.mj_data
@@ -587,7 +592,7 @@ class MujocoPlant(PlantBase):
                 r = abs(f[ft, 0]) / f[ft, 1]
                 v.max_friction_ratio = max(v.max_friction_ratio, r)
                 v.friction_flags += int(r > cfg.mu)
-        tau1 = self._u_held[0] + self.tau_ext[0] + self._ankle_friction()
+        tau1 = self._ankle_torque(self._u_held[0])
         cop = -tau1 / fy if fy > 0 else math.nan
         exc = max(-self._heel - cop, cop - self._toe, 0.0) if fy > 0 else 0.0
         v.max_cop_excursion = max(v.max_cop_excursion, exc)
@@ -687,7 +692,7 @@ class MujocoPlant(PlantBase):
         torque's and the friction's ankle shares), N m."""
         b, o = self._base, 1 - self._base
         rear = self._force[o] if self._phase is Phase.DSP else np.zeros(2)
-        tau1 = self._u_held[0] + self.tau_ext[0] + self._ankle_friction()
+        tau1 = self._ankle_torque(self._u_held[0])
         return np.concatenate((self._force[b], rear, [tau1]))
 
     def _measurement(self, samples: Samples | None) -> Measurement:
@@ -711,7 +716,7 @@ class MujocoPlant(PlantBase):
         pts = self._points()
         acc = self._T[self._base] @ d.qacc
         fy = base_f[1]
-        u1 = u[0] + self.tau_ext[0] + self._ankle_friction()
+        u1 = self._ankle_torque(u[0])
         cm = self.model
         j = cm.tip_jacobian(s.theta, self.p_true)
         dist = (cm.D(s.theta, self.p_nom) @ acc + cm.bias(s.theta, s.dtheta, self.p_nom)

@@ -1124,16 +1124,24 @@ class Plant(PlantBase):
     def _force_reading(self, s: PlantState, u: np.ndarray) -> np.ndarray:
         """The feet's sensors at ``s`` under the actuator torques u (N m): (Fx, Fy) of the
         base foot, (lam_x, lam_y) of the rear foot (0 in SSP), N, and the ankle torque tau1
-        the base sole transmits (u1, the constant torque's and the friction's ankle shares),
-        N m. Exact: no sensor noise."""
+        the base sole transmits, N m (:meth:`_sole`). Exact: no sensor noise."""
+        _, lam, base_f, tau1 = self._sole(s, u)
+        return np.concatenate((base_f, lam, [tau1]))
+
+    def _sole(self, s: PlantState, u: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """(theta'' (5,), the rear foot's lam (2,), the base foot's (Fx, Fy), N, and tau1, the
+        ankle torque the base sole transmits: u1 plus the constant torque's and the
+        friction's ankle shares, N m) of the true plant at ``s`` under the torques u (N m)."""
         x = np.concatenate((s.theta, s.dtheta))[:, None]
         acc, lam = self._accel(s, x, np.asarray(u, dtype=float))
-        base_f = np.asarray(self.model.base_reaction(s.theta, s.dtheta, acc[0], self.p_true,
-                                                     lam[0]), dtype=float).ravel()
+        acc, lam = acc[0], lam[0]
+        base_f = np.asarray(self.model.base_reaction(s.theta, s.dtheta, acc, self.p_true,
+                                                     lam), dtype=float).ravel()
         tau1 = float(u[0]) + self.tau_ext[0] + (
             float(np.asarray(self._friction_ankle(x)).ravel()[0]) if self._has_friction
             else 0.0)
-        return np.concatenate((base_f, lam[0], [tau1]))
+        return acc, lam, base_f, tau1
 
     def _measurement(self, samples: Samples) -> Measurement:
         s = self._state
@@ -1159,14 +1167,10 @@ class Plant(PlantBase):
     def _record_row(self, u: np.ndarray) -> None:
         s = self._state
         m = self.model
-        x = np.concatenate((s.theta, s.dtheta))[:, None]
-        acc, lam = self._accel(s, x)
-        acc, lam = acc[0], lam[0]
-        base_f = m.base_reaction(s.theta, s.dtheta, acc, self.p_true, lam)
+        acc, lam, base_f, u1 = self._sole(s, u)
         pts = self._points(s.theta, self.p_true)[0]
         off = np.array([s.base_x, 0.0])
         fy = base_f[1]
-        u1 = u[0] + self.tau_ext[0] + (self._friction_ankle(x)[0] if self._has_friction else 0.0)
         self._log.append(
             t=s.t,
             phase=int(s.phase),

@@ -37,11 +37,17 @@ from biped_codegen.params import P_GRAVITY, param_index
 P_MASSES = slice(param_index("m1"), param_index("m5") + 1)
 
 
+def _bias(ctx: Context) -> ca.MX | None:
+    """The sensors' bias (NLP field ``force_bias``) with ``contact.force_feedback``, else
+    None."""
+    return ctx.data.get("force_bias") if ctx.cfg.contact.force_feedback else None
+
+
 def _forces(ctx: Context, k: int) -> Iterator[tuple[ca.MX, ca.MX]]:
     """(base, rear) forces of interval k where they are checked: its start, and its end;
     with ``force_feedback`` each plus the sensors' bias (``force_bias``: the last reading
     minus the model's forces there, N)."""
-    bias = ctx.data.get("force_bias") if ctx.cfg.contact.force_feedback else None
+    bias = _bias(ctx)
     ends = [ctx.forces[k]]
     if ctx.cfg.contact.interval_ends and ctx.forces_end:
         ends.append(ctx.forces_end[k])
@@ -81,9 +87,8 @@ def ankle_torque(ctx: Context, k: int) -> ca.MX:
     ``force_feedback`` plus the sensors' bias (the last reading of tau1 minus the same sum
     under the torques held into it)."""
     tau1 = ctx.torques[0, k] + ctx.data["tau_hat"][0]
-    if ctx.cfg.contact.force_feedback and "force_bias" in ctx.data:
-        tau1 = tau1 + ctx.data["force_bias"][4]
-    return tau1
+    bias = _bias(ctx)
+    return tau1 if bias is None else tau1 + bias[4]
 
 
 def cop_on_sole(ctx: Context, k: int) -> Terms:
