@@ -46,6 +46,15 @@ diverges at 20 ms). Over each sample interval [t_k, t_k+1] the observer is integ
 A constant disturbance is then a fixed point to the trapezoid's accuracy, and the error
 contracts by exp(-hA) per interval, as in continuous time. Psi = T_hat - c theta' is the state.
 
+Measured rear force (``forces=True``, with the plant's ``force_sensors``): the feet's
+sensors read the rear foot's ground force lambda, so the DSP equations are those of SSP with a
+known external force J^T lambda, and nothing is left unobservable:
+a_n(q) = a_free + D_n^-1 q with a_free = D_n^-1 (J^T lambda - H_n theta' - G_n) and M = D_n^-1,
+so e' = -c D_n^-1 e in DSP too. In interval j the reading of sample j+1 (taken under u[j+1], the
+torque held over the interval) is used at both ends of the trapezoid. A robot that is not the
+nominal model then gets its whole difference (its extra weight included) as T_hat, and the
+nominal constrained dynamics under u + R^-T T_hat give the measured ground force back.
+
 Touchdown (``steps`` grows between two samples): the legs swap labels and the velocities jump
 in the impact. The estimate is held across that interval and relabelled as a generalized force
 on theta (``relabel(None, force=T_hat)``: reversed order); Psi is then re-formed from the
@@ -76,21 +85,28 @@ N = 5
 
 class Observer:
     """NDO on the nominal model ``params`` with gain ``c`` (1/s scale: L = c D_n^-1, P = c theta').
+    ``forces``: the rear foot's ground force in DSP is read from ``samples.force`` (the
+    plant's ``force_sensors``) instead of the nominal model's lambda_n.
 
     Feed it the sensor samples of each control interval with :meth:`update`; it returns the
     estimate T_hat (5,), a generalized force on theta in N m, in the labels of the last sample.
     """
 
     def __init__(
-        self, params: Params, c: float = 1000.0, model: CompiledModel | None = None
+        self, params: Params, c: float = 1000.0, model: CompiledModel | None = None,
+        forces: bool = False,
     ) -> None:
         if isinstance(c, bool) or not isinstance(c, int | float | np.floating | np.integer):
             raise ValueError(f"observer.c: expected a number (the gain, 1/s), got {c!r}")
         c = float(c)
         if not (np.isfinite(c) and c > 0.0):
             raise ValueError(f"observer.c: must be > 0 and finite (the gain, 1/s), got {c}")
+        if not isinstance(forces, bool):
+            raise ValueError(f"observer.forces: expected true or false (read the rear foot's "
+                             f"measured force in DSP), got {forces!r}")
         self.params = params
         self.c = c
+        self.forces = forces
         self.model = model or load_model()
         self._p = params.vector()
         self.reset()
@@ -130,6 +146,17 @@ class Observer:
             "lam": self._lam.copy(),
         }
 
+    def _rear_force(self, samples: Samples, k: int) -> np.ndarray:
+        """The rear foot's measured (lambda_x, lambda_y) per sample (k, 2), N (0 in SSP)."""
+        force = getattr(samples, "force", None)
+        if force is None:
+            raise ValueError("observer.forces: the samples carry no force readings; set "
+                             "plant.force_sensors = true (or observer.forces = false)")
+        lam = np.asarray(force, dtype=float).reshape(k, -1)[:, 2:4]
+        if not np.all(np.isfinite(lam)):
+            raise ValueError("Observer.update: samples.force contains NaN or infinity")
+        return lam
+
     # -- model pieces ----------------------------------------------------------------------
     def _affine(
         self, theta: np.ndarray, dtheta: np.ndarray, phase: np.ndarray
@@ -161,6 +188,21 @@ class Observer:
             corr = dj @ lam_q[dsp]  # D^-1 J^T Lambda
             mm[dsp] = d_inv[dsp] + 0.5 * (corr + corr.transpose(0, 2, 1))
         return a_free, mm, lam_free, lam_q
+
+    def _affine_measured(
+        self, theta: np.ndarray, dtheta: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per state (n, 5), every phase unconstrained: a_free = D_n^-1 (-H_n theta' - G_n)
+        (rad/s^2), M = D_n^-1, and D_n^-1 J^T (n, 5, 2) of the swing/rear tip, which maps the
+        rear foot's ground force (N) to accelerations."""
+        m, p = self.model, self._p
+        n = theta.shape[0]
+        d = m.D(theta, p).reshape(n, N, N)
+        d_inv = np.linalg.inv(d)
+        d_inv = 0.5 * (d_inv + d_inv.transpose(0, 2, 1))
+        a_free = m.forward_dynamics(theta, dtheta, np.zeros((n, N)), p).reshape(n, N)
+        j = m.tip_jacobian(theta, p).reshape(n, 2, N)
+        return a_free, d_inv, d_inv @ j.transpose(0, 2, 1)
 
     def ground_force(
         self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray, t_hat: np.ndarray
@@ -195,8 +237,11 @@ class Observer:
         for name, a in (("t", t), ("theta", theta), ("dtheta", dtheta), ("u", u)):
             if not np.all(np.isfinite(a)):
                 raise ValueError(f"Observer.update: samples.{name} contains NaN or infinity")
+        lam_meas = self._rear_force(samples, k) if self.forces else None
         if self._last is not None:  # the previous interval's last sample opens this one
             last = self._last
+            if lam_meas is not None:
+                lam_meas = np.vstack((last["lam_meas"], lam_meas))
             t = np.concatenate(([last["t"]], t))
             theta = np.vstack((last["theta"], theta))
             dtheta = np.vstack((last["dtheta"], dtheta))
@@ -210,12 +255,18 @@ class Observer:
             dsteps = np.diff(steps)
             if np.any(dsteps < 0):
                 raise ValueError("Observer.update: samples.steps decreased (call reset())")
-            a_free, mm, _, _ = self._affine(theta, dtheta, phase)
+            if lam_meas is None:
+                a_free, mm, _, _ = self._affine(theta, dtheta, phase)
+                a_bar = 0.5 * (a_free[:-1] + a_free[1:])
+            else:  # unconstrained, with the read rear force as a known external force
+                a_free, mm, dj = self._affine_measured(theta, dtheta)
+                a_bar = 0.5 * (a_free[:-1] + a_free[1:]) + np.einsum(
+                    "nij,nj->ni", 0.5 * (dj[:-1] + dj[1:]), lam_meas[1:])
             # Interval j: samples j -> j+1, torque u[j+1], model pieces at the trapezoid mean.
             m_bar = 0.5 * (mm[:-1] + mm[1:])
             f = self.c * (
                 np.diff(dtheta, axis=0) / np.where(h > 0, h, 1.0)[:, None]
-                - 0.5 * (a_free[:-1] + a_free[1:])
+                - a_bar
                 - np.einsum("nij,nj->ni", m_bar, u[1:] @ R)
             )
             alpha, v = np.linalg.eigh(self.c * m_bar)
@@ -249,8 +300,11 @@ class Observer:
             "u": u[-1].copy(),
             "phase": int(phase[-1]),
             "steps": int(steps[-1]),
+            "lam_meas": np.zeros(2) if lam_meas is None else lam_meas[-1].copy(),
         }
-        if self._last["phase"] == 1:
+        if lam_meas is not None:
+            self._lam = lam_meas[-1].copy() if self._last["phase"] == 1 else np.zeros(2)
+        elif self._last["phase"] == 1:
             self._lam = self.ground_force(theta[-1], dtheta[-1], u[-1], t_hat)
         else:
             self._lam = np.zeros(2)

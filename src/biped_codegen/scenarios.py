@@ -295,16 +295,18 @@ def _number(value: Any, key: str, what: str) -> float:
 
 
 def _observer_table(table: Any) -> dict | None:
-    """The ``[observer]`` table checked: ``on`` (bool) and ``c`` (the gain, 1/s, > 0)."""
+    """The ``[observer]`` table checked: ``on`` (bool), ``c`` (the gain, 1/s, > 0) and
+    ``forces`` (bool: read the rear foot's measured force in DSP)."""
     if table is None:
         return None
     if not isinstance(table, Mapping):
         raise ScenarioError(f"observer: expected a table, got {table!r}")
     for key in table:
-        if key not in ("on", "c"):
-            raise ScenarioError(f"observer.{key}: unknown key (allowed: c, on)")
-    if "on" in table and not isinstance(table["on"], bool):
-        raise ScenarioError(f"observer.on: expected true or false, got {table['on']!r}")
+        if key not in ("on", "c", "forces"):
+            raise ScenarioError(f"observer.{key}: unknown key (allowed: c, forces, on)")
+    for key in ("on", "forces"):
+        if key in table and not isinstance(table[key], bool):
+            raise ScenarioError(f"observer.{key}: expected true or false, got {table[key]!r}")
     if "c" in table:
         c = _number(table["c"], "observer.c", "the observer gain, 1/s")
         if not (math.isfinite(c) and c > 0):
