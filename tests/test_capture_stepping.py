@@ -235,3 +235,36 @@ def test_without_capture_stepping_the_same_settings_fall():
     s = _run("nominal-capture", "controller.contact.capture_stepping=false",
              "controller.solver.compile_nlp=false")  # the Python loop: no C build
     assert s["fell"] and s["distance_m"] < 1.0
+
+
+# -- the stop stage's set-down of a foot behind -------------------------------------------------
+def _rows(term, cfg: ControllerConfig, y: np.ndarray, stage: float) -> np.ndarray:
+    """The soft rows v (<= 0 satisfied) of a swing term at k = 0 for the outputs y."""
+    Y = ca.MX.sym("y", 10)
+    data = {"stop_stage": ca.MX(stage), "s_offset": ca.MX(0.0),
+            "p": ca.MX(ca.DM(P.vector())), "step_length": ca.MX(0.1)}
+    th = ca.MX.sym("t", 5)
+    ctx = nlp.Context(cfg, False, [th], [th], [Y], ca.MX.zeros(5, 1), data, [], toe=P.toe,
+                      heel=P.heel, y0=Y, dt=DT)
+    v = term(ctx, 0, swing.foot(ctx, 0)).v
+    return np.asarray(ca.Function("f", [th, Y], [ca.vertcat(*v)])(np.zeros(5), y)).ravel()
+
+
+def test_a_foot_behind_is_set_down_in_the_cone_once_the_last_step_has_landed():
+    """Stop stage 2 (``capture_stepping`` with ``landing_cone``): the landing cone holds for a
+    foot behind the stance foot too, and its floor is -landing_depth there (the prediction
+    knows no ground: at 0 the plan hovers and the foot lands at ~0 vertical speed, its
+    impulse then mostly tangential). While walking on, neither applies behind: a lifting
+    foot must move forward low over the ground."""
+    cfg = cfg_of(landing_cone=True)
+    y = outputs(xe=-0.08, ye=0.001, dxe=0.05, dye=0.0, com_x=0.04, dcom_x=0.0)
+    cone_walking = _rows(swing.landing_cone, cfg, y, stage=0.0)
+    cone_landed = _rows(swing.landing_cone, cfg, y, stage=2.0)
+    assert np.max(cone_walking) < 1e-6
+    c = cfg.contact
+    near = float(swing.sigmoid((c.landing_height - 0.001) / cfg.soft.gate_width))
+    assert near > 0.5
+    assert math.isclose(np.max(cone_landed), near * 0.05 / cfg.soft.scale_speed, rel_tol=1e-9)
+    below = outputs(xe=-0.08, ye=-0.5 * cfg.departures.landing_depth, com_x=0.04, dcom_x=0.0)
+    assert np.max(_rows(swing.height_range, cfg, below, stage=0.0)) > 0.0
+    assert np.max(_rows(swing.height_range, cfg, below, stage=2.0)) <= 0.0

@@ -112,10 +112,13 @@ def past_step(ctx: Context, k: int, f: Foot) -> Terms:
 def height_range(ctx: Context, k: int, f: Foot) -> Terms:
     """Eq. 16: 0 <= y_e <= h_m (soft). Departure ``landing_depth``: the floor is -depth where
     the foot is to land (ahead, and behind once stopping with land_when_stopping), since the
-    prediction knows no ground and with y_e >= 0 it plans to hover."""
+    prediction knows no ground and with y_e >= 0 it plans to hover; with capture stepping
+    behind too once the last step has landed (the foot is set down where it is)."""
     cfg = ctx.cfg
     lim, dep = cfg.paper.limits, cfg.departures
     behind_depth = f.stopping if dep.land_when_stopping else 0.0
+    if cfg.contact.enabled and cfg.contact.capture_stepping:  # the last step has landed
+        behind_depth = ca.fmax(behind_depth, stop_stage(ctx.data["stop_stage"])[1])
     floor = lim.swing_height[0] - dep.landing_depth * ca.fmax(f.ahead, behind_depth)
     return Terms(v=soft_range(f.ye, (floor, lim.swing_height[1]), cfg.soft.scale_height))
 
@@ -155,14 +158,18 @@ def vertical_speed(ctx: Context, k: int, f: Foot) -> Terms:
 
 def landing_cone(ctx: Context, k: int, f: Foot) -> Terms:
     """``contact.landing_cone`` (issue 14): where the foot is ahead and within
-    ``landing_height`` of the ground, its horizontal speed at most mu_plan times its downward
+    ``landing_height`` of the ground (with capture stepping, once the last step has landed,
+    behind as well), its horizontal speed at most mu_plan times its downward
     speed, |xdot_e| <= mu_plan max(-ydot_e, 0) (soft, m/s): the touchdown's impulse, which stops
     the foot, then points into the friction cone (exactly so for an isotropic effective mass
     at the tip; the leg's is larger along its axis, which is near vertical at a landing)."""
     c = ctx.cfg.contact
     if not (c.enabled and c.landing_cone):
         return Terms()
-    near = f.ahead * sigmoid((c.landing_height - f.ye) / ctx.cfg.soft.gate_width)
+    where = f.ahead
+    if c.capture_stepping:  # once the last step has landed a foot behind is set down too
+        where = ca.fmax(where, stop_stage(ctx.data["stop_stage"])[1])
+    near = where * sigmoid((c.landing_height - f.ye) / ctx.cfg.soft.gate_width)
     down = ca.fmax(-f.dye, 0.0)
     scale = ctx.cfg.soft.scale_speed
     return Terms(v=[near * (f.dxe - c.mu_plan * down) / scale,
