@@ -48,9 +48,10 @@ family: codegen
 # in results/montecarlo/strict-<base>/, and MuJoCo, n = 50, in results/montecarlo/mujoco-<base>/;
 # last, `nominal-capture` (the walk on the strict ground) with the plant's links scaled by
 # 0.9-1.1 (docs/ranges/model-error.toml), n = 100, in results/montecarlo/capture-model-error/,
-# and the same for `nominal-sensed` (the feet's force sensors read) in .../sensed-model-error/;
-# then case 1, the push and the noise with `nominal-sensed`'s settings on strict, n = 200, in
-# results/montecarlo/sensed-<base>/.
+# and the same for `nominal-sensed` (the feet's force sensors read) in .../sensed-model-error/,
+# and with the observer on, reading the rear foot's force (observer.forces), in
+# .../sensed-observer-model-error/; then case 1, the push and the noise with `nominal-sensed`'s
+# settings and that observer on strict, n = 200, in results/montecarlo/sensed-<base>/.
 # On a cluster: SCHEDULER=tcp://...
 MC_N    ?= 100
 MC_SEED ?= 1
@@ -77,12 +78,19 @@ montecarlo: codegen
 	$(MC) --n $(MC_N) --base nominal-sensed --config docs/ranges/model-error.toml \
 	  --set 'disturbances=[{type="ParameterMismatch",mass_scale=1.0,inertia_scale=1.0,com_scale=1.0}]' \
 	  --out results/montecarlo/sensed-model-error
+	$(MC) --n $(MC_N) --base nominal-sensed --config docs/ranges/model-error.toml \
+	  --set 'disturbances=[{type="ParameterMismatch",mass_scale=1.0,inertia_scale=1.0,com_scale=1.0}]' \
+	  --set observer.c=1000 --set observer.forces=true \
+	  --out results/montecarlo/sensed-observer-model-error
 	$(MC) --n $(MC_STRICT_N) --base nominal-sensed --set 'disturbances=[$(CASE1)]' \
-	  --set observer.c=1000 --out results/montecarlo/sensed-slow-disturbance
+	  --set observer.c=1000 --set observer.forces=true \
+	  --out results/montecarlo/sensed-slow-disturbance
 	$(MC) --n $(MC_STRICT_N) --base nominal-sensed --set observer.c=1000 \
+	  --set observer.forces=true \
 	  --set 'disturbances=[$(CASE1),{type="Push",t=2.0,dtheta3_deg=5.0,ddtheta3=1.0}]' \
 	  --out results/montecarlo/sensed-push
 	$(MC) --n $(MC_STRICT_N) --base nominal-sensed --set observer.c=1000 --set seed=1 \
+	  --set observer.forces=true \
 	  --set 'disturbances=[$(CASE1),{type="MeasurementNoise",theta3_var=0.01,dtheta3_var=0.1}]' \
 	  --set 'controller.estimate.measurement_filter=[0.05,0.01]' \
 	  --out results/montecarlo/sensed-noise
