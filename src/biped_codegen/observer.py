@@ -133,7 +133,8 @@ class Observer:
     @property
     def state(self) -> dict[str, Any]:
         """Plain data for logging: t (s), steps, phase, estimate and psi (N m), the last
-        theta' (rad/s) and the nominal rear-foot force lambda_n (N, zeros in SSP)."""
+        theta' (rad/s) and the rear-foot force lambda_n (N, zeros in SSP): the nominal model's,
+        or with ``forces`` the last reading."""
         last = self._last
         return {
             "t": None if last is None else last["t"],
@@ -158,6 +159,12 @@ class Observer:
         return lam
 
     # -- model pieces ----------------------------------------------------------------------
+    def _d_inv(self, theta: np.ndarray) -> np.ndarray:
+        """D_n^-1 per state (n, 5, 5), 1/(kg m^2), symmetrised."""
+        n = theta.shape[0]
+        d_inv = np.linalg.inv(self.model.D(theta, self._p).reshape(n, N, N))
+        return 0.5 * (d_inv + d_inv.transpose(0, 2, 1))
+
     def _affine(
         self, theta: np.ndarray, dtheta: np.ndarray, phase: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -165,9 +172,7 @@ class Observer:
         force lambda_n(q) = lam_free + Lam q (N), for the generalized force q on theta."""
         m, p = self.model, self._p
         n = theta.shape[0]
-        d = m.D(theta, p).reshape(n, N, N)
-        d_inv = np.linalg.inv(d)
-        d_inv = 0.5 * (d_inv + d_inv.transpose(0, 2, 1))
+        d_inv = self._d_inv(theta)
         mm = d_inv.copy()
         a_free = np.empty((n, N))
         lam_free = np.zeros((n, 2))
@@ -197,9 +202,7 @@ class Observer:
         rear foot's ground force (N) to accelerations."""
         m, p = self.model, self._p
         n = theta.shape[0]
-        d = m.D(theta, p).reshape(n, N, N)
-        d_inv = np.linalg.inv(d)
-        d_inv = 0.5 * (d_inv + d_inv.transpose(0, 2, 1))
+        d_inv = self._d_inv(theta)
         a_free = m.forward_dynamics(theta, dtheta, np.zeros((n, N)), p).reshape(n, N)
         j = m.tip_jacobian(theta, p).reshape(n, 2, N)
         return a_free, d_inv, d_inv @ j.transpose(0, 2, 1)
