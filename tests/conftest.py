@@ -61,6 +61,16 @@ def assert_close(name, actual, expected, rtol=1e-10, scale=None, batch=True):
     return float(err[worst])
 
 
+def static_dsp_torque(plant, theta: np.ndarray) -> np.ndarray:
+    """u (N m) holding ``plant``'s true robot still in DSP at ``theta`` with half its weight on
+    each foot: G = R^T u + J^T lambda*, lambda* = (0, weight / 2)."""
+    m, p = plant.model, plant.p_true
+    weight = plant.true_params.total_mass * plant.true_params.gravity
+    lam = np.array([0.0, weight / 2.0])
+    r = np.eye(5) - np.eye(5, k=-1)
+    return np.linalg.solve(r.T, m.G(theta, p) - m.tip_jacobian(theta, p).T @ lam)
+
+
 def random_states(n: int, seed: int):
     """Random (theta, dtheta, ddtheta, u, lam) batches around the standing pose.
 

@@ -185,7 +185,6 @@ def test_mujoco_reads_the_contact_forces_it_logs():
     assert abs(force[-1, 4] - u[0]) > 1.0  # the constant torque and the friction
 
 
-
 def test_the_bias_is_read_with_the_estimate_the_next_torques_are_referred_to():
     """The inner loop reads the bias with its estimate at the sample; the control step reads
     it again with the NMPCs' low-passed tau_hat, which the interval's first torques (held

@@ -7,13 +7,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import static_dsp_torque
 
 from biped_codegen.disturbances import ConstantTorque, ParameterMismatch
 from biped_codegen.observer import Observer
 from biped_codegen.params import default_params
 from biped_codegen.plant import Plant, PlantConfig
 from biped_codegen.poses import start_pose
-from biped_codegen.scenarios import ScenarioError, get_scenario, run_scenario
+from biped_codegen.scenarios import SCENARIOS, ScenarioError, get_scenario, merge, run_scenario
 from biped_codegen.types import Samples
 
 R = np.eye(5) - np.eye(5, k=-1)
@@ -23,19 +24,12 @@ T_TRUE = R.T @ np.full(5, TAU)  # (0, 0, 0, 0, 30) N m
 SENSED = PlantConfig(force_sensors=True)
 
 
-def _static_dsp_torque(plant: Plant, theta: np.ndarray) -> np.ndarray:
-    """u with half the weight on each foot (as in test_observer.py)."""
-    m, p = plant.model, plant.p_true
-    lam = np.array([0.0, plant.true_params.total_mass * plant.true_params.gravity / 2.0])
-    return np.linalg.solve(R.T, m.G(theta, p) - m.tip_jacobian(theta, p).T @ lam)
-
-
 def _held_still(observer: Observer, disturbances, n: int = 25):
     """A plant held still in DSP by its true static torques minus the constant torque, the
     observer fed each interval's samples; returns (plant, last measurement, estimate)."""
     theta0 = start_pose(P)
     plant = Plant(P, list(disturbances), config=SENSED)
-    u = _static_dsp_torque(plant, theta0) - TAU
+    u = static_dsp_torque(plant, theta0) - TAU
     observer.update(plant.reset(theta0, np.zeros(5), "DSP").samples)
     for _ in range(n):
         meas = plant.step(u)
@@ -94,8 +88,6 @@ def test_the_scenario_table_checks_the_key():
 
 
 def _constant_torque_walk(forces: bool, t_max: float) -> dict:
-    from biped_codegen.scenarios import SCENARIOS, merge
-
     sc = merge(SCENARIOS["nominal-sensed"], {
         "disturbances": [{"type": "ConstantTorque", "torque": TAU}],
         "observer": {"c": 1000.0, "forces": forces}, "t_max": t_max})

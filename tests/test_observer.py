@@ -17,7 +17,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import MAX_ERRORS
+from conftest import MAX_ERRORS, static_dsp_torque
 
 from biped_codegen.disturbances import ConstantTorque, MeasurementNoise, ParameterMismatch
 from biped_codegen.observer import (
@@ -243,18 +243,10 @@ def test_noisy_samples_stay_bounded():
 
 
 # -- DSP -----------------------------------------------------------------------------------------
-def _static_dsp_torque(plant: Plant, theta: np.ndarray) -> np.ndarray:
-    """u with half the weight on each foot: G = R^T u + J^T lambda* (as in test_plant.py)."""
-    m, p = plant.model, plant.p_true
-    weight = plant.true_params.total_mass * plant.true_params.gravity
-    lam = np.array([0.0, weight / 2.0])
-    return np.linalg.solve(R.T, m.G(theta, p) - m.tip_jacobian(theta, p).T @ lam)
-
-
 def test_dsp_component_off_range_jt_converges():
     theta0 = start_pose()
     plant = Plant(P_NOM, disturbances=(ConstantTorque(TAU),))
-    u = _static_dsp_torque(plant, theta0)
+    u = static_dsp_torque(plant, theta0)
     obs = Observer(P_NOM)
     meas = plant.reset(theta0, ZERO, "DSP")
     obs.update(meas.samples)
@@ -281,7 +273,7 @@ def test_dsp_component_along_jt_is_carried_by_the_ground():
     under u + R^-T T_hat."""
     theta0 = start_pose()
     plant = Plant(P_NOM, disturbances=(ConstantTorque(TAU),))
-    u = _static_dsp_torque(plant, theta0) - TAU
+    u = static_dsp_torque(plant, theta0) - TAU
     obs = Observer(P_NOM)
     obs.update(plant.reset(theta0, ZERO, "DSP").samples)
     for _ in range(25):

@@ -149,7 +149,7 @@ class Observer:
 
     def _rear_force(self, samples: Samples, k: int) -> np.ndarray:
         """The rear foot's measured (lambda_x, lambda_y) per sample (k, 2), N (0 in SSP)."""
-        force = getattr(samples, "force", None)
+        force = samples.force
         if force is None:
             raise ValueError("observer.forces: the samples carry no force readings; set "
                              "plant.force_sensors = true (or observer.forces = false)")
