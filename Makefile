@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
 .PHONY: setup codegen test bench lint clean sim figures push-sweep family montecarlo plants \
-        neighbourhood departures
+        neighbourhood departures budget
 
 setup: $(STAMP)
 
@@ -115,6 +115,13 @@ DEP_SEED ?= 1
 departures: codegen
 	$(VENV)/bin/biped departures --n $(DEP_N) --seed $(DEP_SEED) \
 	    $(if $(SCHEDULER),--scheduler $(SCHEDULER)) --out results/departures
+
+# The static torque budget of single support (biped budget): the least largest knee or hip
+# torque gravity needs at the best pose, for the nominal robot and case 1's, over Table 2's hip
+# band and over the strict gait's own (0.688-0.700 m), in results/budget*/budget.json.
+budget: codegen
+	$(VENV)/bin/biped budget --out results/budget
+	$(VENV)/bin/biped budget --hip-band 0.688 0.700 --out results/budget-gait
 
 lint: setup
 	$(VENV)/bin/ruff check .

@@ -1,8 +1,9 @@
 """The ``biped`` command: simulate a scenario, list scenarios, benchmark, compare saved runs,
 make the paper's figures, map push recovery over a gait cycle (``push-sweep``), count the
 acceptance lines kept over a family of perturbed runs (``family``), and state survival rates
-with their uncertainty over random draws around case 1 (``montecarlo``). The three last run
-in parallel on a local Dask cluster, or on a cluster named by ``--scheduler``.
+with their uncertainty over random draws around case 1 (``montecarlo``), and show how much of
+the torque range gravity alone takes in single support (``budget``). The reports run in
+parallel on a local Dask cluster, or on a cluster named by ``--scheduler``.
 
 The reports on the cluster (push-sweep, family, plants, montecarlo, neighbourhood,
 departures) keep each finished run in a journal beside their output folder,
@@ -38,6 +39,7 @@ examples:
   biped family --set controller.departures.w_torso_angle=1000 --out results/family-1000
   biped montecarlo --base push --n 100 --seed 1 --out results/montecarlo/push
   biped montecarlo --base noise --n 20 --scheduler tcp://10.0.0.5:8786 --out mc-noise
+  biped budget --scale 1.5 --hip-band 0.688 0.700
   biped bench --quick
 
 A TOML config holds the tables of a scenario (description, t_max, seed, [params],
@@ -280,6 +282,29 @@ def _parser() -> argparse.ArgumentParser:
                     help="output folder (default: results/neighbourhood), written atomically")
     nb.add_argument("--quiet", action="store_true",
                     help="no progress lines on stderr (the table is still printed)")
+
+    bud = sub.add_parser(
+        "budget", formatter_class=_SubFormatter,
+        help="the static torque budget of single support: the least largest knee or hip "
+        "torque gravity needs, at the best pose Table 2 and the sole allow",
+        description="For the Table 1 robot with its link masses, inertias and CoM distances "
+        "each scaled by --scale (1.5: case 1's robot), over a grid of hip positions (-0.10 to "
+        "+0.10 m from the stance ankle) and swing-tip positions (-0.30 to +0.30 m): the pose "
+        "with the joint angles in Table 2's ranges, the hip height in its band (or "
+        "--hip-band), the torso within +-3 deg, the swing tip >= 0.02 m up and the static "
+        "centre of pressure on the sole with --cop-margin to spare that needs the least "
+        "largest static knee or hip torque (CasADi/IPOPT), and that torque against Table 2's "
+        "300 N m. Prints the table; with --out writes budget.json.",
+    )
+    bud.add_argument("--scale", metavar="S", type=float, action="append", default=None,
+                     help="scale of every link's mass, inertia and CoM distance, repeatable "
+                     "(default: 1 and 1.5)")
+    bud.add_argument("--hip-band", metavar=("LO", "HI"), type=float, nargs=2, default=None,
+                     help="hip-height band, m (default: Table 2's 0.68 0.72)")
+    bud.add_argument("--cop-margin", metavar="M", type=float, default=0.01,
+                     help="the static CoP stays this far inside the sole, m (default: 0.01)")
+    bud.add_argument("--out", metavar="DIR", type=Path, default=None,
+                     help="also write DIR/budget.json")
 
     dep = sub.add_parser(
         "departures", formatter_class=_SubFormatter,
@@ -749,6 +774,34 @@ def _cmd_departures(args: argparse.Namespace) -> int:
         lambda result: sum(len(r) for r in result.runs.values()))
 
 
+def _cmd_budget(args: argparse.Namespace) -> int:
+    import json
+
+    from biped_codegen import budget
+    from biped_codegen.compiled import LibraryError
+    from biped_codegen.outputs import check_output_dir, write_atomic
+
+    try:
+        if args.out is not None:
+            check_output_dir(args.out)
+        result = budget.report(tuple(args.scale or (1.0, 1.5)),
+                               hip_band=None if args.hip_band is None else tuple(args.hip_band),
+                               cop_margin=args.cop_margin)
+    except LibraryError as exc:
+        _err(str(exc))
+        return EXIT_LIBRARY
+    except ValueError as exc:
+        _err(f"budget: {exc}")
+        return EXIT_INPUT
+    print(result.table(), end="")
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        path = args.out / "budget.json"
+        write_atomic(path, (json.dumps(result.to_dict(), indent=1) + "\n").encode())
+        print(f"  wrote {path}")
+    return EXIT_OK
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``biped``; returns the exit code (0 ok, 1 library, 2 bad input, 130 a
     report interrupted)."""
@@ -785,6 +838,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _cmd_neighbourhood(args)
     if args.command == "departures":
         return _cmd_departures(args)
+    if args.command == "budget":
+        return _cmd_budget(args)
     parser.error(f"unknown command {args.command!r}")  # pragma: no cover
     return EXIT_INPUT  # pragma: no cover
 
