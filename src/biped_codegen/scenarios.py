@@ -335,9 +335,11 @@ SCENARIOS["nominal-contact-projected"] = merge(SCENARIOS["nominal-contact"], {
 
 SCENARIOS["nominal-capture"] = merge(SCENARIOS["nominal-contact-projected"], {
     "description": "nominal-contact-projected with the swing foot placed by the capture point "
-    "(controller.contact.capture_stepping) and landed inside the friction cone "
-    "(landing_cone): the nominal walk on the strict ground (issue 14)",
-    "controller": {"contact": {"capture_stepping": True, "landing_cone": True}},
+    "(controller.contact.capture_stepping), landed inside the friction cone (landing_cone), "
+    "and the NMPCs started from the static torques at each touchdown (touchdown_static): the "
+    "nominal walk on the strict ground (issue 14)",
+    "controller": {"contact": {"capture_stepping": True, "landing_cone": True,
+                               "touchdown_static": "both"}},
     "t_max": 8.0,
 })
 

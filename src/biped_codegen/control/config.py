@@ -282,6 +282,10 @@ class Contact(Group):
     interval_ends: bool = opt(True, doc="also at the end of each interval (else its start only)")
     touchdown_resolve: bool = opt(False, doc="re-solve at the first sensor sample after a "
                                   "touchdown inside an interval (event-triggered step)")
+    touchdown_static: Literal["off", "rate", "warm", "both"] = opt(
+        "off", doc="at a touchdown, the torque-rate term's reference (rate), the NMPCs' warm "
+        "start (warm) or both are the static torques R^-T G(theta) minus the estimate at the "
+        "touchdown state, not the relabelled ones of the legs' old roles (with enabled)")
     liftoff_unload: bool = opt(False, doc="unload the rear foot before asking lift-off")
     liftoff_max_load: float = opt(0.5, lo=0, doc="ask lift-off only below this predicted "
                                   "rear load, N (with liftoff_unload)")

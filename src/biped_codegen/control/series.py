@@ -233,7 +233,25 @@ class Controller:
             if self._stop_stage == 1:
                 self._stop_stage = 2  # the last step has landed
             self.step_length = float(np.mean(self._step_history))  # L of eq. 18
+            self._touchdown_static(theta)
         self._base_x = meas.base_x
+
+    def _touchdown_static(self, theta: np.ndarray) -> None:
+        """``contact.touchdown_static``: after the relabelling at a touchdown, the torque-rate
+        reference and/or the warm start become the torques that hold the touchdown pose
+        still, R^-T G(theta) minus the estimate (N m, within the actuator limits). The
+        relabelled ones belong to the legs' old roles: the new stance knee would start from
+        the old swing knee's few N m, and the rate term holds the first interval near them."""
+        c = self.cfg.contact
+        if not c.enabled or c.touchdown_static == "off":
+            return
+        lo, hi = self.cfg.paper.limits.torque
+        static = np.clip(np.linalg.solve(R.T, self.model.G(theta, self._p)) - self.tau_hat,
+                         lo, hi)
+        if c.touchdown_static in ("rate", "both"):
+            self.u_prev = static.copy()
+        if c.touchdown_static in ("warm", "both"):
+            self.plan[:, :] = static[:, None]
 
     def update_estimate(self, meas: Measurement, samples: Samples) -> None:
         """The disturbance estimate the NMPCs plan with (``tau_hat``, joint torques, N m): the

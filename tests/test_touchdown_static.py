@@ -1,0 +1,103 @@
+"""controller.contact.touchdown_static: at a touchdown the torque-rate reference and the warm
+start hold the touchdown pose (R^-T G(theta) minus the estimate), not the legs' old roles."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from biped_codegen.control.config import ConfigError, ControllerConfig
+from biped_codegen.control.series import Controller
+from biped_codegen.joints import R
+from biped_codegen.params import default_params
+from biped_codegen.poses import start_pose
+from biped_codegen.relabel import relabel_held
+from biped_codegen.types import Measurement, Phase, Samples
+
+P = default_params()
+EMPTY = Samples(np.zeros(0), np.zeros((0, 5)), np.zeros((0, 5)), np.zeros((0, 5)),
+                np.zeros(0, dtype=int), np.zeros(0, dtype=int))
+
+
+def _meas(theta, phase, base_x=0.0, steps=0) -> Measurement:
+    return Measurement(0.0, np.asarray(theta, float), np.zeros(5), phase, base_x,
+                       -0.1 if phase is Phase.DSP else None, EMPTY, steps)
+
+
+def _touchdown(mode: str, steps_after: int = 1):
+    """A controller that saw the start, then a touchdown at a swing-leg-forward pose with
+    a plan, u_prev and estimate of the legs' old roles; returns it with what it held before."""
+    cfg = ControllerConfig.from_dict({"contact": {"enabled": True, "touchdown_static": mode},
+                                      "solver": {"compile_nlp": False}})
+    ctrl = Controller(P, cfg)
+    theta0 = start_pose(P)
+    ctrl.on_touchdown(_meas(theta0, Phase.DSP), theta0, Phase.DSP)  # the start
+    rng = np.random.default_rng(3)
+    plan = rng.uniform(-50.0, 50.0, ctrl.plan.shape)
+    u_prev = np.array([10.0, 140.0, -20.0, -15.0, 5.0])  # stance knee loaded, swing knee not
+    ctrl.plan, ctrl.u_prev = plan.copy(), u_prev.copy()
+    ctrl.tau_hat = np.array([3.0, -2.0, 1.0, 4.0, -5.0])
+    theta1 = start_pose(P, hip=(-0.05, 0.69), rear_foot=(-0.12, 0.0))
+    ctrl.on_touchdown(_meas(theta1, Phase.SSP, base_x=0.1, steps=steps_after), theta1,
+                      Phase.SSP)
+    static = np.linalg.solve(R.T, ctrl.model.G(theta1, ctrl._p)) - ctrl.tau_hat
+    return ctrl, plan, u_prev, static
+
+
+@pytest.mark.parametrize("mode", ["off", "rate", "warm", "both"])
+def test_the_touchdown_takes_the_static_torques_as_asked(mode):
+    ctrl, plan, u_prev, static = _touchdown(mode)
+    relabelled_prev = relabel_held(u_prev)
+    relabelled_plan = relabel_held(plan.T).T
+    # the new stance knee's static torque is far from the old swing knee's relabelled one
+    assert abs(static[1] - relabelled_prev[1]) > 50.0
+    want_prev = static if mode in ("rate", "both") else relabelled_prev
+    want_plan = np.repeat(static[:, None], plan.shape[1], 1) if mode in ("warm", "both") \
+        else relabelled_plan
+    np.testing.assert_allclose(ctrl.u_prev, want_prev, atol=1e-9)
+    np.testing.assert_allclose(ctrl.plan, want_plan, atol=1e-9)
+
+
+def test_no_touchdown_no_change():
+    ctrl, plan, u_prev, _ = _touchdown("both", steps_after=0)
+    np.testing.assert_array_equal(ctrl.u_prev, u_prev)
+    np.testing.assert_array_equal(ctrl.plan, plan)
+
+
+def test_a_bad_setting_is_refused():
+    with pytest.raises(ConfigError, match="controller.contact.touchdown_static"):
+        ControllerConfig.from_dict({"contact": {"touchdown_static": "yes"}})
+
+
+# -- the closed loop: a robot 8 % lighter than the model, stopping on the strict ground ----------
+#: A draw of `make montecarlo`'s model-error row (docs/ranges/model-error.toml, seed 1, run 80)
+#: whose stop failed with the relabelled torques.
+LIGHTER = {"type": "ParameterMismatch", "mass_scale": 0.9236210454301718,
+           "inertia_scale": 0.9720527769367286, "com_scale": 0.91871737060852}
+
+
+def _stop_run(mode: str) -> dict:
+    from biped_codegen.overrides import apply_overrides, parse_overrides
+    from biped_codegen.scenarios import SCENARIOS, run_scenario
+
+    sc = copy.deepcopy(SCENARIOS["nominal-sensed"])
+    sc["disturbances"] = [LIGHTER]
+    sc["observer"] = {"c": 1000.0, "forces": True}
+    sc = apply_overrides(sc, parse_overrides([f'controller.contact.touchdown_static="{mode}"']))
+    return run_scenario(sc).summary
+
+
+def test_the_stop_of_a_lighter_robot_holds_with_the_static_torques():
+    """The last touchdown re-solves from the relabelled plan: the new stance knee starts from
+    the old swing knee's torque, the first interval holds about 0 N m at the knees, the robot
+    sags, and the rear foot, re-landed with a few newtons, slips. With the static torques
+    the same robot comes to rest with no violation."""
+    off = _stop_run("off")
+    assert off["fell"] and "slip at the rear foot" in off["fall_reason"]
+    assert off["fall_time_s"] > 4.0  # at the stop, after the walk
+    on = _stop_run("both")
+    assert not on["fell"], on["fall_reason"]
+    assert on["ended_at_rest"] and abs(on["distance_m"] - 1.2) <= 0.05
+    assert all(v == 0 for v in on["contact_violations"].values())
