@@ -51,7 +51,11 @@ family: codegen
 # and the same for `nominal-sensed` (the feet's force sensors read) in .../sensed-model-error/,
 # and with the observer on, reading the rear foot's force (observer.forces), in
 # .../sensed-observer-model-error/; then case 1, the push and the noise with `nominal-sensed`'s
-# settings and that observer on strict, n = 200, in results/montecarlo/sensed-<base>/.
+# settings and that observer on strict, n = 200, in results/montecarlo/sensed-<base>/; last,
+# the push alone and the noise alone on the nominal robot with `nominal-sensed`'s settings (no
+# observer), n = 100, in results/montecarlo/sensed-push-alone/ and .../sensed-noise-alone/;
+# and `nominal-capture` with the model error on MuJoCo (its hybrid-only plant settings reset,
+# the `ideal` check), n = 50, in results/montecarlo/mujoco-capture-model-error/.
 # On a cluster: SCHEDULER=tcp://...
 MC_N    ?= 100
 MC_SEED ?= 1
@@ -94,6 +98,18 @@ montecarlo: codegen
 	  --set 'disturbances=[$(CASE1),{type="MeasurementNoise",theta3_var=0.01,dtheta3_var=0.1}]' \
 	  --set 'controller.estimate.measurement_filter=[0.05,0.01]' \
 	  --out results/montecarlo/sensed-noise
+	$(MC) --n $(MC_N) --base nominal-sensed \
+	  --set 'disturbances=[{type="Push",t=2.0,dtheta3_deg=5.0,ddtheta3=1.0}]' \
+	  --out results/montecarlo/sensed-push-alone
+	$(MC) --n $(MC_N) --base nominal-sensed --set seed=1 \
+	  --set 'disturbances=[{type="MeasurementNoise",theta3_var=0.01,dtheta3_var=0.1}]' \
+	  --set 'controller.estimate.measurement_filter=[0.05,0.01]' \
+	  --out results/montecarlo/sensed-noise-alone
+	$(MC) --n $(MC_MUJOCO_N) --base nominal-capture --config docs/ranges/model-error.toml \
+	  --set 'disturbances=[{type="ParameterMismatch",mass_scale=1.0,inertia_scale=1.0,com_scale=1.0}]' \
+	  --set 'plant.engine="mujoco"' --set 'plant.contact_check="ideal"' \
+	  --set 'plant.impact="pinned"' --set plant.event_samples=false \
+	  --out results/montecarlo/mujoco-capture-model-error
 
 # Every named scenario on the hybrid plant (ideal and strict contact) and on MuJoCo, in
 # results/plants/ (plants.json, plants.md: the README's table).
