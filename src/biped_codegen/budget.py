@@ -21,8 +21,10 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
+from biped_codegen.control.nlp import Y_HIP_X, Y_HIP_Y, Y_TIP_X, Y_TIP_Y, joint_angles_mx
 from biped_codegen.joints import R
 from biped_codegen.params import Limits, Params, default_limits
 
@@ -77,8 +79,6 @@ class _Solver:
 
     def __init__(self, params: Params, limits: Limits, cop_margin: float,
                  tip_clearance: float, model) -> None:
-        import casadi as ca
-
         fd = model.casadi_function("forward_dynamics")
         out = model.casadi_function("nmpc_outputs")
         p = ca.DM(params.vector())
@@ -92,18 +92,13 @@ class _Solver:
         self.static = ca.Function("static", [th], [-ca.solve(jac, ca.substitute(acc, u, 0))])
         us = self.static(th)
         y = out(th, ca.DM.zeros(5), p)
-        from biped_codegen.control.nlp import Y_HIP_X, Y_HIP_Y, Y_TIP_X, Y_TIP_Y
-
         weight = sum(params.mass) * params.gravity
         g, lbg, ubg = [], [], []
         for k in PEAK_JOINTS:
             g += [peak - us[k], peak + us[k]]
             lbg += [0.0, 0.0]
             ubg += [ca.inf, ca.inf]
-        # joint angles of Table 2 (q = offset + sign . R theta, as in eq. 7)
-        q = [math.pi / 2 - th[0], math.pi + th[0] - th[1], math.pi + th[1] - th[2],
-             th[3] - th[2], math.pi + th[4] - th[3]]
-        for k, qk in enumerate(q):
+        for k, qk in enumerate(joint_angles_mx(th)):  # Table 2's joint ranges (eq. 7)
             lo, hi = getattr(limits, f"q{k + 1}")
             g.append(qk)
             lbg.append(lo)
