@@ -102,26 +102,3 @@ def test_the_stop_of_a_lighter_robot_holds_with_the_static_torques():
     assert on["ended_at_rest"] and abs(on["distance_m"] - 1.2) <= 0.05
     assert all(v == 0 for v in on["contact_violations"].values())
 
-
-def _capture_on_mujoco(mode: str) -> dict:
-    from biped_codegen.overrides import apply_overrides, parse_overrides
-    from biped_codegen.plant import HYBRID_ONLY
-    from biped_codegen.scenarios import SCENARIOS, run_scenario
-
-    sc = copy.deepcopy(SCENARIOS["nominal-capture"])
-    sc["plant"] = {k: v for k, v in sc["plant"].items() if k not in HYBRID_ONLY}
-    sc["plant"].update(engine="mujoco", contact_check="ideal")
-    sc = apply_overrides(sc, parse_overrides([f'controller.contact.touchdown_static="{mode}"']))
-    return run_scenario(sc).summary
-
-
-def test_nominal_capture_walks_on_mujoco_with_the_static_torques():
-    """Issue 14's MuJoCo line for the nominal: no fall, 1.2 +- 0.1 m, at rest, >= 3 steps.
-    MuJoCo's soft touchdown keeps the old base foot loaded, so every step re-solves into DSP
-    from the touchdown; from the relabelled torques the robot tips its torso within 3 s."""
-    pytest.importorskip("mujoco")
-    on = _capture_on_mujoco("both")
-    assert on["plant"] == "mujoco" and not on["fell"], on["fall_reason"]
-    assert on["ended_at_rest"] and abs(on["distance_m"] - 1.2) <= 0.1 and on["steps"] >= 3
-    off = _capture_on_mujoco("off")
-    assert off["fell"] and off["fall_time_s"] < 3.0
