@@ -89,16 +89,52 @@ def _stop_run(mode: str) -> dict:
     return run_scenario(sc).summary
 
 
+def _first_touchdown_resolve(mode: str) -> tuple[np.ndarray, np.ndarray]:
+    """`nominal-sensed` up to just after its first touchdown: the torques the event-triggered
+    re-solve chose there, and the static torques at that state (N m)."""
+    from biped_codegen.overrides import apply_overrides, parse_overrides
+    from biped_codegen.scenarios import SCENARIOS, run_scenario
+
+    seen = []
+    original = Controller._resolve_at_touchdown
+
+    def spy(self, sample):
+        original(self, sample)
+        theta = np.asarray(sample.theta[-1], dtype=float)
+        static = np.linalg.solve(R.T, self.model.G(theta, self._p)) - self.tau_hat
+        seen.append((self._u_plan.copy(), static))
+
+    sc = apply_overrides(copy.deepcopy(SCENARIOS["nominal-sensed"]),
+                         parse_overrides([f'controller.contact.touchdown_static="{mode}"',
+                                          "t_max=0.65"]))
+    Controller._resolve_at_touchdown = spy
+    try:
+        run_scenario(sc)
+    finally:
+        Controller._resolve_at_touchdown = original
+    assert seen, "no touchdown before 0.65 s"
+    return seen[0]
+
+
+def test_the_first_touchdown_re_solve_holds_the_new_stance_knee():
+    """The same state (the walk is identical up to its first touchdown): from the relabelled
+    torques the re-solve's first interval gives the new stance knee well under what holds the
+    pose; from the static ones it gives about that."""
+    u_off, static = _first_touchdown_resolve("off")
+    u_on, static_on = _first_touchdown_resolve("both")
+    np.testing.assert_allclose(static_on, static, atol=1e-9)  # the same touchdown state
+    assert static[1] > 120.0  # the stance knee's static torque there
+    assert u_off[1] < static[1] - 50.0
+    assert abs(u_on[1] - static[1]) < 20.0
+
+
 def test_the_stop_of_a_lighter_robot_holds_with_the_static_torques():
-    """The last touchdown re-solves from the relabelled plan: the new stance knee starts from
-    the old swing knee's torque, the first interval holds about 0 N m at the knees, the robot
-    sags, and the rear foot, re-landed with a few newtons, slips. With the static torques
-    the same robot comes to rest with no violation."""
-    off = _stop_run("off")
-    assert off["fell"] and "slip at the rear foot" in off["fall_reason"]
-    assert off["fall_time_s"] > 4.0  # at the stop, after the walk
+    """A robot 8 % lighter than the model, on the strict ground, comes to rest with no
+    violation. Without the static torques this draw's last touchdown left the knees near
+    0 N m for an interval and its re-landed rear foot slipped; that outcome is sensitive to
+    rounding (it walks with the solver's tolerance 10 % off), so only the kept side is
+    asserted here, and the mechanism above."""
     on = _stop_run("both")
     assert not on["fell"], on["fall_reason"]
     assert on["ended_at_rest"] and abs(on["distance_m"] - 1.2) <= 0.05
     assert all(v == 0 for v in on["contact_violations"].values())
-
