@@ -12,7 +12,7 @@ import pytest
 
 from biped_codegen import budget
 from biped_codegen.cli import main
-from biped_codegen.joints import R
+from biped_codegen.joints import joint_torque
 from biped_codegen.params import default_limits, default_params
 from biped_codegen.poses import joint_angles, start_pose
 
@@ -21,7 +21,7 @@ CASE1 = default_params().perturbed(1.5, 1.5, 1.5)
 
 
 def _static(params, theta, model):
-    return np.linalg.solve(R.T, model.G(theta, params.vector()))
+    return joint_torque(model.G(theta, params.vector()))
 
 
 def _feasible(params, theta, model, margin=0.01, clearance=0.02, slack=1e-7) -> bool:

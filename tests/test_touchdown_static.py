@@ -10,7 +10,7 @@ import pytest
 
 from biped_codegen.control.config import ConfigError, ControllerConfig
 from biped_codegen.control.series import Controller
-from biped_codegen.joints import R
+from biped_codegen.joints import joint_torque
 from biped_codegen.params import default_params
 from biped_codegen.poses import start_pose
 from biped_codegen.relabel import relabel_held
@@ -42,7 +42,7 @@ def _touchdown(mode: str, steps_after: int = 1):
     theta1 = start_pose(P, hip=(-0.05, 0.69), rear_foot=(-0.12, 0.0))
     ctrl.on_touchdown(_meas(theta1, Phase.SSP, base_x=0.1, steps=steps_after), theta1,
                       Phase.SSP)
-    static = np.linalg.solve(R.T, ctrl.model.G(theta1, ctrl._p)) - ctrl.tau_hat
+    static = joint_torque(ctrl.model.G(theta1, ctrl._p)) - ctrl.tau_hat
     return ctrl, plan, u_prev, static
 
 
@@ -89,7 +89,7 @@ def _stop_run(mode: str) -> dict:
     return run_scenario(sc).summary
 
 
-def _first_touchdown_resolve(mode: str) -> tuple[np.ndarray, np.ndarray]:
+def _first_touchdown_resolve(mode: str, monkeypatch) -> tuple[np.ndarray, np.ndarray]:
     """`nominal-sensed` up to just after its first touchdown: the torques the event-triggered
     re-solve chose there, and the static torques at that state (N m)."""
     from biped_codegen.overrides import apply_overrides, parse_overrides
@@ -101,27 +101,25 @@ def _first_touchdown_resolve(mode: str) -> tuple[np.ndarray, np.ndarray]:
     def spy(self, sample):
         original(self, sample)
         theta = np.asarray(sample.theta[-1], dtype=float)
-        static = np.linalg.solve(R.T, self.model.G(theta, self._p)) - self.tau_hat
+        static = joint_torque(self.model.G(theta, self._p)) - self.tau_hat
         seen.append((self._u_plan.copy(), static))
 
     sc = apply_overrides(copy.deepcopy(SCENARIOS["nominal-sensed"]),
                          parse_overrides([f'controller.contact.touchdown_static="{mode}"',
                                           "t_max=0.65"]))
-    Controller._resolve_at_touchdown = spy
-    try:
+    with monkeypatch.context() as m:
+        m.setattr(Controller, "_resolve_at_touchdown", spy)
         run_scenario(sc)
-    finally:
-        Controller._resolve_at_touchdown = original
     assert seen, "no touchdown before 0.65 s"
     return seen[0]
 
 
-def test_the_first_touchdown_re_solve_holds_the_new_stance_knee():
+def test_the_first_touchdown_re_solve_holds_the_new_stance_knee(monkeypatch):
     """The same state (the walk is identical up to its first touchdown): from the relabelled
     torques the re-solve's first interval gives the new stance knee well under what holds the
     pose; from the static ones it gives about that."""
-    u_off, static = _first_touchdown_resolve("off")
-    u_on, static_on = _first_touchdown_resolve("both")
+    u_off, static = _first_touchdown_resolve("off", monkeypatch)
+    u_on, static_on = _first_touchdown_resolve("both", monkeypatch)
     np.testing.assert_allclose(static_on, static, atol=1e-9)  # the same touchdown state
     assert static[1] > 120.0  # the stance knee's static torque there
     assert u_off[1] < static[1] - 50.0

@@ -25,7 +25,7 @@ import casadi as ca
 import numpy as np
 
 from biped_codegen.control.nlp import Y_HIP_X, Y_HIP_Y, Y_TIP_X, Y_TIP_Y, joint_angles_mx
-from biped_codegen.joints import R
+from biped_codegen.joints import joint_torque
 from biped_codegen.params import Limits, Params, default_limits
 
 #: Joints in the peak: the stance knee, the stance hip, the swing hip, the swing knee.
@@ -79,6 +79,7 @@ class _Solver:
 
     def __init__(self, params: Params, limits: Limits, cop_margin: float,
                  tip_clearance: float, model) -> None:
+        self.params = params
         fd = model.casadi_function("forward_dynamics")
         out = model.casadi_function("nmpc_outputs")
         p = ca.DM(params.vector())
@@ -117,8 +118,8 @@ class _Solver:
                               "ipopt.sb": "yes", "ipopt.max_iter": 500})
         self.hip_fn = ca.Function("hip", [th], [y[Y_HIP_Y]])
 
-    def solve(self, params: Params, hip_x: float, tip_x: float, hip_y: float) -> BudgetPoint:
-        x0 = _start(params, np.array([hip_x, hip_y]), np.array([tip_x, 0.05]))
+    def solve(self, hip_x: float, tip_x: float, hip_y: float) -> BudgetPoint:
+        x0 = _start(self.params, np.array([hip_x, hip_y]), np.array([tip_x, 0.05]))
         u0 = np.abs(np.array(self.static(x0)).ravel())
         r = self.nlp(x0=[*x0, float(u0[list(PEAK_JOINTS)].max())], p=[hip_x, tip_x],
                      lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
@@ -154,7 +155,7 @@ def static_budget(params: Params, hip_xs: Sequence[float], tip_xs: Sequence[floa
     out = []
     for hx in hip_xs:
         for tx in tip_xs:
-            tries = [solver.solve(params, float(hx), float(tx), h)
+            tries = [solver.solve(float(hx), float(tx), h)
                      for h in (lo, 0.5 * (lo + hi), hi)]
             ok = [t for t in tries if t.feasible]
             out.append(min(ok, key=lambda t: t.peak) if ok else tries[0])
@@ -165,7 +166,7 @@ def check_static(params: Params, point: BudgetPoint, model) -> float:
     """Largest |R^-T G(theta) - torques| at a point's pose, N m (a check of the solver's
     static torques against the compiled model's G)."""
     th = np.array(point.theta)
-    u = np.linalg.solve(R.T, model.G(th, params.vector()))
+    u = joint_torque(model.G(th, params.vector()))
     return float(np.abs(u - np.array(point.torques)).max())
 
 

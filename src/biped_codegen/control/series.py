@@ -22,7 +22,7 @@ from biped_codegen.control.nlp import Layout, Problem
 from biped_codegen.control.projection import ContactProjection, dynamics_and_forces
 from biped_codegen.control.solvers import make_solver
 from biped_codegen.control.support import alpha
-from biped_codegen.joints import R
+from biped_codegen.joints import R, joint_torque
 from biped_codegen.params import CONTROL_DT, P_GRAVITY, Params, default_params
 from biped_codegen.relabel import relabel, relabel_held
 from biped_codegen.types import Measurement, Phase, Samples
@@ -246,8 +246,7 @@ class Controller:
         if not c.enabled or c.touchdown_static == "off":
             return
         lo, hi = self.cfg.paper.limits.torque
-        static = np.clip(np.linalg.solve(R.T, self.model.G(theta, self._p)) - self.tau_hat,
-                         lo, hi)
+        static = np.clip(joint_torque(self.model.G(theta, self._p)) - self.tau_hat, lo, hi)
         if c.touchdown_static in ("rate", "both"):
             self.u_prev = static.copy()
         if c.touchdown_static in ("warm", "both"):
