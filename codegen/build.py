@@ -54,12 +54,13 @@ SAVED_FUNCTIONS = ("forward_dynamics", "dsp_dynamics", "base_reaction", "nmpc_ou
 #: Their folder under generated/.
 SAVED_DIR = "casadi"
 
-#: Optimisation level per C file (all small enough for -O3 within seconds).
+#: Optimisation level per C file (all small enough for -O3 within seconds; a changed level
+#: recompiles that file).
 OPT_LEVEL = {
     "dynamics": "-O3",
     "kinematics": "-O3",
     "integrators": "-O3",
-    "derivatives": "-O1",
+    "derivatives": "-O3",
     "runtime": "-O3",
 }
 
@@ -242,12 +243,15 @@ def build(force: bool = False, jobs: int | None = None) -> int:
     # Compile only the files whose text changed since their object was built.
     t0 = time.perf_counter()
     old_hashes = (manifest or {}).get("c_files", {})
+    old_flags = (manifest or {}).get("c_flags", {})
     c_hashes = {name: file_sha256(path) for name, path in c_files.items()}
+    c_flags = {name: OPT_LEVEL.get(name, "-O2") for name in c_files}
     todo = []
     for name, path in c_files.items():
         obj = BUILD / f"{name}.o"
-        if force or not obj.exists() or old_hashes.get(name) != c_hashes[name]:
-            todo.append((path, obj, OPT_LEVEL.get(name, "-O2")))
+        if (force or not obj.exists() or old_hashes.get(name) != c_hashes[name]
+                or old_flags.get(name) != c_flags[name]):
+            todo.append((path, obj, c_flags[name]))
     with ThreadPoolExecutor(max_workers=jobs or os.cpu_count() or 2) as pool:
         for name, dt in pool.map(lambda a: _compile(*a), todo):
             print(f"  compiled {name:<16} {dt:6.2f} s")
@@ -280,6 +284,7 @@ def build(force: bool = False, jobs: int | None = None) -> int:
         "library": LIBRARY_NAME,
         "library_sha256": file_sha256(lib),
         "c_files": c_hashes,
+        "c_flags": c_flags,
         "c_bytes": {name: path.stat().st_size for name, path in c_files.items()},
         "functions": functions,
         "extension": ext_info,

@@ -57,12 +57,15 @@ def test_a_cached_library_is_reused_for_the_same_inputs(model_copy, compiles):
     assert [float(v) for v in fn([1.0, -3.0])[0]] == [2.0, -6.0]
 
 
-@pytest.mark.parametrize("change", ["function", "runtime.c", "library sha", "compiler"])
+@pytest.mark.parametrize("change", ["function", "runtime.c", "library sha", "compiler",
+                                    "flags"])
 def test_the_cache_key_changes_with_each_input(model_copy, compiles, change, monkeypatch):
     first = jit._build(model_copy, "grp", [tiny()])
     fns = [tiny()]
     if change == "compiler":
         monkeypatch.setenv("CC", shutil.which("gcc") or "gcc")  # another name, same compiler
+    elif change == "flags":
+        monkeypatch.setattr(jit, "CFLAGS", ("-O0", "-fPIC", "-shared"))
     elif change == "function":
         fns = [tiny(3.0)]
     elif change == "runtime.c":
@@ -108,3 +111,12 @@ def test_an_expanded_group_is_found_without_expanding_or_generating_c(model_copy
     (fn,) = jit.compile_all(model_copy, {"grp": [mx_tiny()]}).values()  # not expanded: new
     assert len(compiles) == 2  # ... but that is the second entry, already built
     assert fn([0.5, -1.0])[0][0] == pytest.approx(2.0 * math.sin(0.5))
+
+
+def test_each_group_is_compiled_with_its_flags(model_copy, compiles):
+    """Functions as CasADi graphs get CFLAGS; expanded ones (megabytes of C) CFLAGS_EXPANDED."""
+    jit._build(model_copy, "grp", [mx_tiny()])
+    jit._build(model_copy, "grp", [mx_tiny()], expand=True)
+    assert jit.CFLAGS != jit.CFLAGS_EXPANDED
+    assert [c[1:1 + len(jit.CFLAGS)] for c in compiles] == [list(jit.CFLAGS),
+                                                            list(jit.CFLAGS_EXPANDED)]

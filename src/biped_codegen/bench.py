@@ -59,6 +59,10 @@ TARGETS: dict[str, tuple[str, float]] = {
     "python_gn_over_default_step_median": (">=", 3.0),
     "walk_wall_s": ("<=", 0.5),
     "nlp_cold_build_s": ("<=", 30.0),
+    # issue 14: the strict ground's control step against the default's (the controller
+    # before that issue, unchanged), in the same run
+    "capture_over_default_step_median": ("<=", 1.3),
+    "sensed_over_default_step_median": ("<=", 1.3),
 }
 
 #: Relative coordinates of the Pinocchio tree (torso and swing thigh both hang off the hip):
@@ -920,7 +924,11 @@ CONTROLLER_RUNS: dict[str, tuple[str, dict | None]] = {
     "ipopt": ("nominal-ipopt", None),
     "sqp": ("nominal-sqp", None),
     "monolithic": ("nominal-monolithic", None),
+    "capture": ("nominal-capture", None),
+    "sensed": ("nominal-sensed", None),
 }
+#: The runs on the strict ground, held to issue 14's speed line against the default.
+STRICT_RUNS = ("capture", "sensed")
 
 
 def _compiled_resjac(prob: Any) -> Any:
@@ -946,7 +954,8 @@ def nlp_cold_build(model: CompiledModel) -> dict[str, Any]:
         jit.compile_groups(model, groups, solvers=True, cache=Path(tmp),
                            expand=probs[0].jit_expand)
         wall = time.perf_counter() - t0
-    return {"seconds": wall, "problems": len(groups), "cflags": list(jit.CFLAGS),
+    return {"seconds": wall, "problems": len(groups),
+            "cflags": list(jit.cflags(probs[0].jit_expand)),
             "jobs": os.cpu_count()}
 
 
@@ -1015,6 +1024,10 @@ def bench_controller(quick: bool, model: CompiledModel | None = None) -> dict[st
              "python_gn_over_default_step_median": _meets(
                  "python_gn_over_default_step_median",
                  ratios["python_gn_over_default_step_median"])}
+    for key in STRICT_RUNS:
+        if key in out:
+            name = f"{key}_over_default_step_median"
+            meets[name] = _meets(name, ratios[name])
     if not quick:
         meets["walk_wall_s"] = _meets("walk_wall_s", out["default"]["walk_wall_s"])
         if "nlp_cold_build_s" in out:
@@ -1179,6 +1192,11 @@ def format_table(results: dict[str, Any]) -> str:
             if key == "default" and "meets" in ct:
                 target = (f"<= 1 / p99 <= 3  {_ok(ct['meets']['controller_step_median_ms'])}"
                           f"/{_ok(ct['meets']['controller_step_p99_ms'])}")
+            elif key in STRICT_RUNS and f"{key}_over_default_step_median" in ct.get("meets",
+                                                                                     {}):
+                name = f"{key}_over_default_step_median"
+                target = (f"{ct['ratios'][name]:.2f}x the default, "
+                          f"{_target_text(name)}  {_ok(ct['meets'][name])}")
             rows.append(("controller", f"{label}: control step", f"{step['median']:.3g}",
                          f"{step['p99']:.3g}", "ms", target))
             for nmpc, t in r["nmpc_ms"].items():
@@ -1274,6 +1292,8 @@ _RUN_NAMES = {
     "ipopt": "control step, IPOPT",
     "sqp": "control step, sqpmethod",
     "monolithic": "control step, monolithic NMPC (its own nominal walk)",
+    "capture": "control step, the strict ground's walk (contact rows, capture stepping)",
+    "sensed": "control step, the same reading the feet's force sensors",
 }
 
 #: The prediction variants of the README's second table, in order.
@@ -1323,7 +1343,10 @@ def readme_table(results: dict[str, Any]) -> str:
         row(f"{name} (`{r['scenario']}`: {r['solver_failures']} of {r['solves']} solves "
             f"failed; {'falls after' if r['fell'] else 'walks'} {r['distance_m']:.2f} m)",
             f"{r['control_step_ms']['median']:.3g} ms", f"{r['control_step_ms']['p99']:.3g} ms",
-            f"{ratio:.2f}× the default" if ratio else (f"{rt:.0f}× real time" if rt else ""))
+            (f"{ratio:.2f}× the default" + (
+                f" (issue 14: ≤ {TARGETS[f'{key}_over_default_step_median'][1]:g}×)"
+                if key in STRICT_RUNS else ""))
+            if ratio else (f"{rt:.0f}× real time" if rt else ""))
     if "default" in ct and "walk_wall_s" in ct["default"]:
         row("whole nominal walk after warm-up", f"{ct['default']['walk_wall_s']:.2f} s")
     if "nlp_cold_build_s" in ct:

@@ -28,8 +28,18 @@ import casadi as ca
 
 from biped_codegen.compiled import CFunction, CompiledModel, LibraryError
 
-#: Compiler flags of the NMPC functions (part of the cache key, with the compiler).
-CFLAGS = ("-O1", "-fPIC", "-shared")
+#: Compiler flags of the NMPC functions (part of the cache key, with the compiler). -O2 takes
+#: the control step 9-11 % below -O1's for a cold build of 13 s instead of 10 s (six problems,
+#: 2 cores; the runs are bit-identical); the dynamics inlined and expanded (1.8 MB of C per
+#: problem) keep -O1, whose build alone takes minutes.
+CFLAGS = ("-O2", "-fPIC", "-shared")
+CFLAGS_EXPANDED = ("-O1", "-fPIC", "-shared")
+
+
+def cflags(expand: bool) -> tuple[str, ...]:
+    """The compiler flags of a group: :data:`CFLAGS_EXPANDED` when its functions are
+    expanded to SX, else :data:`CFLAGS`."""
+    return CFLAGS_EXPANDED if expand else CFLAGS
 
 #: Timings of the last :func:`compile_groups`: wall seconds, and the groups compiled / reused.
 LAST_BUILD: dict = {"seconds": 0.0, "built": [], "cached": []}
@@ -379,7 +389,7 @@ def cache_key(model: CompiledModel, fns: list[ca.Function], solver: bool = False
     parts = [f"expand={expand}", f"solver={solver}", GN_TEMPLATE if solver else "",
              consts if solver else "", ca.__version__,
              (model.folder / "runtime.c").read_text(), model.manifest["library_sha256"],
-             os.environ.get("CC", "cc"), " ".join(CFLAGS)]
+             os.environ.get("CC", "cc"), " ".join(cflags(expand))]
     for part in parts:
         h.update(b"\0" + part.encode())
     return h.hexdigest()[:16]
@@ -406,7 +416,7 @@ def _build(model: CompiledModel, name: str, fns: list[ca.Function], solver: bool
         src = Path(tmp) / f"{name}.c"
         src.write_text(text)
         out = Path(tmp) / lib.name
-        cmd = [cc, *CFLAGS, str(src),
+        cmd = [cc, *cflags(expand), str(src),
                str(model.folder / "runtime.c"), "-o", str(out), f"-L{model.folder}",
                f"-l:{model.library_path.name}", f"-Wl,-rpath,{model.folder}", "-lm"]
         res = subprocess.run(cmd, capture_output=True, text=True)

@@ -278,31 +278,39 @@ class Problem:
         p = d["p"]
         hh = dt / n_sub
 
-        def f(z, u):
-            a = accel(z[:5], z[5:], u, p)
-            return ca.vertcat(z[5:], a[0] if isinstance(a, (list, tuple)) else a)
+        def split(a):
+            """(accelerations, rear-foot force) of one dynamics call (SSP: no rear force)."""
+            return (a[0], a[1]) if isinstance(a, (list, tuple)) else (a, ca.MX.zeros(2))
 
-        def contact(z, u):
-            """(ground force on the base foot, on the rear foot) at state z under u, N."""
-            a = accel(z[:5], z[5:], u, p)
-            ddth, lam = (a[0], a[1]) if isinstance(a, (list, tuple)) else (a, ca.MX.zeros(2))
+        def f(z, a):
+            """The state derivative at z from that state's dynamics call a."""
+            return ca.vertcat(z[5:], split(a)[0])
+
+        def contact(z, a):
+            """(ground force on the base foot, on the rear foot) at state z, N, from that
+            state's dynamics call a."""
+            ddth, lam = split(a)
             return reaction(z[:5], z[5:], ddth, lam, p), lam
 
         x = d["x0"]
         thetas, dthetas, ys, forces, forces_end = [], [], [], [], []
         for k in range(torques.shape[1]):
             uk = torques[:, k] + d["tau_hat"]
-            forces.append(contact(x, uk))  # at the start of interval k, under u_k
-            for _ in range(n_sub):
-                k1 = f(x, uk)
-                k2 = f(x + hh / 2 * k1, uk)
-                k3 = f(x + hh / 2 * k2, uk)
-                k4 = f(x + hh * k3, uk)
+            a0 = accel(x[:5], x[5:], uk, p)  # RK4's first stage and the start's forces share it
+            forces.append(contact(x, a0))  # at the start of interval k, under u_k
+            for s in range(n_sub):
+                k1 = f(x, a0 if s == 0 else accel(x[:5], x[5:], uk, p))
+                z2 = x + hh / 2 * k1
+                k2 = f(z2, accel(z2[:5], z2[5:], uk, p))
+                z3 = x + hh / 2 * k2
+                k3 = f(z3, accel(z3[:5], z3[5:], uk, p))
+                z4 = x + hh * k3
+                k4 = f(z4, accel(z4[:5], z4[5:], uk, p))
                 x = x + hh / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
             thetas.append(x[:5])
             dthetas.append(x[5:])
             ys.append(outputs(x[:5], x[5:], p))
-            forces_end.append(contact(x, uk))
+            forces_end.append(contact(x, accel(x[:5], x[5:], uk, p)))
         return thetas, dthetas, ys, forces, forces_end
 
     def _jacobian(self, r: ca.MX, U: ca.MX) -> ca.MX:
