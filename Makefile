@@ -53,8 +53,10 @@ family: codegen
 # .../sensed-observer-model-error/; then case 1, the push and the noise with `nominal-sensed`'s
 # settings and that observer on strict, n = 200, in results/montecarlo/sensed-<base>/; last,
 # the push alone and the noise alone on the nominal robot with `nominal-sensed`'s settings (no
-# observer), n = 100, in results/montecarlo/sensed-push-alone/ and .../sensed-noise-alone/;
-# and `nominal-capture` with the model error on MuJoCo (its hybrid-only plant settings reset,
+# observer), n = 100, in results/montecarlo/sensed-push-alone/ and .../sensed-noise-alone/,
+# and the push alone again with the torso's inertia that of a uniform rod (1.0 kg m^2 about
+# its CoM instead of Table 1's 18.99; a diagnostic of what limits the push) in
+# .../sensed-push-alone-rod-torso/; and `nominal-capture` with the model error on MuJoCo (its hybrid-only plant settings reset,
 # the `ideal` check), n = 50, in results/montecarlo/mujoco-capture-model-error/.
 # On a cluster: SCHEDULER=tcp://...
 MC_N    ?= 100
@@ -101,6 +103,10 @@ montecarlo: codegen
 	$(MC) --n $(MC_N) --base nominal-sensed \
 	  --set 'disturbances=[{type="Push",t=2.0,dtheta3_deg=5.0,ddtheta3=1.0}]' \
 	  --out results/montecarlo/sensed-push-alone
+	$(MC) --n $(MC_N) --base nominal-sensed \
+	  --set 'disturbances=[{type="Push",t=2.0,dtheta3_deg=5.0,ddtheta3=1.0}]' \
+	  --set 'params.inertia=[0.69,1.31,1.0,1.31,0.69]' \
+	  --out results/montecarlo/sensed-push-alone-rod-torso
 	$(MC) --n $(MC_N) --base nominal-sensed --set seed=1 \
 	  --set 'disturbances=[{type="MeasurementNoise",theta3_var=0.01,dtheta3_var=0.1}]' \
 	  --set 'controller.estimate.measurement_filter=[0.05,0.01]' \

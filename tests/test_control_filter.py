@@ -194,3 +194,48 @@ def test_torso_regulation_adds_angle_and_rate_residuals_to_the_torso_nmpc_only_w
     np.testing.assert_allclose(on[-2:], [20.0 * 0.03, 5.0 * -0.2])  # sqrt(400), sqrt(25)
     with pytest.raises(ValueError, match="controller.departures.w_torso_angle"):
         Departures(w_torso_angle=-1.0)
+
+
+def test_the_model_aided_rate_follows_an_acceleration_without_lag():
+    """A constant acceleration: without the model the rate lags by about tau_rate a; with a
+    model that knows it, the rate and angle are exact. The model sees the torques held into
+    each sample and the phase."""
+    n, acc = 400, 2.0  # rad/s^2
+    t = np.arange(n) * H
+    theta, dtheta = np.zeros((n, 5)), np.zeros((n, 5))
+    theta[:, 2], dtheta[:, 2] = 0.5 * acc * t**2, acc * t
+    seen = []
+
+    def accel(th, dth, u, phase):
+        seen.append((u.copy(), phase))
+        out = np.zeros(5)
+        out[2] = acc
+        return out
+
+    plain = MeasurementFilter(0.05, 0.01, joints=(2,)).update(_samples(t, theta, dtheta))
+    aided = MeasurementFilter(0.05, 0.01, joints=(2,), accel=accel).update(
+        _samples(t, theta, dtheta))
+    lag = acc * t[-1] - plain.dtheta[-1, 2]
+    assert 0.8 * 0.01 * acc < lag < 1.2 * 0.01 * acc
+    # exact to the integration of the angle (h w per sample: second order in h)
+    assert abs(aided.dtheta[-1, 2] - acc * t[-1]) < 1e-9
+    assert abs(aided.theta[-1, 2] - theta[-1, 2]) < 1e-3 * abs(theta[-1, 2])
+    assert len(seen) == n - 1 and all(p == 0 for _, p in seen)
+
+
+def test_the_controller_gives_its_filter_the_model_when_asked():
+    from biped_codegen.control.series import Controller
+
+    cfg = ControllerConfig().with_(**{"estimate.measurement_filter": (0.05, 0.01)})
+    assert Controller(config=cfg).mfilter.accel is None
+    ctrl = Controller(config=cfg.with_(**{"estimate.measurement_filter_model": True}))
+    theta = np.array([0.1, -0.2, 0.05, 3.0, 3.3])
+    dtheta = np.array([0.3, -0.1, 0.2, 0.5, -0.4])
+    u = np.array([10.0, 50.0, -5.0, 3.0, 1.0])
+    ctrl.tau_hat = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
+    np.testing.assert_allclose(ctrl.mfilter.accel(theta, dtheta, u, 0),
+                               ctrl.model.forward_dynamics(theta, dtheta, u + ctrl.tau_hat,
+                                                           ctrl.params), rtol=1e-12)
+    np.testing.assert_allclose(ctrl.mfilter.accel(theta, dtheta, u, 1),
+                               ctrl.model.dsp_dynamics(theta, dtheta, u + ctrl.tau_hat,
+                                                       ctrl.params)[0], rtol=1e-12)

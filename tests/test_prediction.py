@@ -1,7 +1,9 @@
 """The prediction's options (``controller.solver.options``: prediction_substeps,
 prediction_dynamics, prediction_jacobian): the defaults build today's graph, the variants
 predict the same model (inline = external to rounding, one RK4 sub-step close to two), the
-Jacobian modes agree, and the CasADi functions codegen saves load and match the library."""
+Jacobian modes agree, and the CasADi functions codegen saves load and match the library. The
+prediction's ``*_fixed_p`` externals are their functions, with the same Jacobian except the
+parameters' block, which they leave out."""
 
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ from biped_codegen.control.config import ControllerConfig
 from biped_codegen.control.nlp import PREDICTION_OPTIONS, Problem, prediction_options
 from biped_codegen.control.series import SERIES
 from biped_codegen.control.solvers import NlpSol, gn_loop
-from biped_codegen.params import default_params
+from biped_codegen.params import FIXED_P_SUFFIX, default_params
 from biped_codegen.poses import start_pose
 
 
@@ -129,3 +131,51 @@ def test_nlpsol_hessian_option_is_checked(model):
     exact = replace(cfg, solver=replace(cfg.solver, options={"hessian": "exact"}))
     with pytest.raises(ValueError, match="prediction_dynamics = 'inline'"):
         NlpSol(_problem(model, exact, which=2), exact.solver, exact.soft.rho)
+
+
+PREDICTED = ("forward_dynamics", "dsp_dynamics", "base_reaction", "nmpc_outputs")
+
+
+@pytest.mark.parametrize("name", PREDICTED)
+def test_fixed_p_twins_differ_only_in_the_parameter_block(model, name):
+    """The same values; the same Jacobian with respect to every input but p (through the
+    compiled jac_ functions casadi.external uses); with respect to p structurally zero where
+    the function's own Jacobian is not."""
+    rng = np.random.default_rng(6)
+    full, fixed = model.external(name), model.external(name + FIXED_P_SUFFIX)
+    assert fixed.n_in() == full.n_in() and fixed.n_out() == full.n_out()
+    ins = [ca.MX.sym(full.name_in(i), full.sparsity_in(i)) for i in range(full.n_in())]
+    values = []
+    for i in range(full.n_in()):
+        n = full.sparsity_in(i).numel()
+        values.append({"theta": start_pose() + rng.uniform(-0.2, 0.2, 5),
+                       "p": default_params().vector()}.get(full.name_in(i),
+                                                           rng.uniform(-3, 3, n)))
+    a, b = full.call(ins), fixed.call(ins)
+    for o in range(full.n_out()):
+        va, vb = (np.asarray(ca.Function("v", ins, [x[o]])(*values)) for x in (a, b))
+        assert np.max(np.abs(vb - va)) <= 1e-12 * max(np.max(np.abs(va)), 1.0)
+        for i in range(full.n_in()):
+            ja, jb = ca.jacobian(a[o], ins[i]), ca.jacobian(b[o], ins[i])
+            Ja, Jb = (np.asarray(ca.Function("j", ins, [j])(*values)) for j in (ja, jb))
+            if full.name_in(i) == "p":
+                assert jb.nnz() == 0 and np.max(np.abs(Ja)) > 1e-3
+            else:
+                assert np.max(np.abs(Jb - Ja)) <= 1e-10 * max(np.max(np.abs(Ja)), 1.0)
+
+
+@pytest.mark.parametrize("dsp", [False, True])
+def test_the_prediction_calls_the_fixed_p_twins(model, dsp):
+    """The emitted NMPC (contact rows on, so the reactions are predicted too) calls only the
+    twins (the swing NMPC's DSP terms use no nmpc_outputs)."""
+    import re
+
+    base = ControllerConfig()
+    cfg = replace(base, contact=replace(base.contact, enabled=True))
+    text = _c_text(_problem(model, cfg, dsp=dsp))
+    accel = "dsp_dynamics" if dsp else "forward_dynamics"
+    for name in (accel, "base_reaction", *(() if dsp else ("nmpc_outputs",))):
+        assert re.search(rf"\b{name}{FIXED_P_SUFFIX}\(", text)
+        assert re.search(rf"\bjac_{name}{FIXED_P_SUFFIX}\(", text)
+    for name in PREDICTED:
+        assert not re.search(rf"\b(jac_)?{name}\(", text)

@@ -19,6 +19,11 @@ import numpy as np
 N_LINKS = 5
 LINK_NAMES = ("stance shank", "stance thigh", "torso", "swing thigh", "swing shank")
 
+#: Suffix of the generated functions whose Jacobian (``jac_<name>``, for ``casadi.external``)
+#: holds the parameter vector fixed (its block structurally zero): the NMPCs' prediction, where
+#: the parameters are data. Shared, like PARAM_LAYOUT, by the symbolic side and the runtime.
+FIXED_P_SUFFIX = "_fixed_p"
+
 #: Order of the entries of the parameter vector ``p`` fed to every generated function.
 PARAM_LAYOUT: tuple[str, ...] = (
     *(f"l{i}" for i in range(1, 6)),

@@ -238,6 +238,10 @@ class Estimate(Group):
     measurement_filter: tuple[float, float] | None = opt(
         None, lo=0, lo_open=True, doc="(tau_angle, tau_rate) of the sensor filter, s")
     measurement_filter_joints: tuple[int, ...] = opt((2,), lo=0, hi=4, doc="0-based")
+    measurement_filter_model: bool = opt(False, doc="the sensor filter's rate predicted by "
+                                         "the nominal model (its accelerations under the "
+                                         "applied torques and the estimate) before each "
+                                         "sample pulls it: lag-free without the model error")
 
 
 @dataclass(frozen=True)

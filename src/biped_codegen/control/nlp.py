@@ -3,8 +3,9 @@
 Each NMPC decides the torques of its own joints over the horizon; the other joints' torques
 are fixed (the latest plan). The prediction integrates the nominal model (RK4, two sub-steps
 per interval) through ``casadi.external`` calls into the generated library, whose generated
-Jacobians give the derivatives. A problem is built once per (NMPC, phase); the state, plan
-and phase data are NLP parameters. The solvers are in :mod:`biped_codegen.control.solvers`.
+Jacobians give the derivatives (of the ``*_fixed_p`` twins: no block for the parameters). A
+problem is built once per (NMPC, phase); the state, plan and phase data are NLP parameters.
+The solvers are in :mod:`biped_codegen.control.solvers`.
 
 Terms of a problem: least-squares residuals ``r`` (cost r^T r), a smooth scalar ``c`` (the
 linear-in-height terms of eq. 13), and soft constraints ``v <= 0`` (normalised by their
@@ -22,7 +23,7 @@ import numpy as np
 
 from biped_codegen.compiled import CompiledModel
 from biped_codegen.control.config import ControllerConfig
-from biped_codegen.params import N_PARAMS
+from biped_codegen.params import FIXED_P_SUFFIX, N_PARAMS
 
 N_PRED_SUBSTEPS = 2  # RK4 sub-steps per prediction interval
 
@@ -105,6 +106,15 @@ class Layout:
             out[i : i + n] = v.ravel(order="F")
             i += n
         return out
+
+    def span(self, name: str) -> slice:
+        """Where field ``name`` lies in the packed vector."""
+        i = 0
+        for key, n in self.fields.items():
+            if key == name:
+                return slice(i, i + n)
+            i += n
+        raise KeyError(f"Layout: no field {name!r} (fields: {', '.join(self.fields)})")
 
     def unpack(self, P: ca.MX) -> dict[str, ca.MX]:
         out = {}
@@ -195,6 +205,15 @@ def joint_angles_mx(th: ca.MX) -> list[ca.MX]:
             pi + th[4] - th[3]]
 
 
+def prediction_function(model: CompiledModel, cfg: ControllerConfig, name: str) -> ca.Function:
+    """The generated function ``name`` as the prediction calls it: inlined (the saved SX
+    function, ``prediction_dynamics = "inline"``) or ``casadi.external`` of its
+    ``FIXED_P_SUFFIX`` twin, whose compiled Jacobian leaves out the parameters (data here)."""
+    if prediction_options(cfg)["prediction_dynamics"] == "inline":
+        return model.casadi_function(name)
+    return model.external(name + FIXED_P_SUFFIX)
+
+
 class Problem:
     """One NMPC for one phase: the prediction and the cost terms over decision variables =
     its joints' torques over the horizon. The solvers (control/solvers.py) use
@@ -224,8 +243,7 @@ class Problem:
         d = self.layout.unpack(P)
         torques = self._torques(U, d["plan"], n)
         thetas, dthetas, ys, forces, forces_end = self._predict(model, d, torques, dt)
-        outputs = (model.casadi_function if prediction_options(cfg)["prediction_dynamics"]
-                   == "inline" else model.external)("nmpc_outputs")
+        outputs = prediction_function(model, cfg, "nmpc_outputs")
         y0 = outputs(d["x0"][:5], d["x0"][5:], d["p"])
         ctx = Context(cfg, dsp, thetas, dthetas, ys, torques, d, forces, toe=foot[1],
                       heel=foot[0], forces_end=forces_end, y0=y0, dt=dt)
@@ -269,12 +287,11 @@ class Problem:
         theta, dtheta, nmpc_outputs at the end of each interval and the ground forces at its
         start and at its end (under u_k; unused nodes leave the graph)."""
         opts = prediction_options(self.cfg)
-        get = model.casadi_function if opts["prediction_dynamics"] == "inline" else \
-            model.external
         n_sub = int(opts["prediction_substeps"])  # type: ignore[call-overload]
-        accel = get("dsp_dynamics" if self.dsp else "forward_dynamics")
-        outputs = get("nmpc_outputs")
-        reaction = get("base_reaction")
+        accel = prediction_function(model, self.cfg,
+                                    "dsp_dynamics" if self.dsp else "forward_dynamics")
+        outputs = prediction_function(model, self.cfg, "nmpc_outputs")
+        reaction = prediction_function(model, self.cfg, "base_reaction")
         p = d["p"]
         hh = dt / n_sub
 

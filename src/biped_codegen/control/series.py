@@ -96,7 +96,8 @@ class Controller:
         est = self.cfg.estimate
         mf = est.measurement_filter
         self.mfilter = None if mf is None else MeasurementFilter(
-            mf[0], mf[1], est.measurement_filter_joints)
+            mf[0], mf[1], est.measurement_filter_joints,
+            self._filter_accel if est.measurement_filter_model else None)
         self.reset()
 
     def reset(self, start: tuple[np.ndarray, np.ndarray] | None = None) -> None:
@@ -141,6 +142,15 @@ class Controller:
             self.observer.reset()
         if self.mfilter is not None:
             self.mfilter.reset(start)
+
+    def _filter_accel(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray,
+                      phase: int) -> np.ndarray:
+        """``estimate.measurement_filter_model``: the nominal model's accelerations (rad/s^2)
+        under the applied torques u plus the estimate (N m); DSP with the rear foot held."""
+        tau = u + self.tau_hat
+        if phase == int(Phase.DSP):
+            return np.asarray(self.model.dsp_dynamics(theta, dtheta, tau, self._p)[0])
+        return np.asarray(self.model.forward_dynamics(theta, dtheta, tau, self._p))
 
     def hold(self, on: bool) -> None:
         """Hold the robot where it stands (``on``): the walk's goal moves to the CoM it
@@ -294,10 +304,12 @@ class Controller:
                     rear_load0=self.rear_load(theta, dtheta, self.u_prev) if (
                         self._unload and dsp) else 0.0)
         n = self.cfg.paper.horizon
+        P = self.layout.pack(plan=self.plan, **data)
+        plan_at = self.layout.span("plan")
         for name in self.order:
             prob = self.problems[(name, dsp)]
             own = list(prob.own)
-            P = self.layout.pack(plan=self.plan, **data)
+            P[plan_at] = self.plan.ravel(order="F")  # the others' latest torques
             U0 = self.plan[own, :].ravel(order="F")
             U, info = self.solvers[(name, dsp)].solve(U0, P)
             self.stats["solves"] += 1

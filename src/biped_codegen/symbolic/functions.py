@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import casadi as ca
 import sympy as sp
 
-from biped_codegen.params import N_LINKS, N_PARAMS
+from biped_codegen.params import FIXED_P_SUFFIX, N_LINKS, N_PARAMS
 from biped_codegen.symbolic.derive import POINT_NAMES, SymbolicModel, derive
 
 #: Sub-steps integrated by one call of the ``*_steps`` functions (zero step sizes pad).
@@ -151,6 +151,27 @@ def _rk4(f, x: ca.SX, h: ca.SX) -> ca.SX:
     k3 = f(x + h / 2 * k2)
     k4 = f(x + h * k3)
     return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def fixed_parameters(f: ca.Function) -> tuple[ca.Function, ca.Function]:
+    """``f`` (an SX function whose input ``p`` is the parameter vector) as ``<name>_fixed_p``,
+    and that function's Jacobian ``jac_<name>_fixed_p`` (what ``casadi.external`` looks up)
+    with the blocks with respect to ``p`` structurally zero: exact for an NLP in which ``p``
+    is data, not for derivatives with respect to the parameters (use ``f`` for those)."""
+    ins = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+    outs = f.call(ins)
+    g = ca.Function(f.name() + FIXED_P_SUFFIX, ins, outs, f.name_in(), f.name_out())
+    full = g.jacobian()  # the names and shapes casadi.external expects
+    extra = [ca.SX.sym(full.name_in(i), full.sparsity_in(i))
+             for i in range(len(ins), full.n_in())]
+    blocks = []
+    for o in range(g.n_out()):
+        for i in range(g.n_in()):
+            shape = full.sparsity_out(len(blocks)).shape
+            blocks.append(ca.SX(*shape) if g.name_in(i) == "p"
+                          else ca.reshape(ca.jacobian(ca.vec(outs[o]), ca.vec(ins[i])), *shape))
+    jac = ca.Function(full.name(), [*ins, *extra], blocks, full.name_in(), full.name_out())
+    return g, jac
 
 
 def build_functions(model: SymbolicModel | None = None) -> dict[str, list[ca.Function]]:
@@ -326,9 +347,14 @@ def build_functions(model: SymbolicModel | None = None) -> dict[str, list[ca.Fun
     outputs = F("nmpc_outputs", [th, dth, p], [y], ["theta", "dtheta", "p"], ["y"])
     kinematics.append(outputs)
     by_name = {f.name(): f for f in dynamics}
-    derivatives = [
-        by_name[n].jacobian() for n in ("forward_dynamics", "dsp_dynamics", "base_reaction")
-    ] + [outputs.jacobian()]
+    predicted = [by_name[n] for n in ("forward_dynamics", "dsp_dynamics", "base_reaction")]
+    derivatives = [f.jacobian() for f in predicted] + [outputs.jacobian()]
+    # The NMPCs' prediction calls the same functions under FIXED_P_SUFFIX names: their Jacobians
+    # leave out the parameters' block (structurally zero), which no NLP needs (the model's
+    # parameters are data there, not decision variables) and which is most of the work
+    # (jac_forward_dynamics: 4216 instructions, 1837 without it).
+    for f in (*predicted, outputs):
+        derivatives.extend(fixed_parameters(f))
     return {
         "dynamics": dynamics,
         "kinematics": kinematics,
