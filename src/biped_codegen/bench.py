@@ -59,8 +59,8 @@ TARGETS: dict[str, tuple[str, float]] = {
     "python_gn_over_default_step_median": (">=", 3.0),
     "walk_wall_s": ("<=", 0.5),
     "nlp_cold_build_s": ("<=", 30.0),
-    # issue 14: the strict ground's control step against the default's (the controller
-    # before that issue, unchanged), in the same run
+    # issue 14: the strict ground's control step against the default's in the same run (the
+    # default is the controller of before that issue, built as today's)
     "capture_over_default_step_median": ("<=", 1.3),
     "sensed_over_default_step_median": ("<=", 1.3),
 }
