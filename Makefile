@@ -56,8 +56,9 @@ family: codegen
 # observer), n = 100, in results/montecarlo/sensed-push-alone/ and .../sensed-noise-alone/,
 # and the push alone again with the torso's inertia that of a uniform rod (1.0 kg m^2 about
 # its CoM instead of Table 1's 18.99; a diagnostic of what limits the push) in
-# .../sensed-push-alone-rod-torso/; and `nominal-capture` with the model error on MuJoCo (its hybrid-only plant settings reset,
-# the `ideal` check), n = 50, in results/montecarlo/mujoco-capture-model-error/.
+# .../sensed-push-alone-rod-torso/; and `nominal-capture` with the model error on MuJoCo
+# (its hybrid-only plant settings reset, the `ideal` check), n = 50, in
+# results/montecarlo/mujoco-capture-model-error/.
 # On a cluster: SCHEDULER=tcp://...
 MC_N    ?= 100
 MC_SEED ?= 1

@@ -58,18 +58,26 @@ PROBE_NM = 1.0
 N_BASE, N_REAR = 5, 3
 
 
+def phase_dynamics(model: CompiledModel, p: np.ndarray, theta: np.ndarray,
+                   dtheta: np.ndarray, q: np.ndarray, dsp: bool
+                   ) -> tuple[np.ndarray, np.ndarray | None]:
+    """(theta'' (5,), rad/s^2; the rear foot's (lam_x, lam_y), N, in DSP, else None) under
+    the joint torques q (N m) by the nominal model of the phase (DSP: the rear foot held)."""
+    if dsp:
+        acc, lam = model.dsp_dynamics(theta, dtheta, q, p)
+        lam = np.asarray(lam, dtype=float).ravel()
+    else:
+        acc, lam = model.forward_dynamics(theta, dtheta, q, p), None
+    return np.asarray(acc, dtype=float).ravel(), lam
+
+
 def dynamics_and_forces(model: CompiledModel, p: np.ndarray, theta: np.ndarray,
                         dtheta: np.ndarray, q: np.ndarray, dsp: bool
                         ) -> tuple[np.ndarray, np.ndarray]:
     """(theta'' (5,), rad/s^2; forces, N) under the joint torques q (N m) by the nominal
     model of the phase: the base foot's (Fx, Fy), and in DSP the rear foot's (lam_x, lam_y)
     after them."""
-    if dsp:
-        acc, lam = model.dsp_dynamics(theta, dtheta, q, p)
-        lam = np.asarray(lam, dtype=float).ravel()
-    else:
-        acc, lam = model.forward_dynamics(theta, dtheta, q, p), None
-    acc = np.asarray(acc, dtype=float).ravel()
+    acc, lam = phase_dynamics(model, p, theta, dtheta, q, dsp)
     f = np.asarray(model.base_reaction(theta, dtheta, acc, p, lam), dtype=float).ravel()
     return acc, (np.concatenate((f, lam)) if dsp else f)
 

@@ -19,7 +19,7 @@ from biped_codegen.control import monolithic, stance, swing, torso
 from biped_codegen.control.config import ControllerConfig
 from biped_codegen.control.filter import MeasurementFilter
 from biped_codegen.control.nlp import Layout, Problem
-from biped_codegen.control.projection import ContactProjection, dynamics_and_forces
+from biped_codegen.control.projection import ContactProjection, dynamics_and_forces, phase_dynamics
 from biped_codegen.control.solvers import make_solver
 from biped_codegen.control.support import alpha
 from biped_codegen.joints import R, joint_torque
@@ -147,10 +147,8 @@ class Controller:
                       phase: int) -> np.ndarray:
         """``estimate.measurement_filter_model``: the nominal model's accelerations (rad/s^2)
         under the applied torques u plus the estimate (N m); DSP with the rear foot held."""
-        tau = u + self.tau_hat
-        if phase == int(Phase.DSP):
-            return np.asarray(self.model.dsp_dynamics(theta, dtheta, tau, self._p)[0])
-        return np.asarray(self.model.forward_dynamics(theta, dtheta, tau, self._p))
+        return phase_dynamics(self.model, self._p, theta, dtheta, u + self.tau_hat,
+                              phase == int(Phase.DSP))[0]
 
     def hold(self, on: bool) -> None:
         """Hold the robot where it stands (``on``): the walk's goal moves to the CoM it
