@@ -268,3 +268,33 @@ def test_a_foot_behind_is_set_down_in_the_cone_once_the_last_step_has_landed():
     below = outputs(xe=-0.08, ye=-0.5 * cfg.departures.landing_depth, com_x=0.04, dcom_x=0.0)
     assert np.max(_rows(swing.height_range, cfg, below, stage=0.0)) > 0.0
     assert np.max(_rows(swing.height_range, cfg, below, stage=2.0)) <= 0.0
+
+
+def test_the_first_lift_off_waits_for_the_start_speed():
+    """``contact.start_speed``: before the first touchdown no lift-off is asked until the
+    measured CoM speed has reached it; once reached it stays reached (a slower sample does
+    not take the request back), and after a touchdown the rule no longer applies."""
+    cfg = ControllerConfig.from_dict({"contact": {"enabled": True, "capture_stepping": True,
+                                                  "start_speed": 0.2},
+                                      "solver": {"compile_nlp": False}})
+    ctrl = Controller(P, cfg)
+    theta = start_pose(P)
+    ahead = theta + np.array([0.35, 0.35, 0.0, 0.35, 0.35])  # the CoM past the front ankle
+    rate = np.array([1.0, 1.0, 0.0, 1.0, 1.0])  # the body rotating forward about the ankle
+    speed = float(ctrl.model.com_velocity(ahead, rate, ctrl._p)[0])
+    slow, fast = 0.1 / speed * rate, 0.3 / speed * rate  # CoM at 0.1 and 0.3 m/s
+    ctrl.on_touchdown(meas(theta, np.zeros(5), Phase.DSP), theta, Phase.DSP)
+    assert not ctrl.decide_lift_off(meas(ahead, slow, Phase.DSP), ahead, True, slow)
+    assert ctrl.decide_lift_off(meas(ahead, fast, Phase.DSP), ahead, True, fast)
+    assert ctrl.decide_lift_off(meas(ahead, slow, Phase.DSP), ahead, True, slow)  # latched
+    ctrl.reset()  # a new walk waits again; the speed is the filtered one passed in
+    ctrl.on_touchdown(meas(theta, np.zeros(5), Phase.DSP), theta, Phase.DSP)
+    assert not ctrl.decide_lift_off(meas(ahead, fast, Phase.DSP), ahead, True, slow)
+    ctrl.on_touchdown(meas(theta, np.zeros(5), Phase.SSP, base_x=0.1, steps=1), theta,
+                      Phase.SSP)  # after the first step: not asked of later lift-offs
+    assert ctrl.decide_lift_off(meas(ahead, slow, Phase.DSP, base_x=0.1, steps=1), ahead,
+                                True, slow)
+    off = Controller(P, ControllerConfig.from_dict({"contact": {
+        "enabled": True, "capture_stepping": True}, "solver": {"compile_nlp": False}}))
+    off.on_touchdown(meas(theta, np.zeros(5), Phase.DSP), theta, Phase.DSP)
+    assert off.decide_lift_off(meas(ahead, slow, Phase.DSP), ahead, True, slow)  # 0: off

@@ -297,6 +297,9 @@ class Contact(Group):
                                doc="the rear load the NMPCs aim at while unloading, N")
     unload_com_ahead: float = opt(0.0, lo=-0.5, hi=0.5, doc="with liftoff_unload: unload "
                                   "once the CoM is this far past the front ankle, m")
+    start_speed: float = opt(0.0, lo=0, hi=1.0, doc="the walk's first lift-off (before "
+                             "any touchdown) waits until the measured CoM speed reaches this, "
+                             "m/s (0: off)")
     max_normal_factor: float = opt(math.inf, lo=1.0, infinite=True, doc="the feet's total "
                                    "normal force at most this times the weight (inf: off)")
     dsp_push_off: bool = opt(False, doc="the swing NMPC tracks the CoM speed in DSP too "

@@ -115,6 +115,7 @@ class Controller:
             maxlen=self.cfg.experimental.step_length_memory)
         self.lift_off = False
         self._arrived = False  # the stopping mode was reached (departures.stay_stopped)
+        self._at_speed = False  # contact.start_speed was reached before the first step
         self._stop_stage = 0  # contact.capture_stepping: 1 the last step, 2 it has landed
         self._refusal_offset = 0.0  # the rear load beyond the model at refused lift-offs, N
         self._unload = False  # this step's NMPCs unload the rear foot (DSP)
@@ -186,7 +187,7 @@ class Controller:
         if len(samples):
             self.update_force_bias(theta, dtheta, samples, self.tau_hat)
         self.update_stop_stage(meas, theta, dtheta)
-        want = self.decide_lift_off(meas, theta, dsp)
+        want = self.decide_lift_off(meas, theta, dsp, dtheta)
         unload = want and self.cfg.contact.enabled and self.cfg.contact.liftoff_unload
         self.update_refusal_offset(dsp, unload)
         # read by solve_series (its signature stays the verb's) and, over the interval, by
@@ -352,12 +353,15 @@ class Controller:
         if self._projection is not None:
             self._projection.rear_offset = self._refusal_offset
 
-    def decide_lift_off(self, meas: Measurement, theta: np.ndarray, dsp: bool) -> bool:
+    def decide_lift_off(self, meas: Measurement, theta: np.ndarray, dsp: bool,
+                        dtheta: np.ndarray | None = None) -> bool:
         """Ask the plant to end DSP? With ``liftoff_rule = "com-past-ankle"``: once the CoM is
         past the front ankle, unless stopping (alpha < 1/2, within ~2 cm of the goal, with
         the stopping rule on), and with ``departures.stay_stopped`` never again once stopping
         was reached (a noisy CoM estimate that crosses alpha = 1/2 back does not restart the
-        walk; not while held, see :meth:`hold`). With "reaction" the plant ends DSP by
+        walk; not while held, see :meth:`hold`). With ``contact.start_speed`` the walk's first
+        lift-off also waits until the CoM speed at (theta, ``dtheta``: the filtered rates, the
+        measurement's when None) has reached it. With "reaction" the plant ends DSP by
         itself."""
         dep = self.cfg.departures
         if not dsp or dep.liftoff_rule != "com-past-ankle":
@@ -371,6 +375,12 @@ class Controller:
             self._arrived = True  # the walk has ended: no lift-off from here on
         if (self._arrived or self._stop_stage == 2) and self._walk_com0 is None:
             return False
+        if c.enabled and c.start_speed > 0 and not (self._step_history or self._at_speed):
+            dth = meas.dtheta if dtheta is None else dtheta
+            speed = float(self.model.com_velocity(theta, dth, self._p)[0])
+            self._at_speed = speed >= c.start_speed  # once reached, it stays reached
+            if not self._at_speed:
+                return False  # the first step starts at speed
         return bool(com_rel >= ahead) and (a >= 0.5 or not stopping_rule)
 
     def rear_load(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray) -> float:
