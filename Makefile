@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
 .PHONY: setup codegen test bench lint clean sim figures push-sweep family montecarlo plants \
-        neighbourhood departures budget
+        neighbourhood departures budget gait
 
 setup: $(STAMP)
 
@@ -145,6 +145,12 @@ departures: codegen
 budget: codegen
 	$(VENV)/bin/biped budget --out results/budget
 	$(VENV)/bin/biped budget --hip-band 0.688 0.700 --out results/budget-gait
+
+# Does a walk exist within Table 2's limits on a ground that only pushes? Periodic steps for
+# the nominal robot and case 1's (CasADi/IPOPT, each replayed open loop on the strict plant),
+# in results/gait/gait.json.
+gait: codegen
+	$(VENV)/bin/biped gait --out results/gait
 
 lint: setup
 	$(VENV)/bin/ruff check .

@@ -65,8 +65,9 @@ def _two_link(target: np.ndarray, length: float, base_angle: float) -> tuple[flo
     return phi + half, phi - half
 
 
-def _start(params: Params, hip: np.ndarray, tip: np.ndarray) -> np.ndarray:
-    """A start pose: the stance leg to the hip, the swing leg from it to the tip, torso 0."""
+def reach_pose(params: Params, hip: np.ndarray, tip: np.ndarray) -> np.ndarray:
+    """A pose (rad) whose stance leg reaches ``hip`` and whose swing leg reaches ``tip`` from it
+    (m, relative to the stance ankle), knees forward, torso upright: a start guess."""
     l1 = params.length[0]
     th1, th2 = _two_link(hip, l1, 0.0)
     v = tip - hip
@@ -119,7 +120,7 @@ class _Solver:
         self.hip_fn = ca.Function("hip", [th], [y[Y_HIP_Y]])
 
     def solve(self, hip_x: float, tip_x: float, hip_y: float) -> BudgetPoint:
-        x0 = _start(self.params, np.array([hip_x, hip_y]), np.array([tip_x, 0.05]))
+        x0 = reach_pose(self.params, np.array([hip_x, hip_y]), np.array([tip_x, 0.05]))
         u0 = np.abs(np.array(self.static(x0)).ravel())
         r = self.nlp(x0=[*x0, float(u0[list(PEAK_JOINTS)].max())], p=[hip_x, tip_x],
                      lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)

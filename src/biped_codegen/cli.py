@@ -2,7 +2,8 @@
 make the paper's figures, map push recovery over a gait cycle (``push-sweep``), count the
 acceptance lines kept over a family of perturbed runs (``family``), and state survival rates
 with their uncertainty over random draws around case 1 (``montecarlo``), and show how much of
-the torque range gravity alone takes in single support (``budget``). The reports run in
+the torque range gravity alone takes in single support (``budget``), and whether a periodic
+walk exists within the limits on a ground that only pushes (``gait``). The reports run in
 parallel on a local Dask cluster, or on a cluster named by ``--scheduler``.
 
 The reports on the cluster (push-sweep, family, plants, montecarlo, neighbourhood,
@@ -40,6 +41,7 @@ examples:
   biped montecarlo --base push --n 100 --seed 1 --out results/montecarlo/push
   biped montecarlo --base noise --n 20 --scheduler tcp://10.0.0.5:8786 --out mc-noise
   biped budget --scale 1.5 --hip-band 0.688 0.700
+  biped gait --only "case 1" --out results/gait
   biped bench --quick
 
 A TOML config holds the tables of a scenario (description, t_max, seed, [params],
@@ -305,6 +307,27 @@ def _parser() -> argparse.ArgumentParser:
                      help="the static CoP stays this far inside the sole, m (default: 0.01)")
     bud.add_argument("--out", metavar="DIR", type=Path, default=None,
                      help="also write DIR/budget.json")
+
+    gt = sub.add_parser(
+        "gait", formatter_class=_SubFormatter,
+        help="does a walk exist? periodic single-support steps at 0.3 m/s within Table 2's "
+        "limits on a ground that only pushes, for the nominal robot and case 1's",
+        description="For each named robot and disturbance set (the nominal robot; case 1's "
+        "x1.5 links, joint friction and 30 N m; case 1 with the period fixed at 0.36 s, with "
+        "mu 0.6, without friction), one periodic step of length 0.3 T solved by multiple "
+        "shooting with CasADi/IPOPT on the true model: torques within +-300 N m, Table 2's "
+        "joint ranges, hip and torso bands and swing height, the base foot's force >= 20 N, "
+        "in the friction cone (mu 0.8) and its CoP on the sole with 1 cm to spare, a landing "
+        "impulse in the cone that releases the old base foot, the state periodic after the "
+        "legs swap. Each gait found is replayed open loop on the hybrid plant with strict "
+        "contact. Prints the table; with --out writes gait.json.",
+    )
+    gt.add_argument("--only", metavar="NAME", action="append", default=None,
+                    help="solve only this gait (repeatable): "
+                    "'nominal', 'case 1', 'case 1, T = 0.36 s', 'case 1, mu 0.6', "
+                    "'case 1 without friction'")
+    gt.add_argument("--out", metavar="DIR", type=Path, default=None,
+                    help="also write DIR/gait.json")
 
     dep = sub.add_parser(
         "departures", formatter_class=_SubFormatter,
@@ -802,6 +825,33 @@ def _cmd_budget(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_gait(args: argparse.Namespace) -> int:
+    import json
+
+    from biped_codegen import gait
+    from biped_codegen.compiled import LibraryError
+    from biped_codegen.outputs import check_output_dir, write_atomic
+
+    try:
+        if args.out is not None:
+            check_output_dir(args.out)
+        result = gait.report(tuple(args.only) if args.only else None,
+                             progress=lambda m: print(m, file=sys.stderr, flush=True))
+    except LibraryError as exc:
+        _err(str(exc))
+        return EXIT_LIBRARY
+    except ValueError as exc:
+        _err(f"gait: {exc}")
+        return EXIT_INPUT
+    print(gait.table(result), end="")
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        path = args.out / "gait.json"
+        write_atomic(path, (json.dumps(result, indent=1) + "\n").encode())
+        print(f"  wrote {path}")
+    return EXIT_OK
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``biped``; returns the exit code (0 ok, 1 library, 2 bad input, 130 a
     report interrupted)."""
@@ -840,6 +890,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _cmd_departures(args)
     if args.command == "budget":
         return _cmd_budget(args)
+    if args.command == "gait":
+        return _cmd_gait(args)
     parser.error(f"unknown command {args.command!r}")  # pragma: no cover
     return EXIT_INPUT  # pragma: no cover
 

@@ -1,0 +1,406 @@
+"""Periodic gaits the strict ground allows: does a walk exist within Table 2's limits?
+
+The static budget (:mod:`biped_codegen.budget`) asks what gravity alone takes of the
+actuators. This asks the dynamic question behind issue 14's disturbance scenarios: is there a
+periodic single-support step, for a robot and its disturbances, that keeps every joint torque
+within +-300 N m, every Table 2 limit, and every contact condition the strict plant checks?
+
+One step of period T and length L = speed T, on the robot's true model (the plant's: links
+scaled by ``scale``, the joints' Coulomb and viscous friction, a constant joint torque), by
+direct multiple shooting (``n_intervals`` intervals, torques held in each, RK4 with
+``substeps`` sub-steps, so the friction's tanh near zero rate is resolved) and CasADi/IPOPT
+on the generated SX functions (``forward_dynamics``, ``base_reaction``, ``nmpc_outputs``).
+Constraints at every node, under the torques held before and after it:
+
+- the ground's vertical force on the base foot >= ``normal_margin``, the friction ratio
+  <= ``mu``, and the centre of pressure on the sole with ``cop_margin`` to spare:
+  -(toe - m) Fy <= tau1 <= (heel - m) Fy, tau1 the total ankle torque (motor, friction and
+  the constant torque);
+- Table 2's joint ranges, hip band, torso band and swing height; the swing tip at least
+  ``tip_clearance`` up between the step's ends and coming down at its end;
+- the touchdown: the tip lands at x = L; the impact with the landing foot held and the old
+  base foot free (the plant's released impact, biped_codegen.impact) gives a landing impulse
+  with positive normal part inside the friction cone and the old base foot leaving the ground;
+- periodicity: after the legs swap roles the state is the step's first.
+
+Minimising the torques' integral of squares picks one gait among those that exist: a solve
+shows existence (a local solver cannot prove the converse). :func:`replay` runs the gait's
+torques open loop on the hybrid plant with ``strict`` contact, as an independent check.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from biped_codegen.control.nlp import (
+    Y_DCOM_X,
+    Y_DCOM_Y,
+    Y_DTIP_X,
+    Y_DTIP_Y,
+    Y_HIP_Y,
+    Y_TIP_X,
+    Y_TIP_Y,
+    joint_angles_mx,
+)
+from biped_codegen.joints import R
+from biped_codegen.params import Limits, Params, default_limits, default_params
+
+JOINT_NAMES = ("ankle", "stance knee", "stance hip", "swing hip", "swing knee")
+
+
+@dataclass(frozen=True)
+class GaitSpec:
+    """The robot, its disturbances and the gait asked for (SI units)."""
+
+    scale: float = 1.0  # every link's mass, inertia and CoM distance (1.5: case 1's robot)
+    friction: tuple[float, float, float] = (0.0, 0.0, 0.05)  # K1 N m, K2 N m s/rad, smoothing
+    constant_torque: float = 0.0  # the same torque on every joint, N m (case 1: 30)
+    speed: float = 0.3  # L / T, m/s
+    period: tuple[float, float] = (0.3, 0.8)  # bounds on T, s (equal bounds fix it)
+    mu: float = 0.8  # the ground's friction coefficient
+    normal_margin: float = 20.0  # N
+    cop_margin: float = 0.01  # m
+    tip_clearance: float = 0.005  # m, between the step's ends
+    n_intervals: int = 18
+    substeps: int = 16
+
+    def __post_init__(self) -> None:
+        checks = {"scale": self.scale > 0, "speed": self.speed > 0,
+                  "mu": self.mu > 0, "normal_margin": self.normal_margin >= 0,
+                  "cop_margin": self.cop_margin >= 0, "tip_clearance": self.tip_clearance >= 0,
+                  "n_intervals": self.n_intervals >= 2, "substeps": self.substeps >= 1,
+                  "period": 0 < self.period[0] <= self.period[1],
+                  "friction": self.friction[0] >= 0 and self.friction[1] >= 0
+                  and self.friction[2] > 0}
+        for key, ok in checks.items():
+            if not ok:
+                raise ValueError(f"GaitSpec.{key}: out of range ({getattr(self, key)!r}); "
+                                 "see the field's comment for what it takes")
+
+    @classmethod
+    def case1(cls, **kw) -> GaitSpec:
+        """Case 1's robot and disturbances (scenarios._CASE1): links x1.5, friction K1 50
+        N m and K2 6 N m s/rad, 30 N m on every joint."""
+        return cls(scale=1.5, friction=(50.0, 6.0, 0.05), constant_torque=30.0, **kw)
+
+
+@dataclass
+class Gait:
+    """A solve's outcome: the gait (nodes theta, dtheta in rad, rad/s; torques u in N m, held
+    over each interval) and what it asks of the ground and the motors."""
+
+    spec: GaitSpec
+    solved: bool
+    status: str
+    iterations: int
+    period_s: float
+    step_m: float
+    theta: np.ndarray  # (5, n + 1)
+    dtheta: np.ndarray  # (5, n + 1)
+    u: np.ndarray  # (5, n)
+    figures: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        """Plain data (JSON)."""
+        return {"spec": asdict(self.spec), "solved": self.solved, "status": self.status,
+                "iterations": self.iterations, "period_s": self.period_s,
+                "step_m": self.step_m, "figures": self.figures,
+                "theta_rad": self.theta.tolist(), "dtheta_rad_s": self.dtheta.tolist(),
+                "u_nm": self.u.tolist()}
+
+
+class _Model:
+    """The robot's functions in CasADi: dynamics under the disturbances, ground force,
+    outputs, the released impact and the relabelling."""
+
+    def __init__(self, spec: GaitSpec, params: Params, model) -> None:
+        self.spec = spec
+        self.params = params
+        self.p = ca.DM(params.vector())
+        self.fd = model.casadi_function("forward_dynamics")
+        self.br = model.casadi_function("base_reaction")
+        self.out = model.casadi_function("nmpc_outputs")
+        self.mass = float(sum(params.mass))
+        th, dth, u = (ca.SX.sym(n, 5) for n in ("th", "dth", "u"))
+        acc = self.fd(th, dth, u, self.p)
+        # D from forward_dynamics: d(ddtheta)/du = D^-1 R^T; J_com and J_tip from the
+        # outputs' velocity rows
+        d = ca.mtimes(ca.DM(R).T, ca.inv(ca.jacobian(acc, u)))
+        y = self.out(th, dth, self.p)
+        j_com = ca.jacobian(y[Y_DCOM_X:Y_DCOM_Y + 1], dth)
+        j_tip = ca.jacobian(y[Y_DTIP_X:Y_DTIP_Y + 1], dth)
+        rest = ca.vertcat(dth, u)
+        self.mats = ca.Function("mats", [th], [ca.substitute(e, rest, ca.DM.zeros(10))
+                                               for e in (d, j_com, j_tip)])
+
+    def joint_torque(self, dth, u):
+        """Motor torques plus the joints' friction and the constant torque (joint space)."""
+        k1, k2, v = self.spec.friction
+        w = ca.mtimes(ca.DM(R), dth)
+        return u - (k1 * ca.tanh(w / v) + k2 * w) + self.spec.constant_torque
+
+    def f(self, x, u):
+        th, dth = x[:5], x[5:]
+        return ca.vertcat(dth, self.fd(th, dth, self.joint_torque(dth, u), self.p))
+
+    def rk4(self, x, u, h):
+        hh = h / self.spec.substeps
+        for _ in range(self.spec.substeps):
+            k1 = self.f(x, u)
+            k2 = self.f(x + hh / 2 * k1, u)
+            k3 = self.f(x + hh / 2 * k2, u)
+            k4 = self.f(x + hh * k3, u)
+            x = x + hh / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return x
+
+    def contact(self, x, u):
+        """(Fx, Fy) on the base foot (N) and the total ankle torque tau1 (N m)."""
+        th, dth = x[:5], x[5:]
+        q = self.joint_torque(dth, u)
+        acc = self.fd(th, dth, q, self.p)
+        return self.br(th, dth, acc, ca.DM.zeros(2), self.p), q[0]
+
+    def released_impact(self, th, dth):
+        """(dtheta+, landing impulse N s, old base foot velocity m/s): the tip held, the base
+        free, [[D_e, -E^T], [E, 0]] [q+; L] = [D_e q-; 0] with E = [I, J_tip]."""
+        d, j_com, j_tip = self.mats(th)
+        de = ca.blockcat([[self.mass * ca.DM.eye(2), self.mass * j_com],
+                          [self.mass * j_com.T, d]])
+        e = ca.horzcat(ca.DM.eye(2), j_tip)
+        kkt = ca.blockcat([[de, -e.T], [e, ca.MX.zeros(2, 2)]])
+        q_minus = ca.vertcat(ca.MX.zeros(2), dth)
+        sol = ca.solve(kkt, ca.vertcat(ca.mtimes(de, q_minus), ca.MX.zeros(2)))
+        return sol[2:7], sol[7:9], sol[0:2]
+
+
+def relabel_theta(th):
+    """The legs swap roles (the conventions' theta')."""
+    return ca.vertcat(th[4] - math.pi, th[3] - math.pi, th[2], th[1] + math.pi,
+                      th[0] + math.pi)
+
+
+def relabel_rate(dth):
+    return ca.vertcat(dth[4], dth[3], dth[2], dth[1], dth[0])
+
+
+def _guess(params: Params, spec: GaitSpec, period: float) -> tuple[np.ndarray, np.ndarray]:
+    """Poses whose hip moves from L/2 behind the ankle to L/2 ahead at 0.70 m while the tip
+    swings from L behind to L ahead, 3 cm up at mid-step; rates by finite differences."""
+    from biped_codegen.budget import reach_pose
+
+    n, step = spec.n_intervals, spec.speed * period
+    s = np.linspace(0.0, 1.0, n + 1)
+    th = np.array([reach_pose(params, np.array([(si - 0.5) * step, 0.70]),
+                          np.array([(2.0 * si - 1.0) * step, 0.03 * math.sin(math.pi * si)]))
+                   for si in s]).T
+    return th, np.gradient(th, period / n, axis=1)
+
+
+def periodic_gait(spec: GaitSpec, limits: Limits | None = None, model=None,
+                  max_iter: int = 3000) -> Gait:
+    """Solve for one periodic step (module docstring). ``solved`` is IPOPT's success."""
+    if model is None:
+        from biped_codegen.compiled import load_model
+
+        model = load_model()
+    lim = limits or default_limits()
+    params = default_params()
+    if spec.scale != 1.0:
+        params = params.perturbed(spec.scale, spec.scale, spec.scale)
+    m = _Model(spec, params, model)
+    n = spec.n_intervals
+    opti = ca.Opti()
+    X = opti.variable(10, n + 1)
+    U = opti.variable(5, n)
+    T = opti.variable()
+    h = T / n
+    step = spec.speed * T
+    heel, toe, mg = params.heel, params.toe, spec.cop_margin
+    cost = 0
+    for k in range(n):
+        opti.subject_to(X[:, k + 1] == m.rk4(X[:, k], U[:, k], h))
+        cost += ca.sumsqr(U[:, k]) * h
+    opti.subject_to(opti.bounded(lim.torque[0], ca.vec(U), lim.torque[1]))
+    opti.subject_to(opti.bounded(spec.period[0], T, spec.period[1]))
+    ground = []  # (node, Fx, Fy, tau1) under the torques before and after each node
+    for k in range(n + 1):
+        th = X[:5, k]
+        y = m.out(th, X[5:, k], m.p)
+        opti.subject_to(opti.bounded(lim.hip_height[0], y[Y_HIP_Y], lim.hip_height[1]))
+        opti.subject_to(opti.bounded(lim.torso[0], th[2], lim.torso[1]))
+        opti.subject_to(y[Y_TIP_Y] <= lim.swing_height[1])
+        for j, qj in enumerate(joint_angles_mx(th)):
+            lo, hi = getattr(lim, f"q{j + 1}")
+            opti.subject_to(opti.bounded(lo, qj, hi))
+        if 0 < k < n:
+            opti.subject_to(y[Y_TIP_Y] >= spec.tip_clearance)
+        for uk in ([U[:, k]] if k < n else []) + ([U[:, k - 1]] if k > 0 else []):
+            force, tau1 = m.contact(X[:, k], uk)
+            opti.subject_to(force[1] >= spec.normal_margin)
+            opti.subject_to(opti.bounded(-spec.mu * force[1], force[0], spec.mu * force[1]))
+            opti.subject_to(opti.bounded(-(toe - mg) * force[1], tau1, (heel - mg) * force[1]))
+            ground.append((force, tau1))
+    y_end = m.out(X[:5, n], X[5:, n], m.p)
+    opti.subject_to(y_end[Y_TIP_Y] == 0)
+    opti.subject_to(y_end[Y_TIP_X] == step)
+    opti.subject_to(y_end[Y_DTIP_Y] <= -0.01)  # the tip comes down onto the ground
+    d_plus, landing, base_v = m.released_impact(X[:5, n], X[5:, n])
+    opti.subject_to(landing[1] >= 0)
+    opti.subject_to(opti.bounded(-spec.mu * landing[1], landing[0], spec.mu * landing[1]))
+    opti.subject_to(base_v[1] >= 0)  # the old base foot leaves the ground
+    opti.subject_to(X[:5, 0] == relabel_theta(X[:5, n]))
+    opti.subject_to(X[5:, 0] == relabel_rate(d_plus))
+    opti.minimize(cost)
+    period0 = min(max(0.36, spec.period[0]), spec.period[1])
+    th0, dth0 = _guess(params, spec, period0)
+    opti.set_initial(X, np.vstack((th0, dth0)))
+    opti.set_initial(U, np.zeros((5, n)))
+    opti.set_initial(T, period0)
+    opti.solver("ipopt", {"print_time": False},
+                {"max_iter": max_iter, "print_level": 0, "sb": "yes", "tol": 1e-6,
+                 "hessian_approximation": "limited-memory"})
+    try:
+        sol = opti.solve()
+        solved = True
+    except RuntimeError:
+        sol = opti.debug
+        solved = False
+    stats = opti.stats()
+    xv, uv, tv = np.array(sol.value(X)), np.array(sol.value(U)), float(sol.value(T))
+    forces = np.array([[float(sol.value(f[0])), float(sol.value(f[1])), float(sol.value(t))]
+                       for f, t in ground])
+    fy = forces[:, 1]
+    hips = np.array([float(sol.value(m.out(X[:5, k], X[5:, k], m.p)[Y_HIP_Y]))
+                     for k in range(n + 1)])
+    tips = np.array([float(sol.value(m.out(X[:5, k], X[5:, k], m.p)[Y_TIP_Y]))
+                     for k in range(n + 1)])
+    imp = np.array(sol.value(landing)).ravel()
+    figures = {
+        "max_abs_u_nm": dict(zip(JOINT_NAMES, np.abs(uv).max(axis=1).round(1).tolist(),
+                                 strict=True)),
+        "min_fy_n": float(fy.min()),
+        "max_fy_n": float(fy.max()),
+        "max_friction_ratio": float(np.max(np.abs(forces[:, 0]) / fy)),
+        "cop_m": [float(np.min(-forces[:, 2] / fy)), float(np.max(-forces[:, 2] / fy))],
+        "hip_height_m": [float(hips.min()), float(hips.max())],
+        "torso_deg": [float(np.degrees(xv[2].min())), float(np.degrees(xv[2].max()))],
+        "max_tip_height_m": float(tips.max()),
+        "landing_impulse_ns": imp.tolist(),
+        "landing_friction_ratio": float(abs(imp[0]) / imp[1]) if imp[1] > 0 else math.inf,
+        "infeasibility": float(stats["iterations"]["inf_pr"][-1]),
+    }
+    return Gait(spec, solved, stats["return_status"], int(stats["iter_count"]), tv,
+                spec.speed * tv, xv[:5], xv[5:], uv, figures)
+
+
+def replay(gait: Gait, model=None) -> dict:
+    """The gait's torques open loop on the hybrid plant with its disturbances and ``strict``
+    contact, from the first node off the ground, each held for T / n (the plant integrating at
+    its own 1/3 ms sub-steps): the largest state deviation from the gait's nodes before the
+    touchdown (rad, rad/s), the touchdown time against T, and the plant's contact figures up
+    to the touchdown. Open loop, the touchdown's timing drifts with the deviation."""
+    from biped_codegen.disturbances import ConstantTorque, JointFriction, ParameterMismatch
+    from biped_codegen.plant import Plant, PlantConfig
+
+    spec = gait.spec
+    n = spec.n_intervals
+    h = gait.period_s / n
+    dist = []
+    if spec.scale != 1.0:
+        dist.append(ParameterMismatch(spec.scale, spec.scale, spec.scale))
+    if spec.friction[0] or spec.friction[1]:
+        dist.append(JointFriction(*spec.friction))
+    if spec.constant_torque:
+        dist.append(ConstantTorque(spec.constant_torque))
+    sub = 3 * max(round(h * 3000 / 3), 1)  # the plant's 1/3 ms sub-steps, whole samples
+    if model is None:
+        from biped_codegen.compiled import load_model
+
+        model = load_model()
+    plant = Plant(default_params(), disturbances=tuple(dist), model=model,
+                  config=PlantConfig(dt=h, substeps=sub, contact_check="strict",
+                                     impact="unilateral"))
+    meas = plant.reset(gait.theta[:, 1], gait.dtheta[:, 1], "SSP")
+    deviation = 0.0
+    for k in range(1, n):
+        meas = plant.step(gait.u[:, k])
+        if meas.steps or plant.fall is not None:
+            break
+        node = np.concatenate((gait.theta[:, k + 1], gait.dtheta[:, k + 1]))
+        deviation = max(deviation, float(np.abs(np.concatenate((meas.theta, meas.dtheta))
+                                                - node).max()))
+    tip_end = None if meas.steps else float(
+        model.points(meas.theta, plant.p_true)["swing_tip"][1])
+    touchdowns = [e for e in plant.log.events if e["kind"] == "touchdown"]
+    v = plant.validity
+    fall = plant.fall
+    return {"max_state_deviation": deviation,
+            "touchdown_s": touchdowns[0]["t"] + h if touchdowns else None,
+            "period_s": gait.period_s,
+            "tip_height_at_end_m": tip_end,
+            "fall": None if fall is None else fall.reason,
+            "fall_s": None if fall is None else fall.t + h,
+            "min_vertical_reaction_n": v.min_vertical_reaction,
+            "max_friction_ratio": v.max_friction_ratio,
+            "contact_violations": dict(v.contact_violations)}
+
+
+#: The report's gaits: name -> the spec (the others at their defaults).
+REPORT_SPECS: dict[str, GaitSpec] = {
+    "nominal": GaitSpec(),
+    "case 1": GaitSpec.case1(),
+    "case 1, T = 0.36 s": GaitSpec.case1(period=(0.36, 0.36)),
+    "case 1, mu 0.6": GaitSpec.case1(mu=0.6),
+    "case 1 without friction": GaitSpec(scale=1.5, constant_torque=30.0),
+}
+
+
+def report(names: tuple[str, ...] | None = None, model=None,
+           progress=None) -> dict[str, dict]:
+    """Each of :data:`REPORT_SPECS` (or ``names`` of them) solved and replayed: name ->
+    {"gait": Gait.to_dict(), "replay": replay(...) or None when not solved}."""
+    names = tuple(REPORT_SPECS) if names is None else names
+    unknown = [n for n in names if n not in REPORT_SPECS]
+    if unknown:
+        raise ValueError(f"gait names: unknown {unknown}; known: {list(REPORT_SPECS)}")
+    out = {}
+    for i, name in enumerate(names):
+        if progress:
+            progress(f"gait {i + 1}/{len(names)}: {name}")
+        g = periodic_gait(REPORT_SPECS[name], model=model)
+        out[name] = {"gait": g.to_dict(), "replay": replay(g, model) if g.solved else None}
+    return out
+
+
+def table(results: dict[str, dict]) -> str:
+    """The report as text: per gait, whether it exists, its period and step, the largest
+    torque per joint, what it asks of the ground, and its open-loop replay."""
+    lines = ["periodic single-support gaits within Table 2's limits on a ground that only "
+             "pushes (0.3 m/s)"]
+    for name, r in results.items():
+        g, f = r["gait"], r["gait"]["figures"]
+        head = (f"{name}: " + ("found" if g["solved"] else f"not found ({g['status']})")
+                + f", T {g['period_s']:.3f} s, step {g['step_m']:.3f} m")
+        lines.append(head)
+        u = ", ".join(f"{k} {v:.0f}" for k, v in f["max_abs_u_nm"].items())
+        lines.append(f"  max |u| (N m): {u}")
+        lines.append(f"  ground: Fy {f['min_fy_n']:.0f}-{f['max_fy_n']:.0f} N, friction ratio "
+                     f"<= {f['max_friction_ratio']:.2f}, CoP {f['cop_m'][0]:+.3f}..."
+                     f"{f['cop_m'][1]:+.3f} m, landing impulse ratio "
+                     f"{f['landing_friction_ratio']:.2f}; hip {f['hip_height_m'][0]:.3f}-"
+                     f"{f['hip_height_m'][1]:.3f} m, torso {f['torso_deg'][0]:+.1f}..."
+                     f"{f['torso_deg'][1]:+.1f} deg")
+        rp = r["replay"]
+        if rp is not None:
+            end = (f"touchdown at {rp['touchdown_s']:.3f} s" if rp["touchdown_s"] is not None
+                   else f"the tip {1e6 * rp['tip_height_at_end_m']:.1f} um up at the step's "
+                   "end")
+            viol = sum(rp["contact_violations"].values())
+            lines.append(f"  open loop on the strict plant: state within "
+                         f"{rp['max_state_deviation']:.1e} of the nodes, {end}, "
+                         f"{viol} violations" + (f", {rp['fall']}" if rp["fall"] else ""))
+    return "\n".join(lines) + "\n"
