@@ -88,3 +88,43 @@ def test_bench_rejects_unknown_section(tmp_path, capsys):
         assert exc.code == 2
     else:
         raise AssertionError("an unknown section must be refused")
+
+
+def test_pre_issue_baseline_names_a_missing_commit(tmp_path):
+    # a commit git does not know: the error says which and what to do, nothing is timed
+    out = bench.bench_pre_issue("0" * 40)
+    assert out["commit"] == "0" * 40 and "control_step_ms" not in out
+    assert "git archive 000000000000 failed" in out["error"] and "history" in out["error"]
+    # a folder that is no repository at all
+    out = bench.bench_pre_issue(bench.PRE_ISSUE14_COMMIT, repo=tmp_path)
+    assert "failed" in out["error"]
+
+
+def test_strict_speed_line_is_judged_against_the_version_before_issue_14(tmp_path, capsys):
+    step = {"median": 1.2, "p99": 3.0}
+    run = {"t_max_s": None, "solver_failures": 0, "solves": 9, "fell": False,
+           "distance_m": 1.19, "nmpc_ms": {}, "control_step_ms": step}
+    results = {"controller": {
+        "default": {**run, "scenario": "nominal", "control_step_ms": {"median": 0.9,
+                                                                     "p99": 2.0}},
+        "capture": {**run, "scenario": "nominal-capture"},
+        "pre_issue14": {"commit": bench.PRE_ISSUE14_COMMIT, "solver_failures": 0,
+                        "solves": 795, "fell": False, "distance_m": 1.1993,
+                        "control_step_ms": {"median": 1.0, "p99": 2.5}},
+        "ratios": {"capture_over_default_step_median": 1.2 / 0.9,
+                   "capture_over_pre_issue14_step_median": 1.2,
+                   "default_over_pre_issue14_step_median": 0.9,
+                   "realtime_factor_default_median": 22.2},
+        "meets": {"capture_over_pre_issue14_step_median": True,
+                  "controller_step_median_ms": True, "controller_step_p99_ms": True}}}
+    out = tmp_path / "results.json"
+    out.write_text(json.dumps(results))
+    assert bench.main(["--readme-table", "--out", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert "1.33× the default; 1.20× the version before issue 14 (≤ 1.3×)" in table
+    assert ("| control step, the version before issue 14 (`c6f3b78`, rebuilt from git; "
+            "`nominal`: 0 of 795 solves failed; walks 1.20 m) | 1 ms | 2.5 ms | 1.11× the "
+            "default |") in table
+    printed = bench.format_table(results)
+    assert "1.33x the default; 1.20x before issue 14, <= 1.3" in printed
+    assert "before issue 14 (c6f3b78, nominal): control step" in printed

@@ -59,11 +59,16 @@ TARGETS: dict[str, tuple[str, float]] = {
     "python_gn_over_default_step_median": (">=", 3.0),
     "walk_wall_s": ("<=", 0.5),
     "nlp_cold_build_s": ("<=", 30.0),
-    # issue 14: the strict ground's control step against the default's in the same run (the
-    # default is the controller of before that issue, built as today's)
-    "capture_over_default_step_median": ("<=", 1.3),
-    "sensed_over_default_step_median": ("<=", 1.3),
+    # issue 14: the strict ground's control step against that of the version before the
+    # issue (PRE_ISSUE14_COMMIT, rebuilt and timed in the same run)
+    "capture_over_pre_issue14_step_median": ("<=", 1.3),
+    "sensed_over_pre_issue14_step_median": ("<=", 1.3),
 }
+
+#: The version before issue 14 (the parent of its first change, 820a496, the contact rows):
+#: issue 14's speed line compares the strict walks' control step with this commit's default
+#: walk, whose tree ``bench_pre_issue`` takes from git, builds and times in the same run.
+PRE_ISSUE14_COMMIT = "c6f3b78936b263981dc633b655f5aede372c4a12"
 
 #: Relative coordinates of the Pinocchio tree (torso and swing thigh both hang off the hip):
 #: q = S theta, q = (th1, th2 - th1, th3 - th2, th4 - th2, th5 - th4).
@@ -914,6 +919,59 @@ def bench_codegen() -> dict[str, Any]:
     return out
 
 
+#: Run in the old tree by :func:`bench_pre_issue`: a warm-up walk (its NMPC libraries are
+#: built then), then the timed ``nominal`` walk; one JSON line on stdout. Only the API both
+#: versions share (``SCENARIOS``, ``run_scenario``, the summary's keys).
+_PRE_ISSUE_SCRIPT = """
+import copy, json
+import biped_codegen
+from biped_codegen.scenarios import SCENARIOS, run_scenario
+sc = dict(copy.deepcopy(SCENARIOS["nominal"]), name="nominal")
+run_scenario(dict(sc, t_max=0.2))
+s = run_scenario(sc).summary
+print(json.dumps({"package": biped_codegen.__file__, "control_step_ms": s["control_step_ms"],
+                  "distance_m": s["distance_m"], "steps": s["steps"], "solves": s["solves"],
+                  "solver_failures": s["solver_failures"], "fell": s["fell"]}))
+"""
+
+
+def bench_pre_issue(commit: str = PRE_ISSUE14_COMMIT, repo: Path = ROOT) -> dict[str, Any]:
+    """The default control step (ms) of the repository at ``commit``, timed in this run: its
+    tree from ``git archive`` in a temporary folder, its ``python -m codegen`` there, then its
+    ``nominal`` walk in a subprocess with that tree first on the path (this interpreter, so
+    the same libraries). ``{"commit", "error"}`` when git, the commit or a stage fails."""
+    import tempfile
+
+    out: dict[str, Any] = {"commit": commit}
+    with tempfile.TemporaryDirectory(prefix="biped-pre-issue-") as tmp:
+        tree = Path(tmp)
+        try:
+            archive = subprocess.run(["git", "-C", str(repo), "archive", "--format=tar",
+                                      commit], capture_output=True, check=False)
+        except OSError as exc:
+            return {**out, "error": f"git is not available ({exc})"}
+        if archive.returncode != 0:
+            return {**out, "error": f"git archive {commit[:12]} failed in {repo} (a shallow "
+                    f"clone? fetch the history): "
+                    f"{archive.stderr.decode(errors='replace').strip()[-300:]}"}
+        subprocess.run(["tar", "-x", "-C", str(tree)], input=archive.stdout, check=True)
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join((str(tree / "src"), str(tree))))
+        stages = (("codegen", [sys.executable, "-m", "codegen"]),
+                  ("walk", [sys.executable, "-c", _PRE_ISSUE_SCRIPT]))
+        for stage, cmd in stages:
+            t0 = time.perf_counter()
+            res = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
+            out[f"{stage}_wall_s"] = time.perf_counter() - t0
+            if res.returncode != 0:
+                return {**out, "error": f"{stage} at {commit[:12]} failed: "
+                        f"{res.stderr.strip()[-500:]}"}
+        walk = json.loads(res.stdout.strip().splitlines()[-1])
+        if not Path(walk.pop("package")).resolve().is_relative_to(tree.resolve()):
+            return {**out, "error": "the old walk imported this checkout's package, not the "
+                    "old tree's"}
+    return {**out, **walk}
+
+
 # -- machine, results file, table ------------------------------------------------------------
 
 
@@ -1015,6 +1073,18 @@ def bench_controller(quick: bool, model: CompiledModel | None = None) -> dict[st
                 out[key]["control_step_ms"]["median"] / d["median"])
     ratios["realtime_factor_default_median"] = 20.0 / d["median"]
     out["ratios"] = ratios
+    if not quick:
+        _progress(f"controller: the version before issue 14 ({PRE_ISSUE14_COMMIT[:7]}): its "
+                  "tree from git, its codegen and its nominal walk ...")
+        out["pre_issue14"] = pre = bench_pre_issue()
+        if "error" in pre:
+            _progress(f"controller: the version before issue 14 not timed: {pre['error']}")
+        else:
+            base = pre["control_step_ms"]["median"]
+            for key in ("default", *STRICT_RUNS):
+                if key in out:
+                    ratios[f"{key}_over_pre_issue14_step_median"] = (
+                        out[key]["control_step_ms"]["median"] / base)
     if model is not None and not quick:
         _progress("controller: cold build of the six NMPC libraries in a temporary cache ...")
         out["nlp_cold_build"] = nlp_cold_build(model)
@@ -1025,8 +1095,8 @@ def bench_controller(quick: bool, model: CompiledModel | None = None) -> dict[st
                  "python_gn_over_default_step_median",
                  ratios["python_gn_over_default_step_median"])}
     for key in STRICT_RUNS:
-        if key in out:
-            name = f"{key}_over_default_step_median"
+        name = f"{key}_over_pre_issue14_step_median"
+        if name in ratios:
             meets[name] = _meets(name, ratios[name])
     if not quick:
         meets["walk_wall_s"] = _meets("walk_wall_s", out["default"]["walk_wall_s"])
@@ -1192,11 +1262,12 @@ def format_table(results: dict[str, Any]) -> str:
             if key == "default" and "meets" in ct:
                 target = (f"<= 1 / p99 <= 3  {_ok(ct['meets']['controller_step_median_ms'])}"
                           f"/{_ok(ct['meets']['controller_step_p99_ms'])}")
-            elif key in STRICT_RUNS and f"{key}_over_default_step_median" in ct.get("meets",
-                                                                                     {}):
-                name = f"{key}_over_default_step_median"
-                target = (f"{ct['ratios'][name]:.2f}x the default, "
-                          f"{_target_text(name)}  {_ok(ct['meets'][name])}")
+            elif key in STRICT_RUNS and f"{key}_over_default_step_median" in ct["ratios"]:
+                target = f"{ct['ratios'][f'{key}_over_default_step_median']:.2f}x the default"
+                name = f"{key}_over_pre_issue14_step_median"
+                if name in ct.get("meets", {}):
+                    target += (f"; {ct['ratios'][name]:.2f}x before issue 14, "
+                               f"{_target_text(name)}  {_ok(ct['meets'][name])}")
             rows.append(("controller", f"{label}: control step", f"{step['median']:.3g}",
                          f"{step['p99']:.3g}", "ms", target))
             for nmpc, t in r["nmpc_ms"].items():
@@ -1205,6 +1276,19 @@ def format_table(results: dict[str, Any]) -> str:
             rows.append(("controller", f"  fell {r['fell']}, {r['distance_m']:.3f} m, "
                          f"failed {r['solver_failures']} of {r['solves']} solves, max_iter "
                          f"{r.get('solver_max_iter')}", "", "", "", ""))
+        pre = ct.get("pre_issue14")
+        if pre and "error" in pre:
+            rows.append(("controller", f"before issue 14 ({pre['commit'][:7]}): not timed: "
+                         f"{pre['error'][:120]}", "", "", "", ""))
+        elif pre:
+            step = pre["control_step_ms"]
+            rows.append(("controller", f"before issue 14 ({pre['commit'][:7]}, nominal): "
+                         "control step", f"{step['median']:.3g}", f"{step['p99']:.3g}", "ms",
+                         f"today's default "
+                         f"{ct['ratios']['default_over_pre_issue14_step_median']:.2f}x it"))
+            rows.append(("controller", f"  fell {pre['fell']}, {pre['distance_m']:.3f} m, "
+                         f"failed {pre['solver_failures']} of {pre['solves']} solves", "", "",
+                         "", ""))
         dw = ct["default"].get("walk_wall_s")
         if dw is not None and not ct["default"]["t_max_s"]:
             rows.append(("controller", "default: whole nominal walk after warm-up (wall)",
@@ -1334,19 +1418,30 @@ def readme_table(results: dict[str, Any]) -> str:
             f"{m['batched']['ours']['median']:.3f} µs/state", "",
             f"lambdify vectorised {r['lambdify_vec_over_ours_batched']['of_medians']:.1f}× "
             "slower")
+    pre = ct.get("pre_issue14", {})
     for key, name in _RUN_NAMES.items():
         if key not in ct:
             continue
         r = ct[key]
         ratio = ct["ratios"].get(f"{key}_over_default_step_median")
         rt = ct["ratios"].get("realtime_factor_default_median")
+        before = ct["ratios"].get(f"{key}_over_pre_issue14_step_median")
+        text = (f"{ratio:.2f}× the default" if ratio else
+                f"{rt:.0f}× real time" if rt else "")
+        if before and key in STRICT_RUNS:
+            target = TARGETS[f"{key}_over_pre_issue14_step_median"][1]
+            text += f"; {before:.2f}× the version before issue 14 (≤ {target:g}×)"
         row(f"{name} (`{r['scenario']}`: {r['solver_failures']} of {r['solves']} solves "
             f"failed; {'falls after' if r['fell'] else 'walks'} {r['distance_m']:.2f} m)",
             f"{r['control_step_ms']['median']:.3g} ms", f"{r['control_step_ms']['p99']:.3g} ms",
-            (f"{ratio:.2f}× the default" + (
-                f" (issue 14: ≤ {TARGETS[f'{key}_over_default_step_median'][1]:g}×)"
-                if key in STRICT_RUNS else ""))
-            if ratio else (f"{rt:.0f}× real time" if rt else ""))
+            text)
+        if key == "default" and "control_step_ms" in pre:
+            row(f"control step, the version before issue 14 (`{pre['commit'][:7]}`, rebuilt "
+                f"from git; `nominal`: {pre['solver_failures']} of {pre['solves']} solves "
+                f"failed; {'falls after' if pre['fell'] else 'walks'} "
+                f"{pre['distance_m']:.2f} m)", f"{pre['control_step_ms']['median']:.3g} ms",
+                f"{pre['control_step_ms']['p99']:.3g} ms",
+                f"{1 / ct['ratios']['default_over_pre_issue14_step_median']:.2f}× the default")
     if "default" in ct and "walk_wall_s" in ct["default"]:
         row("whole nominal walk after warm-up", f"{ct['default']['walk_wall_s']:.2f} s")
     if "nlp_cold_build_s" in ct:
