@@ -954,7 +954,12 @@ def bench_pre_issue(commit: str = PRE_ISSUE14_COMMIT, repo: Path = ROOT) -> dict
             return {**out, "error": f"git archive {commit[:12]} failed in {repo} (a shallow "
                     f"clone? fetch the history): "
                     f"{archive.stderr.decode(errors='replace').strip()[-300:]}"}
-        subprocess.run(["tar", "-x", "-C", str(tree)], input=archive.stdout, check=True)
+        import io
+        import tarfile
+
+        with tarfile.open(fileobj=io.BytesIO(archive.stdout)) as tar:  # git's own tree only
+            tar.extractall(tree, **({"filter": "data"} if hasattr(tarfile, "data_filter")
+                                    else {}))
         env = dict(os.environ, PYTHONPATH=os.pathsep.join((str(tree / "src"), str(tree))))
         stages = (("codegen", [sys.executable, "-m", "codegen"]),
                   ("walk", [sys.executable, "-c", _PRE_ISSUE_SCRIPT]))
@@ -965,7 +970,11 @@ def bench_pre_issue(commit: str = PRE_ISSUE14_COMMIT, repo: Path = ROOT) -> dict
             if res.returncode != 0:
                 return {**out, "error": f"{stage} at {commit[:12]} failed: "
                         f"{res.stderr.strip()[-500:]}"}
-        walk = json.loads(res.stdout.strip().splitlines()[-1])
+        try:
+            walk = json.loads(res.stdout.strip().splitlines()[-1])
+        except (IndexError, json.JSONDecodeError):
+            return {**out, "error": f"the walk at {commit[:12]} printed no result: "
+                    f"{res.stdout.strip()[-300:]!r}"}
         if not Path(walk.pop("package")).resolve().is_relative_to(tree.resolve()):
             return {**out, "error": "the old walk imported this checkout's package, not the "
                     "old tree's"}
