@@ -81,3 +81,18 @@ def test_case1_spec_is_case1():
 def test_cli_refuses_an_unknown_gait(capsys):
     assert cli.main(["gait", "--only", "nope"]) == cli.EXIT_INPUT
     assert "unknown ['nope']" in capsys.readouterr().err
+
+
+def test_a_start_from_rest_lifts_off_and_lands_on_the_strict_plant():
+    """From the standing start pose at rest, the solve's DSP unloads the rear foot and its
+    step lands; open loop the plant accepts the lift-off, follows the nodes and lands at the
+    solve's time without a violation."""
+    st = gait.start_from_rest(gait.GaitSpec(mu=0.6))
+    assert st["solved"], st["status"]
+    assert st["min_rear_load_before_liftoff_n"] >= 20.0 - 1e-6 and st["step_m"] >= 0.03 - 1e-6
+    assert max(st["max_abs_u_nm"].values()) <= 300.0 + 1e-6
+    r = gait.replay_start(st)
+    assert r["lifted_off"] and r["fall"] is None
+    assert sum(r["contact_violations"].values()) == 0 and r["max_friction_ratio"] <= 0.8
+    assert r["max_state_deviation"] < 1e-6
+    assert r["touchdown_s"] == pytest.approx(r["solve_touchdown_s"], abs=1e-3)

@@ -319,13 +319,15 @@ def _parser() -> argparse.ArgumentParser:
         "joint ranges, hip and torso bands and swing height, the base foot's force >= 20 N, "
         "in the friction cone (mu 0.8) and its CoP on the sole with 1 cm to spare, a landing "
         "impulse in the cone that releases the old base foot, the state periodic after the "
-        "legs swap. Each gait found is replayed open loop on the hybrid plant with strict "
-        "contact. Prints the table; with --out writes gait.json.",
+        "legs swap. Then two starts from rest (nominal, case 1): from the standing start pose in "
+        "double support, the rear foot unloaded to <= 1 N, then one step to a touchdown the "
+        "ground accepts (contact rows at mu 0.6). Each one found is replayed open loop on the "
+        "hybrid plant with strict contact. Prints the table; with --out writes gait.json.",
     )
     gt.add_argument("--only", metavar="NAME", action="append", default=None,
                     help="solve only this gait (repeatable): "
                     "'nominal', 'case 1', 'case 1, T = 0.36 s', 'case 1, mu 0.6', "
-                    "'case 1 without friction'")
+                    "'case 1 without friction', 'nominal, from rest', 'case 1, from rest'")
     gt.add_argument("--out", metavar="DIR", type=Path, default=None,
                     help="also write DIR/gait.json")
 

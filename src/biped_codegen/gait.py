@@ -124,6 +124,7 @@ class _Model:
         self.fd = model.casadi_function("forward_dynamics")
         self.br = model.casadi_function("base_reaction")
         self.out = model.casadi_function("nmpc_outputs")
+        self.dsp = model.casadi_function("dsp_dynamics")
         self.mass = float(sum(params.mass))
         th, dth, u = (ca.SX.sym(n, 5) for n in ("th", "dth", "u"))
         acc = self.fd(th, dth, u, self.p)
@@ -156,6 +157,27 @@ class _Model:
             k4 = self.f(x + hh * k3, u)
             x = x + hh / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         return x
+
+    def f_dsp(self, x, u):
+        th, dth = x[:5], x[5:]
+        return ca.vertcat(dth, self.dsp(th, dth, self.joint_torque(dth, u), self.p)[0])
+
+    def rk4_dsp(self, x, u, h):
+        hh = h / self.spec.substeps
+        for _ in range(self.spec.substeps):
+            k1 = self.f_dsp(x, u)
+            k2 = self.f_dsp(x + hh / 2 * k1, u)
+            k3 = self.f_dsp(x + hh / 2 * k2, u)
+            k4 = self.f_dsp(x + hh * k3, u)
+            x = x + hh / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return x
+
+    def contact_dsp(self, x, u):
+        """(base force (Fx, Fy), rear force (lam_x, lam_y), N) and tau1 (N m) in DSP."""
+        th, dth = x[:5], x[5:]
+        q = self.joint_torque(dth, u)
+        acc, lam = self.dsp(th, dth, q, self.p)
+        return self.br(th, dth, acc, lam, self.p), lam, q[0]
 
     def contact(self, x, u):
         """(Fx, Fy) on the base foot (N) and the total ankle torque tau1 (N m)."""
@@ -359,20 +381,36 @@ REPORT_SPECS: dict[str, GaitSpec] = {
 }
 
 
+#: The report's starts from rest: name -> the spec. Their contact rows keep mu 0.6 (the
+#: controller's mu_plan) at the nodes, so the plant's 0.8 holds between them as the rear foot
+#: is unloaded.
+REPORT_STARTS: dict[str, GaitSpec] = {
+    "nominal, from rest": GaitSpec(mu=0.6),
+    "case 1, from rest": GaitSpec.case1(mu=0.6),
+}
+
+
 def report(names: tuple[str, ...] | None = None, model=None,
            progress=None) -> dict[str, dict]:
-    """Each of :data:`REPORT_SPECS` (or ``names`` of them) solved and replayed: name ->
-    {"gait": Gait.to_dict(), "replay": replay(...) or None when not solved}."""
-    names = tuple(REPORT_SPECS) if names is None else names
-    unknown = [n for n in names if n not in REPORT_SPECS]
+    """Each of :data:`REPORT_SPECS` and :data:`REPORT_STARTS` (or ``names`` of them) solved
+    and replayed: name -> {"gait": Gait.to_dict() or "start": start_from_rest(...),
+    "replay": replay(...) or None when not solved}."""
+    known = (*REPORT_SPECS, *REPORT_STARTS)
+    names = known if names is None else names
+    unknown = [n for n in names if n not in known]
     if unknown:
-        raise ValueError(f"gait names: unknown {unknown}; known: {list(REPORT_SPECS)}")
+        raise ValueError(f"gait names: unknown {unknown}; known: {list(known)}")
     out = {}
     for i, name in enumerate(names):
         if progress:
             progress(f"gait {i + 1}/{len(names)}: {name}")
-        g = periodic_gait(REPORT_SPECS[name], model=model)
-        out[name] = {"gait": g.to_dict(), "replay": replay(g, model) if g.solved else None}
+        if name in REPORT_STARTS:
+            st = start_from_rest(REPORT_STARTS[name], model=model)
+            out[name] = {"start": st, "replay": replay_start(st, model) if st["solved"]
+                         else None}
+        else:
+            g = periodic_gait(REPORT_SPECS[name], model=model)
+            out[name] = {"gait": g.to_dict(), "replay": replay(g, model) if g.solved else None}
     return out
 
 
@@ -382,6 +420,9 @@ def table(results: dict[str, dict]) -> str:
     lines = ["periodic single-support gaits within Table 2's limits on a ground that only "
              "pushes (0.3 m/s)"]
     for name, r in results.items():
+        if "start" in r:
+            lines.extend(_start_lines(name, r))
+            continue
         g, f = r["gait"], r["gait"]["figures"]
         head = (f"{name}: " + ("found" if g["solved"] else f"not found ({g['status']})")
                 + f", T {g['period_s']:.3f} s, step {g['step_m']:.3f} m")
@@ -404,3 +445,199 @@ def table(results: dict[str, dict]) -> str:
                          f"{rp['max_state_deviation']:.1e} of the nodes, {end}, "
                          f"{viol} violations" + (f", {rp['fall']}" if rp["fall"] else ""))
     return "\n".join(lines) + "\n"
+
+
+def start_from_rest(spec: GaitSpec, dsp_period: tuple[float, float] = (0.1, 1.5),
+                    limits: Limits | None = None, model=None, max_iter: int = 3000) -> dict:
+    """A start the strict ground allows: from the standing start pose at rest in double
+    support (``poses.start_pose``, the rear foot 0.1 m behind), a DSP phase (15 intervals,
+    its length in ``dsp_period``) whose rear foot is unloaded to <= 1 N at its end, then one
+    single-support step (``spec.n_intervals``) to a touchdown the ground accepts, with the
+    constraints of :func:`periodic_gait` at every node (in DSP also the rear foot's force
+    >= ``normal_margin`` before its last node and inside the cone). The step's length is free
+    (>= 0.03 m) and no speed is asked. Returns the solve's outcome and figures (SI)."""
+    from biped_codegen.poses import start_pose
+
+    if model is None:
+        from biped_codegen.compiled import load_model
+
+        model = load_model()
+    lim = limits or default_limits()
+    params = default_params()
+    if spec.scale != 1.0:
+        params = params.perturbed(spec.scale, spec.scale, spec.scale)
+    m = _Model(spec, params, model)
+    n1, n2 = 15, spec.n_intervals
+    opti = ca.Opti()
+    X1, U1, T1 = opti.variable(10, n1 + 1), opti.variable(5, n1), opti.variable()
+    X2, U2, T2 = opti.variable(10, n2 + 1), opti.variable(5, n2), opti.variable()
+    step = opti.variable()
+    th0 = start_pose(default_params())
+    opti.subject_to(X1[:, 0] == np.concatenate((th0, np.zeros(5))))
+    opti.subject_to(X2[:, 0] == X1[:, n1])
+    opti.subject_to(opti.bounded(dsp_period[0], T1, dsp_period[1]))
+    opti.subject_to(T1 * n2 == T2 * n1)  # one interval length, as the plant's control interval
+    opti.subject_to(opti.bounded(spec.period[0], T2, spec.period[1]))
+    opti.subject_to(step >= 0.03)
+    heel, toe, mg, mu = params.heel, params.toe, spec.cop_margin, spec.mu
+    cost = 0
+    worst = {"rear_min": [], "ratio": [], "cop": []}
+
+    def posture(x, tip_min=None):
+        th = x[:5]
+        y = m.out(th, x[5:], m.p)
+        opti.subject_to(opti.bounded(lim.hip_height[0], y[Y_HIP_Y], lim.hip_height[1]))
+        opti.subject_to(opti.bounded(lim.torso[0], th[2], lim.torso[1]))
+        opti.subject_to(y[Y_TIP_Y] <= lim.swing_height[1])
+        for j, qj in enumerate(joint_angles_mx(th)):
+            lo, hi = getattr(lim, f"q{j + 1}")
+            opti.subject_to(opti.bounded(lo, qj, hi))
+        if tip_min is not None:
+            opti.subject_to(y[Y_TIP_Y] >= tip_min)
+        return y
+
+    def base_rows(force, tau1):
+        opti.subject_to(force[1] >= spec.normal_margin)
+        opti.subject_to(opti.bounded(-mu * force[1], force[0], mu * force[1]))
+        opti.subject_to(opti.bounded(-(toe - mg) * force[1], tau1, (heel - mg) * force[1]))
+        worst["ratio"].append(ca.fabs(force[0]) / force[1])
+        worst["cop"].append(-tau1 / force[1])
+
+    for k in range(n1):
+        opti.subject_to(X1[:, k + 1] == m.rk4_dsp(X1[:, k], U1[:, k], T1 / n1))
+        cost += ca.sumsqr(U1[:, k]) * T1 / n1
+    for k in range(n1 + 1):
+        posture(X1[:, k])
+        for uk, last in ([(U1[:, k], False)] if k < n1 else []) + (
+                [(U1[:, k - 1], k == n1)] if k > 0 else []):
+            force, lam, tau1 = m.contact_dsp(X1[:, k], uk)
+            base_rows(force, tau1)
+            opti.subject_to(lam[1] >= (0.0 if last else spec.normal_margin))
+            opti.subject_to(opti.bounded(-mu * lam[1], lam[0], mu * lam[1]))
+            worst["rear_min"].append(lam[1])
+            if last:
+                opti.subject_to(lam[1] <= 1.0)  # the lift-off the plant accepts
+    for k in range(n2):
+        opti.subject_to(X2[:, k + 1] == m.rk4(X2[:, k], U2[:, k], T2 / n2))
+        cost += ca.sumsqr(U2[:, k]) * T2 / n2
+    for k in range(n2 + 1):
+        y = posture(X2[:, k], spec.tip_clearance if 0 < k < n2 else None)
+        if k == 0:
+            opti.subject_to(y[Y_DTIP_Y] >= 0)  # the rear foot leaves the ground
+        for uk in ([U2[:, k]] if k < n2 else []) + ([U2[:, k - 1]] if k > 0 else []):
+            base_rows(*m.contact(X2[:, k], uk))
+    y_end = m.out(X2[:5, n2], X2[5:, n2], m.p)
+    opti.subject_to(y_end[Y_TIP_Y] == 0)
+    opti.subject_to(y_end[Y_TIP_X] == step)
+    opti.subject_to(y_end[Y_DTIP_Y] <= -0.01)
+    _, landing, base_v = m.released_impact(X2[:5, n2], X2[5:, n2])
+    opti.subject_to(landing[1] >= 0)
+    opti.subject_to(opti.bounded(-mu * landing[1], landing[0], mu * landing[1]))
+    opti.subject_to(base_v[1] >= 0)
+    opti.subject_to(opti.bounded(lim.torque[0], ca.vec(ca.horzcat(U1, U2)), lim.torque[1]))
+    opti.minimize(cost)
+    # start: standing still through DSP, then the periodic guess's swing from 0.1 m behind
+    opti.set_initial(X1, np.tile(np.concatenate((th0, np.zeros(5)))[:, None], (1, n1 + 1)))
+    opti.set_initial(U1, np.zeros((5, n1)))
+    opti.set_initial(T1, 0.5)
+    th_g, dth_g = _guess(params, spec, 0.36)
+    opti.set_initial(X2, np.vstack((th_g, dth_g)))
+    opti.set_initial(U2, np.zeros((5, n2)))
+    opti.set_initial(T2, 0.36)
+    opti.set_initial(step, 0.1)
+    opti.solver("ipopt", {"print_time": False},
+                {"max_iter": max_iter, "print_level": 0, "sb": "yes", "tol": 1e-6,
+                 "hessian_approximation": "limited-memory"})
+    try:
+        sol = opti.solve()
+        solved = True
+    except RuntimeError:
+        sol = opti.debug
+        solved = False
+    st = opti.stats()
+    u = np.hstack((np.array(sol.value(U1)), np.array(sol.value(U2))))
+    val = lambda e: float(sol.value(e))  # noqa: E731
+    return {"spec": asdict(spec), "solved": solved, "status": st["return_status"],
+            "iterations": int(st["iter_count"]),
+            "dsp_s": val(T1), "ssp_s": val(T2), "step_m": val(step),
+            "max_abs_u_nm": dict(zip(JOINT_NAMES, np.abs(u).max(axis=1).round(1).tolist(),
+                                     strict=True)),
+            "min_rear_load_before_liftoff_n": min(val(r) for r in worst["rear_min"][:-1]),
+            "max_friction_ratio": max(val(r) for r in worst["ratio"]),
+            "cop_m": [min(val(c) for c in worst["cop"]), max(val(c) for c in worst["cop"])],
+            "infeasibility": float(st["iterations"]["inf_pr"][-1]),
+            "interval_s": val(T2) / n2,
+            "x_rad": np.hstack((np.array(sol.value(X1)), np.array(sol.value(X2))[:, 1:])).tolist(),
+            "u_nm": u.tolist(), "dsp_intervals": n1}
+
+
+def replay_start(start: dict, model=None) -> dict:
+    """:func:`start_from_rest`'s torques open loop on the hybrid plant (strict contact, its
+    disturbances): placed at rest in the start pose in DSP, each torque held for the solve's
+    interval, the lift-off asked at the first single-support interval. The largest state
+    deviation from the nodes before the touchdown (rad, rad/s), whether the plant lifted the
+    rear foot there, the touchdown time against the solve's and the contact figures."""
+    from biped_codegen.disturbances import ConstantTorque, JointFriction, ParameterMismatch
+    from biped_codegen.plant import Plant, PlantConfig
+    from biped_codegen.poses import start_pose
+
+    spec = GaitSpec(**{k: tuple(v) if isinstance(v, list) else v
+                       for k, v in start["spec"].items()})
+    h, n1 = start["interval_s"], start["dsp_intervals"]
+    x, u = np.array(start["x_rad"]), np.array(start["u_nm"])
+    dist = []
+    if spec.scale != 1.0:
+        dist.append(ParameterMismatch(spec.scale, spec.scale, spec.scale))
+    if spec.friction[0] or spec.friction[1]:
+        dist.append(JointFriction(*spec.friction))
+    if spec.constant_torque:
+        dist.append(ConstantTorque(spec.constant_torque))
+    plant = Plant(default_params(), disturbances=tuple(dist), model=model,
+                  config=PlantConfig(dt=h, substeps=3 * max(round(h * 1000), 1),
+                                     contact_check="strict", impact="unilateral"))
+    meas = plant.reset(start_pose(default_params()), np.zeros(5), "DSP")
+    deviation, lifted = 0.0, None
+    for k in range(u.shape[1]):
+        meas = plant.step(u[:, k], lift_off=(k == n1))
+        if k == n1:
+            lifted = str(meas.phase) not in ("1", "DSP", "Phase.DSP")
+        if meas.steps or plant.fall is not None:
+            break
+        deviation = max(deviation, float(np.abs(np.concatenate((meas.theta, meas.dtheta))
+                                                - x[:, k + 1]).max()))
+    touchdowns = [e for e in plant.log.events if e["kind"] == "touchdown"]
+    tip_end = None if meas.steps or plant.fall is not None else float(
+        plant.model.points(meas.theta, plant.p_true)["swing_tip"][1])
+    v = plant.validity
+    return {"max_state_deviation": deviation, "lifted_off": lifted,
+            "tip_height_at_end_m": tip_end,
+            "touchdown_s": touchdowns[0]["t"] if touchdowns else None,
+            "solve_touchdown_s": h * u.shape[1],
+            "fall": None if plant.fall is None else plant.fall.reason,
+            "fall_s": None if plant.fall is None else plant.fall.t,
+            "min_vertical_reaction_n": v.min_vertical_reaction,
+            "max_friction_ratio": v.max_friction_ratio,
+            "max_liftoff_rear_load_n": v.max_liftoff_rear_load,
+            "contact_violations": dict(v.contact_violations)}
+
+
+def _start_lines(name: str, r: dict) -> list[str]:
+    st, rp = r["start"], r["replay"]
+    u = ", ".join(f"{k} {v:.0f}" for k, v in st["max_abs_u_nm"].items())
+    out = [f"{name}: " + ("found" if st["solved"] else f"not found ({st['status']})")
+           + f", DSP {st['dsp_s']:.3f} s (the rear foot unloaded to <= 1 N), then a step of "
+           f"{st['step_m']:.3f} m in {st['ssp_s']:.3f} s",
+           f"  max |u| (N m): {u}",
+           f"  ground: friction ratio <= {st['max_friction_ratio']:.2f}, CoP "
+           f"{st['cop_m'][0]:+.3f}...{st['cop_m'][1]:+.3f} m"]
+    if rp is not None:
+        end = (f"touchdown at {rp['touchdown_s']:.3f} s" if rp["touchdown_s"] is not None
+               else "no touchdown yet at the step's end" if rp["tip_height_at_end_m"] is None
+               else f"the tip {1e3 * rp['tip_height_at_end_m']:.2f} mm up at the step's end")
+        viol = sum(rp["contact_violations"].values())
+        out.append(f"  open loop on the strict plant from rest: state within "
+                   f"{rp['max_state_deviation']:.1e} of the nodes, lift-off "
+                   f"{'accepted' if rp['lifted_off'] else 'refused'}, {end}, {viol} violations"
+                   + (f", {rp['fall']}" if rp["fall"] else ""))
+    return out
+
