@@ -39,3 +39,34 @@ def test_monolithic_walks_the_nominal_distance_and_stops(mono):
 def test_monolithic_solver_figures(mono):
     assert mono["solves"] > 100
     assert mono["solver_failures"] == 0
+
+
+def _residuals(contact: dict, dsp: bool) -> int:
+    """Residual count of the monolithic problem under ``controller.contact`` = contact."""
+    from biped_codegen.compiled import load_model
+    from biped_codegen.control.config import ControllerConfig
+    from biped_codegen.control.nlp import Problem
+    from biped_codegen.params import CONTROL_DT, default_params
+
+    cfg = ControllerConfig.from_dict({"architecture": "monolithic", "contact": contact})
+    p = default_params()
+    prob = Problem("mono", monolithic.JOINTS, dsp, monolithic.terms, cfg, load_model(),
+                   CONTROL_DT, (p.heel, p.toe))
+    return int(prob.symbols[2].numel())
+
+
+def test_monolithic_follows_the_swing_settings_of_the_series():
+    # contact.capture_stepping and contact.dsp_push_off change the series' swing NMPC; the
+    # monolithic problem, built from the same terms, used to ignore both
+    from biped_codegen.control import swing
+
+    base = {"enabled": True}
+    ssp_paper = _residuals(base, dsp=False)
+    ssp_capture = _residuals({**base, "capture_stepping": True}, dsp=False)
+    assert ssp_paper != ssp_capture
+    horizon = 3
+    # the rear leg held near eq. 20's zero in DSP, unless it pushes off (the series' swing
+    # NMPC then tracks the speed with it, a term the monolithic has once already)
+    held = _residuals(base, dsp=True)
+    pushing = _residuals({**base, "dsp_push_off": True}, dsp=True)
+    assert held - pushing == len(swing.JOINTS) * horizon

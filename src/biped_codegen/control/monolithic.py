@@ -17,6 +17,11 @@ own module, with two changes that a joint-all problem needs:
   10 ms, touched down again (six times), and the run fell at 0.214 s with the foot 2 cm deep
   (0 steps, 11 solves, all in DSP). :data:`REAR_DSP_WEIGHT` keeps them near eq. 20's choice.
 
+The swing settings of the series apply here as there (``swing.step_terms``,
+``swing.push_off``): with ``contact.capture_stepping`` the SSP terms are the capture terms,
+and with ``contact.dsp_push_off`` the rear leg is not held in DSP, since eq. 6's speed term,
+which the series' swing NMPC then adds for it, is in this problem once already.
+
 What this does not fix (measured, docs in the commit's note): in SSP the terms of one NMPC
 also pull on the other NMPCs' joints. The first step lands at 0.29-0.30 m (the series: 0.18 m)
 with the CoM 0.15 m behind the new stance ankle, and the walk that follows is sensitive to
@@ -49,7 +54,7 @@ TORSO_PER_STEP = tuple(t for t in torso.PER_STEP if t is not stance.support_band
 def rear_leg_dsp(ctx: Context) -> Terms:
     """DSP: sqrt(REAR_DSP_WEIGHT) times the rear leg's torques over the horizon (none in
     SSP). Eq. 20 gives them nothing to do; this keeps the other terms from using them."""
-    if not ctx.dsp:
+    if not ctx.dsp or swing.push_off(ctx.cfg):
         return Terms()
     return Terms([math.sqrt(REAR_DSP_WEIGHT) * ctx.u(REAR_JOINTS)])
 
@@ -63,6 +68,6 @@ def terms(ctx: Context) -> Terms:
         total = total + swing.joint_ranges(ctx, k)
         if not ctx.dsp:
             f = swing.foot(ctx, k)
-            for term in swing.SSP_TERMS:
+            for term in swing.step_terms(ctx.cfg):
                 total = total + term(ctx, k, f)
     return total + rear_leg_dsp(ctx)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import casadi as ca
 
 from biped_codegen.control import nlp, stance
+from biped_codegen.control.config import ControllerConfig
 from biped_codegen.control.nlp import Context, Terms, joint_angles_mx, soft_range
 from biped_codegen.control.support import alpha, sigmoid, stop_stage, w2_swing
 from biped_codegen.params import P_GRAVITY
@@ -234,6 +235,18 @@ SSP_TERMS = (foot_height, lift_or_set_down, past_step, height_range, forward_spe
 CAPTURE_TERMS = (lift_or_set_down, height_range, capture_step, landing_cone)
 
 
+def step_terms(cfg: ControllerConfig) -> tuple:
+    """The SSP terms of each prediction step under ``cfg``: CAPTURE_TERMS with
+    ``contact.capture_stepping``, SSP_TERMS otherwise."""
+    c = cfg.contact
+    return CAPTURE_TERMS if c.enabled and c.capture_stepping else SSP_TERMS
+
+
+def push_off(cfg: ControllerConfig) -> bool:
+    """``contact.dsp_push_off``: in DSP the rear leg helps track the speed (eq. 6's term)."""
+    return cfg.contact.enabled and cfg.contact.dsp_push_off
+
+
 def terms(ctx: Context) -> Terms:
     """SSP: eq. 13 with (14)-(19) and the departures; DSP: eq. 20 with (14) (the rear foot is
     held)."""
@@ -241,11 +254,10 @@ def terms(ctx: Context) -> Terms:
     for k in range(len(ctx.theta)):
         total = total + joint_ranges(ctx, k)
         if ctx.dsp:
-            if ctx.cfg.contact.enabled and ctx.cfg.contact.dsp_push_off:
+            if push_off(ctx.cfg):
                 total = total + stance.speed_tracking(ctx, k)
             continue
         f = foot(ctx, k)
-        c = ctx.cfg.contact
-        for term in (CAPTURE_TERMS if c.enabled and c.capture_stepping else SSP_TERMS):
+        for term in step_terms(ctx.cfg):
             total = total + term(ctx, k, f)
     return total
