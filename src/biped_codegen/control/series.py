@@ -31,6 +31,32 @@ from biped_codegen.types import Measurement, Phase, Samples
 MIN_STEP_LENGTH = 0.05
 
 
+def _cone_least_squares(b: np.ndarray, a: np.ndarray, mu: float, margin: float) -> np.ndarray:
+    """lam (2,) minimising |a - b lam|^2 over the cone |lam_x| <= mu lam_y, lam_y >= margin:
+    the free minimiser if it is inside, else the best point on the cone's three edges (the
+    cost is convex, so its constrained minimum lies on the boundary)."""
+    lam, *_ = np.linalg.lstsq(b, a, rcond=None)
+    if lam[1] >= margin and abs(lam[0]) <= mu * lam[1]:
+        return lam
+    best, cost = None, np.inf
+    corner = np.array([0.0, margin])
+    edges = [(np.array([mu * margin, margin]), np.array([mu, 1.0])),
+             (np.array([-mu * margin, margin]), np.array([-mu, 1.0])),
+             (np.array([-mu * margin, margin]), np.array([1.0, 0.0]))]
+    for start, d in edges:  # start + s d, s >= 0 (the bottom edge: s <= 2 mu margin)
+        bd = b @ d
+        s = float(bd @ (a - b @ start) / (bd @ bd)) if bd @ bd > 0 else 0.0
+        s = max(s, 0.0)
+        if d[1] == 0.0:
+            s = min(s, 2.0 * mu * margin)
+        cand = start + s * d
+        r = a - b @ cand
+        if r @ r < cost:
+            best, cost = cand, float(r @ r)
+    r0 = a - b @ corner
+    return best if cost <= r0 @ r0 else corner
+
+
 def _relabel_joint_torque(tau: np.ndarray) -> np.ndarray:
     """A joint-space torque tau (generalized force R^T tau) in the labels after a touchdown."""
     return np.linalg.solve(R.T, relabel(None, force=R.T @ tau).force)
@@ -301,7 +327,10 @@ class Controller:
                     unload=float(self._unload), stop_stage=float(self._stop_stage),
                     unload_offset=self._refusal_offset, force_bias=self.force_bias,
                     rear_load0=self.rear_load(theta, dtheta, self.u_prev) if (
-                        self._unload and dsp) else 0.0)
+                        self._unload and dsp) else 0.0,
+                    load_share=self.load_share(theta) if (
+                        dsp and self.cfg.contact.enabled and self.cfg.contact.dsp_load_share)
+                    else np.zeros(5))
         n = self.cfg.paper.horizon
         P = self.layout.pack(plan=self.plan, **data)
         plan_at = self.layout.span("plan")
@@ -382,6 +411,16 @@ class Controller:
             if not self._at_speed:
                 return False  # the first step starts at speed
         return bool(com_rel >= ahead) and (a >= 0.5 or not stopping_rule)
+
+    def load_share(self, theta: np.ndarray) -> np.ndarray:
+        """``contact.dsp_load_share``: the joint torques (N m, nominal model) that hold the DSP
+        pose theta still with the least sum of squares, the rear foot's ground force lam in
+        the cone of ``mu_plan`` with lam_y >= ``normal_margin``: u = R^-T (G - J^T lam), J
+        the rear foot's (the swing tip's) Jacobian."""
+        c = self.cfg.contact
+        a = joint_torque(self.model.G(theta, self._p))
+        b = np.linalg.solve(R.T, self.model.tip_jacobian(theta, self._p).T)  # (5, 2)
+        return a - b @ _cone_least_squares(b, a, c.mu_plan, c.normal_margin)
 
     def rear_load(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray) -> float:
         """The rear foot's vertical reaction in DSP (N) that the nominal model predicts at
