@@ -72,3 +72,16 @@ def test_the_swing_dsp_energy_is_weighed_against_the_share(heavy):
     r_z = np.asarray(f(at_share, Pz)).ravel()[:6]
     assert np.abs(r_s).max() < 1e-9
     assert np.abs(r_z).max() > 1.0
+
+
+def test_while_unloading_the_share_puts_the_ramps_load_on_the_rear_foot(heavy):
+    ctrl, theta = heavy
+    for target in (300.0, 60.0, 0.0):
+        u = ctrl.load_share(theta, target)
+        acc, lam = ctrl.model.dsp_dynamics(theta, np.zeros(5), u, ctrl._p)
+        assert np.abs(acc).max() < 1e-8
+        assert lam[1] == pytest.approx(target, abs=1e-6)
+        assert abs(lam[0]) <= ctrl.cfg.contact.mu_plan * target + 1e-6
+    # unloaded, the front leg holds the robot alone: the knee's torque is R^-T G's
+    alone = joint_torque(ctrl.model.G(theta, ctrl._p))
+    assert ctrl.load_share(theta, 0.0) == pytest.approx(alone, abs=1e-6)

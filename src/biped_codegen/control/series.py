@@ -328,9 +328,7 @@ class Controller:
                     unload_offset=self._refusal_offset, force_bias=self.force_bias,
                     rear_load0=self.rear_load(theta, dtheta, self.u_prev) if (
                         self._unload and dsp) else 0.0,
-                    load_share=self.load_share(theta) if (
-                        dsp and self.cfg.contact.enabled and self.cfg.contact.dsp_load_share)
-                    else np.zeros(5))
+                    load_share=self._load_share_now(theta, dtheta, dsp))
         n = self.cfg.paper.horizon
         P = self.layout.pack(plan=self.plan, **data)
         plan_at = self.layout.span("plan")
@@ -412,15 +410,38 @@ class Controller:
                 return False  # the first step starts at speed
         return bool(com_rel >= ahead) and (a >= 0.5 or not stopping_rule)
 
-    def load_share(self, theta: np.ndarray) -> np.ndarray:
+    def load_share(self, theta: np.ndarray, lam_y: float | None = None) -> np.ndarray:
         """``contact.dsp_load_share``: the joint torques (N m, nominal model) that hold the DSP
         pose theta still with the least sum of squares, the rear foot's ground force lam in
         the cone of ``mu_plan`` with lam_y >= ``normal_margin``: u = R^-T (G - J^T lam), J
-        the rear foot's (the swing tip's) Jacobian."""
+        the rear foot's (the swing tip's) Jacobian. With ``lam_y`` (N, while unloading) the
+        rear foot's vertical force is that, lam_x the best in its cone."""
         c = self.cfg.contact
         a = joint_torque(self.model.G(theta, self._p))
         b = np.linalg.solve(R.T, self.model.tip_jacobian(theta, self._p).T)  # (5, 2)
-        return a - b @ _cone_least_squares(b, a, c.mu_plan, c.normal_margin)
+        if lam_y is None:
+            return a - b @ _cone_least_squares(b, a, c.mu_plan, c.normal_margin)
+        lam_y = max(float(lam_y), 0.0)
+        rest = a - b[:, 1] * lam_y
+        bx = b[:, 0]
+        lam_x = float(bx @ rest / (bx @ bx)) if bx @ bx > 0 else 0.0
+        lam_x = min(max(lam_x, -c.mu_plan * lam_y), c.mu_plan * lam_y)
+        return rest - bx * lam_x
+
+    def _load_share_now(self, theta: np.ndarray, dtheta: np.ndarray, dsp: bool) -> np.ndarray:
+        """The ``load_share`` the NMPCs plan with this step: zeros unless in DSP with
+        contact.dsp_load_share; while unloading, with the rear foot's load at the unload
+        ramp's first target (its load now less unload_rate dt, not below unload_target)."""
+        c = self.cfg.contact
+        if not (dsp and c.enabled and c.dsp_load_share):
+            return np.zeros(5)
+        if not self._unload:
+            return self.load_share(theta)
+        target = c.unload_target - self._refusal_offset
+        if math.isfinite(c.unload_rate):
+            target = max(target, self.rear_load(theta, dtheta, self.u_prev)
+                         - c.unload_rate * self.dt)
+        return self.load_share(theta, target)
 
     def rear_load(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray) -> float:
         """The rear foot's vertical reaction in DSP (N) that the nominal model predicts at

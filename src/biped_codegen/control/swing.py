@@ -57,13 +57,13 @@ def foot(ctx: Context, k: int) -> Foot:
 
 def energy(ctx: Context) -> Terms:
     """Eqs. 13 / 20, first sum: w1^Sw times the squared torques of joints 4-5. With
-    ``contact.dsp_load_share``, in DSP while the rear foot is not being unloaded, the torques
-    are weighed against the rear leg's share of the static load (``load_share``)."""
+    ``contact.dsp_load_share``, in DSP, the torques are weighed against the rear leg's share
+    of the static load (``load_share``; while unloading, at the unload ramp's load)."""
     w = math.sqrt(ctx.cfg.weights.w_swing_energy)
     c = ctx.cfg.contact
     if ctx.dsp and c.enabled and c.dsp_load_share:
         share = ca.repmat(ctx.data["load_share"][list(JOINTS)], ctx.torques.shape[1], 1)
-        return Terms([w * (ctx.energy_u(JOINTS) - (1.0 - ctx.data["unload"]) * share)])
+        return Terms([w * (ctx.energy_u(JOINTS) - share)])
     return Terms([w * ctx.energy_u(JOINTS)])
 
 
