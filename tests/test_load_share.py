@@ -85,3 +85,20 @@ def test_while_unloading_the_share_puts_the_ramps_load_on_the_rear_foot(heavy):
     # unloaded, the front leg holds the robot alone: the knee's torque is R^-T G's
     alone = joint_torque(ctrl.model.G(theta, ctrl._p))
     assert ctrl.load_share(theta, 0.0) == pytest.approx(alone, abs=1e-6)
+
+
+def test_while_unloading_the_rear_plan_follows_the_ramp(heavy):
+    # the NMPCs solved before the swing NMPC plan with the plan's rear-leg torques: while
+    # unloading they are the shares at the ramp's load, not the full share of the last solve
+    ctrl, theta = heavy
+    ctrl.reset()
+    ctrl._unload = True
+    ctrl.plan[:, :] = ctrl.load_share(theta)[:, None]
+    load = ctrl.rear_load(theta, np.zeros(5), ctrl.u_prev)
+    ctrl._rear_plan_to_ramp(theta, np.zeros(5))
+    c = ctrl.cfg.contact
+    for k in range(ctrl.plan.shape[1]):
+        target = max(c.unload_target, load - c.unload_rate * (k + 1) * ctrl.dt)
+        assert ctrl.plan[[3, 4], k] == pytest.approx(ctrl.load_share(theta, target)[[3, 4]])
+    assert ctrl.plan[3, 0] != pytest.approx(ctrl.load_share(theta)[3])
+    ctrl.reset()

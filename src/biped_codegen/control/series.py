@@ -31,6 +31,11 @@ from biped_codegen.types import Measurement, Phase, Samples
 MIN_STEP_LENGTH = 0.05
 
 
+def swing_joints() -> tuple[int, ...]:
+    """The rear (swing) leg's joints, 0-based: the swing NMPC's."""
+    return swing.JOINTS
+
+
 def _cone_least_squares(b: np.ndarray, a: np.ndarray, mu: float, margin: float) -> np.ndarray:
     """lam (2,) minimising |a - b lam|^2 over the cone |lam_x| <= mu lam_y, lam_y >= margin:
     the free minimiser if it is inside, else the best point on the cone's three edges (the
@@ -330,6 +335,8 @@ class Controller:
                         self._unload and dsp) else 0.0,
                     load_share=self._load_share_now(theta, dtheta, dsp))
         n = self.cfg.paper.horizon
+        if self._unload and np.any(data["load_share"]):
+            self._rear_plan_to_ramp(theta, dtheta)
         P = self.layout.pack(plan=self.plan, **data)
         plan_at = self.layout.span("plan")
         for name in self.order:
@@ -442,6 +449,20 @@ class Controller:
             target = max(target, self.rear_load(theta, dtheta, self.u_prev)
                          - c.unload_rate * self.dt)
         return self.load_share(theta, target)
+
+    def _rear_plan_to_ramp(self, theta: np.ndarray, dtheta: np.ndarray) -> None:
+        """``dsp_load_share`` while unloading: the plan's rear-leg torques, which the NMPCs
+        solved before the swing NMPC plan with, become the shares at the unload ramp's load
+        at the end of each interval (the load now less unload_rate (k + 1) dt, not below
+        unload_target), instead of the last solve's, which held the rear foot's full share."""
+        c = self.cfg.contact
+        load = self.rear_load(theta, dtheta, self.u_prev)
+        floor = c.unload_target - self._refusal_offset
+        rear = list(swing_joints())
+        for k in range(self.plan.shape[1]):
+            target = max(floor, load - c.unload_rate * (k + 1) * self.dt) \
+                if math.isfinite(c.unload_rate) else floor
+            self.plan[rear, k] = self.load_share(theta, target)[rear]
 
     def rear_load(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray) -> float:
         """The rear foot's vertical reaction in DSP (N) that the nominal model predicts at
