@@ -264,6 +264,14 @@ class Controller:
             self._com0 = float(self.model.points(theta, self._p)["com"][0] + meas.base_x)
             if phase is Phase.DSP and meas.rear_x is not None:
                 self.step_length = abs(meas.base_x - meas.rear_x)
+            c = self.cfg.contact
+            if phase is Phase.DSP and c.enabled and c.dsp_load_share:
+                # the NMPCs start from the torques that hold the start pose with the load
+                # shared, not from zeros (a cold plan of zeros is far from any solution)
+                lo, hi = self.cfg.paper.limits.torque
+                share = np.clip(self.load_share(theta) - self.tau_hat, lo, hi)
+                self.plan[:, :] = share[:, None]
+                self.u_prev = share.copy()
         elif meas.steps != self._steps:  # touchdown: the legs swapped labels
             self.plan = relabel_held(self.plan.T).T
             self.u_prev = relabel_held(self.u_prev)
@@ -422,18 +430,15 @@ class Controller:
         pose theta still with the least sum of squares, the rear foot's ground force lam in
         the cone of ``mu_plan`` with lam_y >= ``normal_margin``: u = R^-T (G - J^T lam), J
         the rear foot's (the swing tip's) Jacobian. With ``lam_y`` (N, while unloading) the
-        rear foot's vertical force is that, lam_x the best in its cone."""
+        rear foot's force is that share's scaled to lam_y: unloaded along its own direction,
+        its friction ratio stays the share's as the load vanishes."""
         c = self.cfg.contact
         a = joint_torque(self.model.G(theta, self._p))
         b = np.linalg.solve(R.T, self.model.tip_jacobian(theta, self._p).T)  # (5, 2)
-        if lam_y is None:
-            return a - b @ _cone_least_squares(b, a, c.mu_plan, c.normal_margin)
-        lam_y = max(float(lam_y), 0.0)
-        rest = a - b[:, 1] * lam_y
-        bx = b[:, 0]
-        lam_x = float(bx @ rest / (bx @ bx)) if bx @ bx > 0 else 0.0
-        lam_x = min(max(lam_x, -c.mu_plan * lam_y), c.mu_plan * lam_y)
-        return rest - bx * lam_x
+        lam = _cone_least_squares(b, a, c.mu_plan, c.normal_margin)
+        if lam_y is not None:  # unloaded along the shared force's own direction
+            lam = lam * (max(float(lam_y), 0.0) / lam[1])
+        return a - b @ lam
 
     def _load_share_now(self, theta: np.ndarray, dtheta: np.ndarray, dsp: bool) -> np.ndarray:
         """The ``load_share`` the NMPCs plan with this step: zeros unless in DSP with
