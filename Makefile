@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
 .PHONY: setup codegen test bench lint clean sim figures push-sweep family montecarlo plants \
-        neighbourhood departures budget gait
+        neighbourhood departures budget gait load-share
 
 setup: $(STAMP)
 
@@ -117,6 +117,30 @@ montecarlo: codegen
 	  --set 'plant.engine="mujoco"' --set 'plant.contact_check="ideal"' \
 	  --set 'plant.impact="pinned"' --set plant.event_samples=false \
 	  --out results/montecarlo/mujoco-capture-model-error
+
+# The double support's load shared (controller.contact.dsp_load_share, session 15) as rates,
+# n = 100, around `nominal-sensed` with the observer reading the rear foot's force: the 1.5x
+# links drawn (each scale in 1.3-1.7) with the defaults, the share, the hip band 0.70-0.72 m
+# with stop_offset 0, and both; case 1 drawn with the band and stop_offset 0, without and with
+# the share; the nominal robot under the +-10 % model error with the share. In
+# results/load-share/<row>/.
+LS_OBS  = --base nominal-sensed --set observer.c=1000 --set observer.forces=true
+LS_LINKS = --set 'disturbances=[{type="ParameterMismatch",mass_scale=1.5,inertia_scale=1.5,com_scale=1.5}]'
+LS_BAND = --set controller.contact.stop_offset=0.0 --set 'controller.departures.hip_band=[0.70,0.72]'
+LS_ON   = --set controller.contact.dsp_load_share=true
+load-share: codegen
+	$(MC) --n $(MC_N) $(LS_OBS) $(LS_LINKS) --out results/load-share/links
+	$(MC) --n $(MC_N) $(LS_OBS) $(LS_LINKS) $(LS_ON) --out results/load-share/links-share
+	$(MC) --n $(MC_N) $(LS_OBS) $(LS_LINKS) $(LS_BAND) --out results/load-share/links-band
+	$(MC) --n $(MC_N) $(LS_OBS) $(LS_LINKS) $(LS_BAND) $(LS_ON) \
+	  --out results/load-share/links-band-share
+	$(MC) --n $(MC_N) $(LS_OBS) --set 'disturbances=[$(CASE1)]' $(LS_BAND) \
+	  --out results/load-share/case1-band
+	$(MC) --n $(MC_N) $(LS_OBS) --set 'disturbances=[$(CASE1)]' $(LS_BAND) $(LS_ON) \
+	  --out results/load-share/case1-band-share
+	$(MC) --n $(MC_N) $(LS_OBS) --config docs/ranges/model-error.toml \
+	  --set 'disturbances=[{type="ParameterMismatch",mass_scale=1.0,inertia_scale=1.0,com_scale=1.0}]' \
+	  $(LS_ON) --out results/load-share/model-error-share
 
 # Every named scenario on the hybrid plant (ideal and strict contact) and on MuJoCo, in
 # results/plants/ (plants.json, plants.md: the README's table).
