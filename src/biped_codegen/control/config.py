@@ -302,10 +302,11 @@ class Contact(Group):
                              "m/s (0: off)")
     max_normal_factor: float = opt(math.inf, lo=1.0, infinite=True, doc="the feet's total "
                                    "normal force at most this times the weight (inf: off)")
-    dsp_load_share: bool = opt(False, doc="in DSP (not unloading) the swing NMPC's energy "
-                               "term weighs the rear leg's torques against its share of the "
-                               "static load: the five torques holding the pose with the least "
-                               "sum of squares, the rear foot's force in the mu_plan cone")
+    dsp_load_share: bool = opt(False, doc="in DSP the swing NMPC's energy term weighs the "
+                               "rear leg's torques against its share of the static load (the "
+                               "five torques holding the pose with the least sum of squares, "
+                               "the rear foot's force in the mu_plan cone; shrunk along the "
+                               "unload ramp), and the NMPCs start from it")
     dsp_push_off: bool = opt(False, doc="the swing NMPC tracks the CoM speed in DSP too "
                              "(the rear leg pushes)")
     unload_scale: float = opt(10.0, lo=0, lo_open=True, doc="soft scale of the rear "

@@ -31,11 +31,6 @@ from biped_codegen.types import Measurement, Phase, Samples
 MIN_STEP_LENGTH = 0.05
 
 
-def swing_joints() -> tuple[int, ...]:
-    """The rear (swing) leg's joints, 0-based: the swing NMPC's."""
-    return swing.JOINTS
-
-
 def _cone_least_squares(b: np.ndarray, a: np.ndarray, mu: float, margin: float) -> np.ndarray:
     """lam (2,) minimising |a - b lam|^2 over the cone |lam_x| <= mu lam_y, lam_y >= margin:
     the free minimiser if it is inside, else the best point on the cone's three edges (the
@@ -443,30 +438,33 @@ class Controller:
     def _load_share_now(self, theta: np.ndarray, dtheta: np.ndarray, dsp: bool) -> np.ndarray:
         """The ``load_share`` the NMPCs plan with this step: zeros unless in DSP with
         contact.dsp_load_share; while unloading, with the rear foot's load at the unload
-        ramp's first target (its load now less unload_rate dt, not below unload_target)."""
+        ramp's first target (``_ramp_loads``)."""
         c = self.cfg.contact
         if not (dsp and c.enabled and c.dsp_load_share):
             return np.zeros(5)
         if not self._unload:
             return self.load_share(theta)
-        target = c.unload_target - self._refusal_offset
-        if math.isfinite(c.unload_rate):
-            target = max(target, self.rear_load(theta, dtheta, self.u_prev)
-                         - c.unload_rate * self.dt)
-        return self.load_share(theta, target)
+        return self.load_share(theta, self._ramp_loads(theta, dtheta)[0])
+
+    def _ramp_loads(self, theta: np.ndarray, dtheta: np.ndarray) -> list[float]:
+        """The unload ramp's rear load at the end of each interval of the horizon (N): the
+        load now (``rear_load`` under the last torques) less unload_rate (k + 1) dt, not
+        below unload_target (less the refusals' offset), as the rear-foot rows hold it."""
+        c = self.cfg.contact
+        floor = c.unload_target - self._refusal_offset
+        if not math.isfinite(c.unload_rate):
+            return [floor] * self.plan.shape[1]
+        load = self.rear_load(theta, dtheta, self.u_prev)
+        return [max(floor, load - c.unload_rate * (k + 1) * self.dt)
+                for k in range(self.plan.shape[1])]
 
     def _rear_plan_to_ramp(self, theta: np.ndarray, dtheta: np.ndarray) -> None:
         """``dsp_load_share`` while unloading: the plan's rear-leg torques, which the NMPCs
         solved before the swing NMPC plan with, become the shares at the unload ramp's load
-        at the end of each interval (the load now less unload_rate (k + 1) dt, not below
-        unload_target), instead of the last solve's, which held the rear foot's full share."""
-        c = self.cfg.contact
-        load = self.rear_load(theta, dtheta, self.u_prev)
-        floor = c.unload_target - self._refusal_offset
-        rear = list(swing_joints())
-        for k in range(self.plan.shape[1]):
-            target = max(floor, load - c.unload_rate * (k + 1) * self.dt) \
-                if math.isfinite(c.unload_rate) else floor
+        at the end of each interval (``_ramp_loads``), instead of the last solve's, which held
+        the rear foot's full share."""
+        rear = list(swing.JOINTS)
+        for k, target in enumerate(self._ramp_loads(theta, dtheta)):
             self.plan[rear, k] = self.load_share(theta, target)[rear]
 
     def rear_load(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray) -> float:
