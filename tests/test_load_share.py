@@ -92,6 +92,7 @@ def test_while_unloading_the_rear_plan_follows_the_ramp(heavy):
     # unloading they are the shares at the ramp's load, not the full share of the last solve
     ctrl, theta = heavy
     ctrl.reset()
+    ctrl.tau_hat = np.array([0.0, -20.0, 10.0, -5.0, 30.0])  # applied = share - estimate
     ctrl._unload = True
     ctrl.plan[:, :] = ctrl.load_share(theta)[:, None]
     load = ctrl.rear_load(theta, np.zeros(5), ctrl.u_prev)
@@ -99,6 +100,7 @@ def test_while_unloading_the_rear_plan_follows_the_ramp(heavy):
     c = ctrl.cfg.contact
     for k in range(ctrl.plan.shape[1]):
         target = max(c.unload_target, load - c.unload_rate * (k + 1) * ctrl.dt)
-        assert ctrl.plan[[3, 4], k] == pytest.approx(ctrl.load_share(theta, target)[[3, 4]])
+        assert ctrl.plan[[3, 4], k] == pytest.approx(
+            ctrl.load_share(theta, target)[[3, 4]] - ctrl.tau_hat[[3, 4]])
     assert ctrl.plan[3, 0] != pytest.approx(ctrl.load_share(theta)[3])
     ctrl.reset()

@@ -464,8 +464,12 @@ class Controller:
         at the end of each interval (``_ramp_loads``), instead of the last solve's, which held
         the rear foot's full share."""
         rear = list(swing.JOINTS)
+        lo, hi = self.cfg.paper.limits.torque
         for k, target in enumerate(self._ramp_loads(theta, dtheta)):
-            self.plan[rear, k] = self.load_share(theta, target)[rear]
+            # the plan holds applied torques: the share is what the nominal robot needs, so
+            # the estimate comes off it (as the energy term weighs u + tau_hat against it)
+            share = self.load_share(theta, target) - self.tau_hat
+            self.plan[rear, k] = np.clip(share[rear], lo, hi)
 
     def rear_load(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray) -> float:
         """The rear foot's vertical reaction in DSP (N) that the nominal model predicts at
