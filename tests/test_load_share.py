@@ -3,6 +3,7 @@ between the legs, and the swing NMPC's DSP energy term weighed against them."""
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -57,8 +58,6 @@ def test_the_swing_dsp_energy_is_weighed_against_the_share(heavy):
     ctrl, theta = heavy
     prob = ctrl.problems[("swing", True)]
     U, P, r_main, _, _ = prob.symbols
-    import casadi as ca
-
     f = ca.Function("r", [U, P], [r_main])
     data = dict(x0=np.concatenate((theta, np.zeros(5))), p=ctrl._p, tau_hat=np.zeros(5),
                 rear_rel=-0.1, s_offset=0.0, step_length=0.1, u_prev=np.zeros(5),
@@ -96,8 +95,10 @@ def test_while_unloading_the_rear_plan_follows_the_ramp(heavy):
     ctrl._unload = True
     ctrl.plan[:, :] = ctrl.load_share(theta)[:, None]
     load = ctrl.rear_load(theta, np.zeros(5), ctrl.u_prev)
-    ctrl._rear_plan_to_ramp(theta, np.zeros(5))
+    first = ctrl._load_share_now(theta, True, load)
     c = ctrl.cfg.contact
+    assert first == pytest.approx(
+        ctrl.load_share(theta, max(c.unload_target, load - c.unload_rate * ctrl.dt)))
     for k in range(ctrl.plan.shape[1]):
         target = max(c.unload_target, load - c.unload_rate * (k + 1) * ctrl.dt)
         assert ctrl.plan[[3, 4], k] == pytest.approx(

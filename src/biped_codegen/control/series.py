@@ -335,11 +335,9 @@ class Controller:
                     unload=float(self._unload), stop_stage=float(self._stop_stage),
                     unload_offset=self._refusal_offset, force_bias=self.force_bias,
                     rear_load0=self.rear_load(theta, dtheta, self.u_prev) if (
-                        self._unload and dsp) else 0.0,
-                    load_share=self._load_share_now(theta, dtheta, dsp))
+                        self._unload and dsp) else 0.0)
+        data["load_share"] = self._load_share_now(theta, dsp, data["rear_load0"])
         n = self.cfg.paper.horizon
-        if self._unload and np.any(data["load_share"]):
-            self._rear_plan_to_ramp(theta, dtheta)
         P = self.layout.pack(plan=self.plan, **data)
         plan_at = self.layout.span("plan")
         for name in self.order:
@@ -427,49 +425,52 @@ class Controller:
         the rear foot's (the swing tip's) Jacobian. With ``lam_y`` (N, while unloading) the
         rear foot's force is that share's scaled to lam_y: unloaded along its own direction,
         its friction ratio stays the share's as the load vanishes."""
+        return self._load_shares(theta, None if lam_y is None else [lam_y])[0]
+
+    def _load_shares(self, theta: np.ndarray, loads: list[float] | None) -> list[np.ndarray]:
+        """:meth:`load_share` at each rear load of ``loads`` (N; None: the whole share), the
+        statics and the cone's least squares solved once."""
         c = self.cfg.contact
         a = joint_torque(self.model.G(theta, self._p))
         b = np.linalg.solve(R.T, self.model.tip_jacobian(theta, self._p).T)  # (5, 2)
         lam = _cone_least_squares(b, a, c.mu_plan, c.normal_margin)
-        if lam_y is not None:  # unloaded along the shared force's own direction
-            lam = lam * (max(float(lam_y), 0.0) / lam[1])
-        return a - b @ lam
+        if loads is None:
+            return [a - b @ lam]
+        # unloaded along the shared force's own direction
+        return [a - b @ (lam * (max(float(y), 0.0) / lam[1])) for y in loads]
 
-    def _load_share_now(self, theta: np.ndarray, dtheta: np.ndarray, dsp: bool) -> np.ndarray:
+    def _load_share_now(self, theta: np.ndarray, dsp: bool, rear_load0: float) -> np.ndarray:
         """The ``load_share`` the NMPCs plan with this step: zeros unless in DSP with
         contact.dsp_load_share; while unloading, with the rear foot's load at the unload
-        ramp's first target (``_ramp_loads``)."""
+        ramp's first target, and then the plan's rear-leg torques (which the NMPCs solved
+        before the swing NMPC plan with) become the shares at the ramp's load at the end of
+        each interval, instead of the last solve's, which held the rear foot's full share.
+        ``rear_load0``: the rear load the ramp starts from (N, ``rear_load`` under the last
+        torques)."""
         c = self.cfg.contact
         if not (dsp and c.enabled and c.dsp_load_share):
             return np.zeros(5)
         if not self._unload:
-            return self.load_share(theta)
-        return self.load_share(theta, self._ramp_loads(theta, dtheta)[0])
+            return self._load_shares(theta, None)[0]
+        shares = self._load_shares(theta, self._ramp_loads(rear_load0))
+        rear = list(swing.JOINTS)
+        lo, hi = self.cfg.paper.limits.torque
+        for k, share in enumerate(shares):
+            # the plan holds applied torques: the share is what the nominal robot needs, so
+            # the estimate comes off it (as the energy term weighs u + tau_hat against it)
+            self.plan[rear, k] = np.clip((share - self.tau_hat)[rear], lo, hi)
+        return shares[0]
 
-    def _ramp_loads(self, theta: np.ndarray, dtheta: np.ndarray) -> list[float]:
+    def _ramp_loads(self, load: float) -> list[float]:
         """The unload ramp's rear load at the end of each interval of the horizon (N): the
-        load now (``rear_load`` under the last torques) less unload_rate (k + 1) dt, not
-        below unload_target (less the refusals' offset), as the rear-foot rows hold it."""
+        rear load ``load`` now less unload_rate (k + 1) dt, not below unload_target (less the
+        refusals' offset), as the rear-foot rows hold it."""
         c = self.cfg.contact
         floor = c.unload_target - self._refusal_offset
         if not math.isfinite(c.unload_rate):
             return [floor] * self.plan.shape[1]
-        load = self.rear_load(theta, dtheta, self.u_prev)
         return [max(floor, load - c.unload_rate * (k + 1) * self.dt)
                 for k in range(self.plan.shape[1])]
-
-    def _rear_plan_to_ramp(self, theta: np.ndarray, dtheta: np.ndarray) -> None:
-        """``dsp_load_share`` while unloading: the plan's rear-leg torques, which the NMPCs
-        solved before the swing NMPC plan with, become the shares at the unload ramp's load
-        at the end of each interval (``_ramp_loads``), instead of the last solve's, which held
-        the rear foot's full share."""
-        rear = list(swing.JOINTS)
-        lo, hi = self.cfg.paper.limits.torque
-        for k, target in enumerate(self._ramp_loads(theta, dtheta)):
-            # the plan holds applied torques: the share is what the nominal robot needs, so
-            # the estimate comes off it (as the energy term weighs u + tau_hat against it)
-            share = self.load_share(theta, target) - self.tau_hat
-            self.plan[rear, k] = np.clip(share[rear], lo, hi)
 
     def rear_load(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray) -> float:
         """The rear foot's vertical reaction in DSP (N) that the nominal model predicts at
