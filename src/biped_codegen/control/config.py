@@ -238,6 +238,12 @@ class Estimate(Group):
     measurement_filter: tuple[float, float] | None = opt(
         None, lo=0, lo_open=True, doc="(tau_angle, tau_rate) of the sensor filter, s")
     measurement_filter_joints: tuple[int, ...] = opt((2,), lo=0, hi=4, doc="0-based")
+    cancel_from_start: bool = opt(False, doc="with observer_loop 'sample': the interval's "
+                                  "first torques carry the inner loop's cancellation already "
+                                  "(u_plan - (tau_j - tau_hat), tau_j the last sample's "
+                                  "estimate), not from the first sample on, and the force "
+                                  "sensors' bias pairs the torques read with tau_j, not "
+                                  "tau_hat: every torque the plant gets is the plan's total")
     measurement_filter_model: bool = opt(False, doc="the sensor filter's rate predicted by "
                                          "the nominal model (its accelerations under the "
                                          "applied torques and the estimate) before each "

@@ -211,7 +211,7 @@ class Controller:
         self.update_estimate(meas, samples)
         dsp = phase is Phase.DSP
         if len(samples):
-            self.update_force_bias(theta, dtheta, samples, self.tau_hat)
+            self.update_force_bias(theta, dtheta, samples, self._held_estimate())
         self.update_stop_stage(meas, theta, dtheta)
         want = self.decide_lift_off(meas, theta, dsp, dtheta)
         unload = want and self.cfg.contact.enabled and self.cfg.contact.liftoff_unload
@@ -228,6 +228,10 @@ class Controller:
         self.plan[:, :-1] = self.plan[:, 1:].copy()  # warm start of the next interval
         self._u_plan, self._tau_ref, self._inner_steps = u.copy(), self.tau_hat.copy(), meas.steps
         self.stats["step_times"].append(time.perf_counter() - t_start)
+        if self._cancels_from_start():  # the cancellation the inner loop applies from the
+            # first sample on, applied from the step
+            lo, hi = self.cfg.paper.limits.torque
+            return np.clip(u - (self._held_estimate() - self.tau_hat), lo, hi)
         return u
 
     def read(self, meas: Measurement) -> tuple[np.ndarray, np.ndarray, Samples]:
@@ -294,6 +298,23 @@ class Controller:
             self.u_prev = static.copy()
         if c.touchdown_static in ("warm", "both"):
             self.plan[:, :] = static[:, None]
+
+    def _cancels_from_start(self) -> bool:
+        """``estimate.cancel_from_start`` in force: the observer runs in the inner loop and
+        has an estimate."""
+        return (self.cfg.estimate.cancel_from_start and self.observer is not None
+                and self.cfg.estimate.observer_loop == "sample" and self._observer_started)
+
+    def _held_estimate(self) -> np.ndarray:
+        """The estimate the torques of the last sample were held with (joint torques, N m).
+        The inner loop moves the plan's torques by the estimate's change, u = u_plan -
+        (tau_j - tau_hat), so that u + tau_j is the total the plan meant; with
+        ``estimate.cancel_from_start`` that is the observer's latest estimate tau_j, so the
+        force sensors' bias is the ground's departure from that total. Else ``tau_hat``
+        (the first torques of each interval are the plan's, held with it)."""
+        if self._cancels_from_start():
+            return np.linalg.solve(R.T, self.observer.estimate)
+        return self.tau_hat
 
     def update_estimate(self, meas: Measurement, samples: Samples) -> None:
         """The disturbance estimate the NMPCs plan with (``tau_hat``, joint torques, N m): the
