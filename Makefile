@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
 .PHONY: setup codegen test bench lint clean sim figures push-sweep family montecarlo plants \
-        neighbourhood departures budget gait load-share
+        neighbourhood departures budget gait load-share cancel-from-start
 
 setup: $(STAMP)
 
@@ -141,6 +141,33 @@ load-share: codegen
 	$(MC) --n $(MC_N) $(LS_OBS) --config docs/ranges/model-error.toml \
 	  --set 'disturbances=[{type="ParameterMismatch",mass_scale=1.0,inertia_scale=1.0,com_scale=1.0}]' \
 	  $(LS_ON) --out results/load-share/model-error-share
+
+# The inner loop's cancellation from the control step on (controller.estimate.cancel_from_start,
+# sessions 16-17) with the double support's load shared, around `nominal-sensed` with the
+# observer reading the rear foot's force, strict: case 1, its push (paired) and its noise
+# drawn, n = 200 (issue 14's table); the nominal robot under the +-10 % model error and the
+# 1.5x links alone, n = 100; case 1 and the model error without the share, n = 100. In
+# results/cancel-from-start/<row>/.
+CFS_ON = --set controller.estimate.cancel_from_start=true
+cancel-from-start: codegen
+	$(MC) --n $(MC_STRICT_N) $(LS_OBS) $(LS_ON) $(CFS_ON) --set 'disturbances=[$(CASE1)]' \
+	  --out results/cancel-from-start/case1
+	$(MC) --n $(MC_N) $(LS_OBS) $(LS_ON) $(CFS_ON) --config docs/ranges/model-error.toml \
+	  --set 'disturbances=[{type="ParameterMismatch",mass_scale=1.0,inertia_scale=1.0,com_scale=1.0}]' \
+	  --out results/cancel-from-start/model-error
+	$(MC) --n $(MC_STRICT_N) $(LS_OBS) $(LS_ON) $(CFS_ON) --paired \
+	  --set 'disturbances=[$(CASE1),{type="Push",t=2.0,dtheta3_deg=5.0,ddtheta3=1.0}]' \
+	  --out results/cancel-from-start/push
+	$(MC) --n $(MC_STRICT_N) $(LS_OBS) $(LS_ON) $(CFS_ON) --set seed=1 \
+	  --set 'disturbances=[$(CASE1),{type="MeasurementNoise",theta3_var=0.01,dtheta3_var=0.1}]' \
+	  --set 'controller.estimate.measurement_filter=[0.05,0.01]' \
+	  --out results/cancel-from-start/noise
+	$(MC) --n $(MC_N) $(LS_OBS) $(LS_ON) $(CFS_ON) $(LS_LINKS) --out results/cancel-from-start/links
+	$(MC) --n $(MC_N) $(LS_OBS) $(CFS_ON) --set 'disturbances=[$(CASE1)]' \
+	  --out results/cancel-from-start/case1-no-share
+	$(MC) --n $(MC_N) $(LS_OBS) $(CFS_ON) --config docs/ranges/model-error.toml \
+	  --set 'disturbances=[{type="ParameterMismatch",mass_scale=1.0,inertia_scale=1.0,com_scale=1.0}]' \
+	  --out results/cancel-from-start/model-error-no-share
 
 # Every named scenario on the hybrid plant (ideal and strict contact) and on MuJoCo, in
 # results/plants/ (plants.json, plants.md: the README's table).
