@@ -13,6 +13,7 @@ import pytest
 
 from biped_codegen import disturbances as dist
 from biped_codegen.control import Controller, ControllerConfig
+from biped_codegen.control.config import ConfigError
 from biped_codegen.observer import Observer
 from biped_codegen.params import default_params
 from biped_codegen.plant import Plant, PlantConfig
@@ -76,5 +77,9 @@ def test_the_bias_pairs_the_reading_with_the_torques_held(runs):
             assert moved > 1.0, moved
 
 
-def test_off_by_default():
+def test_off_by_default_and_only_with_the_inner_loop():
     assert ControllerConfig().estimate.cancel_from_start is False
+    with pytest.raises(ConfigError, match="controller.estimate.cancel_from_start.*"
+                       "observer_loop"):
+        ControllerConfig.from_dict({"estimate": {"cancel_from_start": True,
+                                                 "observer_loop": "control"}})

@@ -249,6 +249,12 @@ class Estimate(Group):
                                          "applied torques and the estimate) before each "
                                          "sample pulls it: lag-free without the model error")
 
+    def validate(self) -> None:
+        if self.cancel_from_start and self.observer_loop != "sample":
+            raise ConfigError(f"{self.KEY}.cancel_from_start: needs observer_loop = 'sample' "
+                              "(the inner loop's cancellation it starts at the control step); "
+                              f"got observer_loop = {self.observer_loop!r}: set one of them")
+
 
 @dataclass(frozen=True)
 class Solver(Group):

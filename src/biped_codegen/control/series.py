@@ -231,7 +231,10 @@ class Controller:
         if self._cancels_from_start():  # the cancellation the inner loop applies from the
             # first sample on, applied from the step
             lo, hi = self.cfg.paper.limits.torque
-            return np.clip(u - (self._held_estimate() - self.tau_hat), lo, hi)
+            first = u - (self._held_estimate() - self.tau_hat)
+            clipped = np.clip(first, lo, hi)
+            self.stats["inner_clipped"] += int(np.any(clipped != first))  # as the inner loop
+            return clipped
         return u
 
     def read(self, meas: Measurement) -> tuple[np.ndarray, np.ndarray, Samples]:
