@@ -210,8 +210,9 @@ class Controller:
         self.on_touchdown(meas, theta, phase)
         self.update_estimate(meas, samples)
         dsp = phase is Phase.DSP
+        held = self._held_estimate()  # the estimate the last sample's torques were held with
         if len(samples):
-            self.update_force_bias(theta, dtheta, samples, self._held_estimate())
+            self.update_force_bias(theta, dtheta, samples, held)
         self.update_stop_stage(meas, theta, dtheta)
         want = self.decide_lift_off(meas, theta, dsp, dtheta)
         unload = want and self.cfg.contact.enabled and self.cfg.contact.liftoff_unload
@@ -231,7 +232,7 @@ class Controller:
         if self._cancels_from_start():  # the cancellation the inner loop applies from the
             # first sample on, applied from the step
             lo, hi = self.cfg.paper.limits.torque
-            first = u - (self._held_estimate() - self.tau_hat)
+            first = u - (held - self.tau_hat)
             clipped = np.clip(first, lo, hi)
             self.stats["inner_clipped"] += int(np.any(clipped != first))  # as the inner loop
             return clipped
@@ -316,7 +317,7 @@ class Controller:
         force sensors' bias is the ground's departure from that total. Else ``tau_hat``
         (the first torques of each interval are the plan's, held with it)."""
         if self._cancels_from_start():
-            return np.linalg.solve(R.T, self.observer.estimate)
+            return joint_torque(self.observer.estimate)
         return self.tau_hat
 
     def update_estimate(self, meas: Measurement, samples: Samples) -> None:
