@@ -221,22 +221,39 @@ class Controller:
         # the inner loop's projection: an unloaded rear foot keeps no lower bound there
         self._unload = unload
         u = self.solve_series(meas, theta, dtheta, dsp)
-        if self._projection is not None:  # the interval's first torques, before a sample
-            u = self._project(theta, dtheta, u, self.tau_hat, dsp, unload)
-            self.stats["projection_failures"] = self._projection.failures
+        if self._cancels_from_start():
+            # the first torques go the inner loop's way: the cancellation it applies from the
+            # first sample on, then the projection with the estimate they are held with, then
+            # the limits (projected before the cancellation, a limit that then binds moves the
+            # forces the projection kept)
+            first = self._first_torques(theta, dtheta, u, held, dsp, unload)
+            u_plan = first + (held - self.tau_hat)  # in the plan's frame, as the inner loop
+        else:
+            if self._projection is not None:  # the interval's first torques, before a sample
+                u = self._project(theta, dtheta, u, self.tau_hat, dsp, unload)
+                self.stats["projection_failures"] = self._projection.failures
+            first = u_plan = u
         self.lift_off = want and (not unload or self.rear_load(theta, dtheta, u)
                                   <= self.cfg.contact.liftoff_max_load)
         self.plan[:, :-1] = self.plan[:, 1:].copy()  # warm start of the next interval
-        self._u_plan, self._tau_ref, self._inner_steps = u.copy(), self.tau_hat.copy(), meas.steps
+        self._u_plan, self._tau_ref, self._inner_steps = u_plan.copy(), self.tau_hat.copy(), \
+            meas.steps
         self.stats["step_times"].append(time.perf_counter() - t_start)
-        if self._cancels_from_start():  # the cancellation the inner loop applies from the
-            # first sample on, applied from the step
-            lo, hi = self.cfg.paper.limits.torque
-            first = u - (held - self.tau_hat)
-            clipped = np.clip(first, lo, hi)
-            self.stats["inner_clipped"] += int(np.any(clipped != first))  # as the inner loop
-            return clipped
-        return u
+        return first
+
+    def _first_torques(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray,
+                       held: np.ndarray, dsp: bool, unload: bool) -> np.ndarray:
+        """``estimate.cancel_from_start``: the interval's first torques (N m), as the inner
+        loop makes a sample's: the plan's u moved by the estimate's change since the plan,
+        u - (held - tau_hat), through the contact projection with ``held`` (when on), within
+        the actuator limits (a clip counted as the inner loop's is)."""
+        first = u - (held - self.tau_hat)
+        if self._projection is not None:
+            first = self._project(theta, dtheta, first, held, dsp, unload)
+        lo, hi = self.cfg.paper.limits.torque
+        clipped = np.clip(first, lo, hi)
+        self.stats["inner_clipped"] += int(np.any(clipped != first))
+        return clipped
 
     def read(self, meas: Measurement) -> tuple[np.ndarray, np.ndarray, Samples]:
         """Read and filter: (theta, dtheta, samples) as the controller sees them (rad, rad/s),
