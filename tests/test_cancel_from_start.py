@@ -83,3 +83,49 @@ def test_off_by_default_and_only_with_the_inner_loop():
                        "observer_loop"):
         ControllerConfig.from_dict({"estimate": {"cancel_from_start": True,
                                                  "observer_loop": "control"}})
+
+
+
+# A case-1 draw (seed 1's draw 3 of `make cancel-from-start`'s case-1 row) whose first
+# torques, projected before the cancellation, had the knee pushed past its limit by the
+# estimate's change: the clip took ~110 N m off the knee, the base foot's force fell by
+# ~440 N, and the CoP left the heel at the interval's first sub-step (0.860 s).
+DRAW3 = [{"type": "ParameterMismatch", "mass_scale": 1.38138209627046,
+          "inertia_scale": 1.4049253361767398, "com_scale": 1.600145869052021},
+         {"type": "JointFriction", "k1": 38.412262739581195, "k2": 5.91114584658981},
+         {"type": "ConstantTorque", "torque": 39.51842999503097}]
+
+
+def test_the_first_torques_keep_the_projections_rows_after_the_limits():
+    """With the contact projection on, the torques the plant gets at each control step keep
+    its rows (CoP on the sole, the cones, the normal forces; the sensors' bias included)
+    under the estimate they are held with, after the actuator limits: the projection sees
+    the torques after the cancellation, so no limit binds after it. 0.9 s of the draw, which
+    fell at 0.860 s when the first torques were projected before the cancellation."""
+    from biped_codegen.compiled import load_model
+    from biped_codegen.control.projection import ContactProjection
+    from biped_codegen.joints import joint_torque
+    from biped_codegen.scenarios import get_scenario, make_plant
+
+    sc = get_scenario(merge(SCENARIOS["nominal-sensed"], {
+        "controller": {"contact": {"dsp_load_share": True},
+                       "estimate": {"cancel_from_start": True}},
+        "observer": {"c": 1000, "forces": True}, "disturbances": DRAW3}))
+    assert sc.controller.contact.inner_projection
+    model = load_model()
+    plant = make_plant(sc, model)
+    obs = Observer(sc.params, c=1000, forces=True)
+    ctrl = Controller(sc.params, sc.controller, model=model, observer=obs, dt=sc.plant.dt)
+    rows = ContactProjection(model, sc.params.vector(), (sc.params.heel, sc.params.toe),
+                             sc.controller.contact, sc.controller.paper.limits.torque)
+    hold = sc.plant.h * sc.plant.sample_every  # the first torques' hold to the first sample, s
+    theta0 = start_pose(sc.params)
+    meas = plant.reset(theta0, np.zeros(5), Phase.DSP)
+    ctrl.reset(start=(theta0, np.zeros(5)))
+    while meas.t < 0.9:
+        u = ctrl.step(meas)
+        g = rows.all_rows(meas.theta, meas.dtheta, u + joint_torque(obs.estimate),
+                          meas.phase is Phase.DSP, ctrl._unload, hold, ctrl.force_bias)[0]
+        assert np.max(g[np.isfinite(g)]) < 1e-6, (meas.t, g)
+        meas = plant.step(u, lift_off=ctrl.lift_off, inner=ctrl.inner)
+        assert plant.fall is None, plant.fall
