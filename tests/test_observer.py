@@ -391,3 +391,37 @@ def test_gain_bound(ssp_run):
         gain_bound(P_NOM, np.ones(3))
     with pytest.raises(ValueError):
         gain_bound(P_NOM, -1.0)
+
+
+# -- impulses ------------------------------------------------------------------------------------
+def test_a_push_is_held_as_an_impact_with_impulse_rate():
+    """Case 2's push (theta3' +1 rad/s at one instant) on the held robot: the paper's observer
+    takes the rate jump as a disturbance (T_hat_3 moves by ~c times the jump within a sample
+    and is still hundreds of N m off 20 ms later); with ``impulse_rate`` 0.3 rad/s the sample
+    interval of the jump is held as an impact, exactly one, at the push, and the estimate
+    stays on T_dist. Before the push the two observers agree to round-off (the threshold never
+    fires on the held robot's samples)."""
+    from biped_codegen.disturbances import Push
+
+    theta0 = start_pose()
+    t_push = 0.3
+    plant = Plant(P_NOM, disturbances=(ConstantTorque(TAU), Push(t=t_push, dtheta3_deg=0.0,
+                                                                  ddtheta3=1.0)), config=FREE)
+    paper, held = Observer(P_NOM), Observer(P_NOM, impulse_rate=0.3)
+    t, (e_paper, e_held), _ = run(plant, pd_hold(theta0), 20, theta0,
+                                  observers=(paper, held))
+    before = t < t_push - 1e-9
+    assert np.max(np.abs(e_paper[before] - e_held[before])) < 1e-9
+    assert held.impulses == 1 and abs(held.impulse_times[0] - t_push) <= 1.5e-3, \
+        held.impulse_times
+    assert paper.impulses == 0
+    after = (t > t_push) & (t < t_push + 0.021)  # the control step after the push
+    assert np.min(np.abs(e_paper[after] - T_TRUE)[:, 2]) > 200.0, e_paper[after]
+    assert np.max(np.abs(e_held[after] - T_TRUE)) < 5.0, e_held[after]
+
+
+def test_impulse_rate_is_checked():
+    for bad in (0.0, -1.0, float("nan"), True, "0.3"):
+        with pytest.raises(ValueError, match="observer.impulse_rate"):
+            Observer(P_NOM, impulse_rate=bad)
+    assert Observer(P_NOM).impulse_rate == float("inf")

@@ -64,12 +64,24 @@ this way: after a touchdown the observer re-converges to it.) A touchdown behind
 (SSP -> DSP with no swap: how the robot stops) is an impact too: the estimate is held over
 that interval in the same labels.
 
+Impulses (``impulse_rate``, rad/s; off, inf, by default: the paper's observer): a push
+modelled as an impact (the paper's case 2: theta3' jumps by 1 rad/s at one instant) is a
+rate jump no bounded torque gives within one sample. Taken as disturbance it moves T_hat by
+about c times the jump (~900 N m at c 1000) within a sample, and the estimate then decays
+over tens of ms: a torque pulse the inner loop cancels after the push has ended, and the
+NMPCs' filtered estimate carries it too. With a finite ``impulse_rate`` an interval whose
+rate change departs from the model's under u and the estimate by more than that (any
+component, rad/s: theta'_k+1 - theta'_k - h a_n(R^T u + T_hat)) is taken as an impact, as at
+a touchdown: the estimate is held over it (counted in ``impulses``, the times in
+``impulse_times``). The NMPCs see the jump in the measured state.
+
 Noise: T_hat = Psi + c theta' passes rate-sensor noise into the estimate with gain ~c (N m per
 rad/s); e.g. case 3's sigma = 0.32 rad/s on theta3' gives ~300 N m of noise on T_hat_3.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -86,7 +98,9 @@ N = 5
 class Observer:
     """NDO on the nominal model ``params`` with gain ``c`` (1/s scale: L = c D_n^-1, P = c theta').
     ``forces``: the rear foot's ground force in DSP is read from ``samples.force`` (the
-    plant's ``force_sensors``) instead of the nominal model's lambda_n.
+    plant's ``force_sensors``) instead of the nominal model's lambda_n. ``impulse_rate``
+    (rad/s, > 0; inf: off): a sample interval whose rate change the model does not explain by
+    more than that is held as an impact (module docstring, "Impulses").
 
     Feed it the sensor samples of each control interval with :meth:`update`; it returns the
     estimate T_hat (5,), a generalized force on theta in N m, in the labels of the last sample.
@@ -94,7 +108,7 @@ class Observer:
 
     def __init__(
         self, params: Params, c: float = 1000.0, model: CompiledModel | None = None,
-        forces: bool = False,
+        forces: bool = False, impulse_rate: float = math.inf,
     ) -> None:
         if isinstance(c, bool) or not isinstance(c, int | float | np.floating | np.integer):
             raise ValueError(f"observer.c: expected a number (the gain, 1/s), got {c!r}")
@@ -104,9 +118,15 @@ class Observer:
         if not isinstance(forces, bool):
             raise ValueError(f"observer.forces: expected true or false (read the rear foot's "
                              f"measured force in DSP), got {forces!r}")
+        if isinstance(impulse_rate, bool) or not isinstance(
+                impulse_rate, int | float | np.floating | np.integer) or not (
+                impulse_rate > 0.0):
+            raise ValueError(f"observer.impulse_rate: expected a number > 0 (rad/s; inf turns "
+                             f"it off), got {impulse_rate!r}")
         self.params = params
         self.c = c
         self.forces = forces
+        self.impulse_rate = float(impulse_rate)
         self.model = model or load_model()
         self._p = params.vector()
         self.reset()
@@ -117,6 +137,8 @@ class Observer:
         self._t_hat = np.zeros(N)
         self._last: dict[str, Any] | None = None
         self._lam = np.zeros(2)
+        self.impulses = 0  # intervals held as impacts (impulse_rate)
+        self.impulse_times: list[float] = []  # their ends, s
 
     @property
     def estimate(self) -> np.ndarray:
@@ -285,6 +307,7 @@ class Observer:
             w = np.einsum("nij,nj->ni", v @ (gain[:, :, None] * vt), f)
             # a touchdown behind the base foot (DSP without a swap) is an impact too
             rear_td = (phase[:-1] == 0) & (phase[1:] == 1) & (dsteps == 0)
+            watch = math.isfinite(self.impulse_rate)
             for j in range(n_int):
                 if dsteps[j] > 0:  # touchdown: hold the estimate, swap the labels
                     for _ in range(int(dsteps[j])):
@@ -292,6 +315,13 @@ class Observer:
                 elif rear_td[j]:  # hold the estimate over the impact, keep the labels
                     continue
                 elif h[j] > 0:
+                    # the rate change the model leaves unexplained under u and the estimate:
+                    # f / c = dtheta'/h - a_n(R^T u), less M T_hat
+                    if watch and np.max(np.abs(h[j] * (f[j] / self.c - m_bar[j] @ t_hat))) \
+                            > self.impulse_rate:
+                        self.impulses += 1  # an impulse: held, as an impact
+                        self.impulse_times.append(float(t[j + 1]))
+                        continue
                     t_hat = e_mat[j] @ t_hat + w[j]
         if not np.all(np.isfinite(t_hat)):
             raise FloatingPointError("Observer.update: the estimate became non-finite")

@@ -295,15 +295,17 @@ def _number(value: Any, key: str, what: str) -> float:
 
 
 def _observer_table(table: Any) -> dict | None:
-    """The ``[observer]`` table checked: ``on`` (bool), ``c`` (the gain, 1/s, > 0) and
-    ``forces`` (bool: read the rear foot's measured force in DSP)."""
+    """The ``[observer]`` table checked: ``on`` (bool), ``c`` (the gain, 1/s, > 0),
+    ``forces`` (bool: read the rear foot's measured force in DSP) and ``impulse_rate``
+    (rad/s, > 0, inf for off: a rate jump the model does not explain held as an impact)."""
     if table is None:
         return None
     if not isinstance(table, Mapping):
         raise ScenarioError(f"observer: expected a table, got {table!r}")
     for key in table:
-        if key not in ("on", "c", "forces"):
-            raise ScenarioError(f"observer.{key}: unknown key (allowed: c, forces, on)")
+        if key not in ("on", "c", "forces", "impulse_rate"):
+            raise ScenarioError(f"observer.{key}: unknown key (allowed: c, forces, "
+                                f"impulse_rate, on)")
     for key in ("on", "forces"):
         if key in table and not isinstance(table[key], bool):
             raise ScenarioError(f"observer.{key}: expected true or false, got {table[key]!r}")
@@ -312,6 +314,12 @@ def _observer_table(table: Any) -> dict | None:
         if not (math.isfinite(c) and c > 0):
             raise ScenarioError(f"observer.c: must be a finite number > 0 (the gain, 1/s), "
                                 f"got {c}")
+    if "impulse_rate" in table:
+        r = _number(table["impulse_rate"], "observer.impulse_rate",
+                    "the rate jump held as an impact, rad/s")
+        if not r > 0:
+            raise ScenarioError(f"observer.impulse_rate: must be > 0 (rad/s; inf turns it "
+                                f"off), got {r}")
     return dict(table)
 
 
