@@ -104,6 +104,8 @@ def _summarize(sc, plant, ctrl, end_reason: str, rest_since: float | None, wall:
                                         "theta_rad": last.theta.tolist(),
                                         "dtheta_rad_s": last.dtheta.tolist()}
     summary.update(_observer_figures(a, td_times))
+    obs = getattr(ctrl, "observer", None)  # observer.impulse_rate's held intervals
+    summary["observer_impulse_times_s"] = None if obs is None else list(obs.impulse_times)
     summary.update(_push_figures(plant.log.events, tds, steady_steps))
     summary.update(_torque_content(a))
     return json_clean(summary)
