@@ -308,6 +308,30 @@ def test_unload_rate_ramps_the_rear_target_down_from_the_measured_load(k):
     assert upper(float("inf"), 40.0) > 0
 
 
+@pytest.mark.parametrize("k", [0, 2])
+def test_unload_band_keeps_the_rear_load_on_the_ramp(k):
+    """With a finite unload_band b (and unload_rate r) the unloading rear foot's load is
+    also held at least the ramp's target less b: a row >= 0 below max(unload_target,
+    L0 - r t_k) - b, none without the band or while not unloading; the ceiling stays."""
+    def rows(band, lam_y, unload=1.0, l0=120.0):
+        ctx = _ctx(0.0, 500.0, lam=(0.0, lam_y), dsp=True, unload_rate=2000.0,
+                   unload_band=band)
+        ctx.data.update(unload=unload, rear_load0=l0)
+        ctx.dt = 0.02
+        ctx.theta = [ca.DM.zeros(5, 1)] * 3
+        ctx.forces = [ctx.forces[0]] * 3
+        return [float(v) for v in contact.rear_foot(ctx, k).v]
+
+    target = max(120.0 - 2000.0 * (k + 1) * 0.02, ControllerConfig().contact.unload_target)
+    floor = target - 30.0
+    assert len(rows(float("inf"), 0.0)) == 4  # no floor row without the band
+    assert rows(30.0, floor)[-1] == pytest.approx(0.0, abs=1e-12)
+    assert rows(30.0, floor - 5.0)[-1] > 0  # fell faster than the ramp
+    assert rows(30.0, floor + 5.0)[-1] < 0
+    assert rows(30.0, floor - 5.0, unload=0.0)[-1] == 0.0  # only while unloading
+    assert rows(30.0, target + 5.0)[1] > 0  # the ceiling as before
+
+
 def test_nominal_contact_lifts_off_on_the_strict_ground():
     """The named attempt (issue 14, work in progress): on the strict ground the controller
     unloads the rear foot and lifts off (accepted at <= 1 N, none refused), and the first

@@ -326,6 +326,10 @@ class Contact(Group):
     unload_rate: float = opt(math.inf, lo=0, lo_open=True, infinite=True, doc="the rear "
                              "load's target falls from its measured value at this rate while "
                              "unloading, N/s (inf: at once)")
+    unload_band: float = opt(math.inf, lo=0, infinite=True, doc="with a finite "
+                             "unload_rate: while unloading the rear load also stays at least "
+                             "the ramp's target less this, N (inf: no floor; the load may "
+                             "fall faster than the ramp)")
     refusal_step: float = opt(0.0, lo=0, hi=100.0, doc="with liftoff_unload: each refused "
                               "lift-off (still in DSP after the request) lowers the rear load "
                               "the unloading plans for by this much, N (0: off)")

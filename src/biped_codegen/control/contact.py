@@ -118,13 +118,16 @@ def rear_foot(ctx: Context, k: int) -> Terms:
     # refused lift-offs: the ground carries `offset` more than the model says
     offset = unload * ctx.data["unload_offset"] if "unload_offset" in ctx.data else 0.0
     target = c.unload_target - offset
-    if math.isfinite(c.unload_rate) and "rear_load0" in ctx.data:  # ramped down from its load
+    ramped = math.isfinite(c.unload_rate) and "rear_load0" in ctx.data
+    if ramped:  # ramped down from its load
         target = ca.fmax(target, ctx.data["rear_load0"] - c.unload_rate * (k + 1) * ctx.dt)
     v = []
     for _, lam in _forces(ctx, k):
         held = lam[1] + offset
         v += [(lower - lam[1]) / s, unload * (lam[1] - target) / s,
               (lam[0] - c.mu_plan * held) / sf, (-lam[0] - c.mu_plan * held) / sf]
+        if ramped and math.isfinite(c.unload_band):  # handed over at the ramp's rate
+            v.append(unload * (target - c.unload_band - lam[1]) / s)
     return Terms(v=v)
 
 
