@@ -146,7 +146,10 @@ load-share: codegen
 # sessions 16-17) with the double support's load shared, around `nominal-sensed` with the
 # observer reading the rear foot's force, strict: case 1, its push (paired) and its noise
 # drawn, n = 200 (issue 14's table); the nominal robot under the +-10 % model error and the
-# 1.5x links alone, n = 100; case 1 and the model error without the share, n = 100. In
+# 1.5x links alone, n = 100; case 1 and the model error without the share, n = 100; and two
+# settings beside them (session 18): case 1 with the unload ramp's floor
+# (contact.unload_band 30 N), n = 200, and its push with the observer holding the push as
+# an impact (observer.impulse_rate 0.3 rad/s), paired, n = 100. In
 # results/cancel-from-start/<row>/.
 CFS_ON = --set controller.estimate.cancel_from_start=true
 cancel-from-start: codegen
@@ -168,6 +171,11 @@ cancel-from-start: codegen
 	$(MC) --n $(MC_N) $(LS_OBS) $(CFS_ON) --config docs/ranges/model-error.toml \
 	  --set 'disturbances=[{type="ParameterMismatch",mass_scale=1.0,inertia_scale=1.0,com_scale=1.0}]' \
 	  --out results/cancel-from-start/model-error-no-share
+	$(MC) --n $(MC_STRICT_N) $(LS_OBS) $(LS_ON) $(CFS_ON) --set controller.contact.unload_band=30 \
+	  --set 'disturbances=[$(CASE1)]' --out results/cancel-from-start/case1-unload-band
+	$(MC) --n $(MC_N) $(LS_OBS) $(LS_ON) $(CFS_ON) --set observer.impulse_rate=0.3 --paired \
+	  --set 'disturbances=[$(CASE1),{type="Push",t=2.0,dtheta3_deg=5.0,ddtheta3=1.0}]' \
+	  --out results/cancel-from-start/push-impulse
 
 # Every named scenario on the hybrid plant (ideal and strict contact) and on MuJoCo, in
 # results/plants/ (plants.json, plants.md: the README's table).

@@ -101,7 +101,9 @@ def test_the_first_torques_keep_the_projections_rows_after_the_limits():
     its rows (CoP on the sole, the cones, the normal forces; the sensors' bias included)
     under the estimate they are held with, after the actuator limits: the projection sees
     the torques after the cancellation, so no limit binds after it. 0.9 s of the draw, which
-    fell at 0.860 s when the first torques were projected before the cancellation."""
+    fell at 0.860 s when the first torques were projected before the cancellation. A
+    lift-off is asked only when the rear load under those torques is at most
+    ``liftoff_max_load``."""
     from biped_codegen.compiled import load_model
     from biped_codegen.control.projection import ContactProjection
     from biped_codegen.joints import joint_torque
@@ -116,16 +118,24 @@ def test_the_first_torques_keep_the_projections_rows_after_the_limits():
     plant = make_plant(sc, model)
     obs = Observer(sc.params, c=1000, forces=True)
     ctrl = Controller(sc.params, sc.controller, model=model, observer=obs, dt=sc.plant.dt)
-    rows = ContactProjection(model, sc.params.vector(), (sc.params.heel, sc.params.toe),
-                             sc.controller.contact, sc.controller.paper.limits.torque)
+    c = sc.controller.contact
+    rows = ContactProjection(model, sc.params.vector(), (sc.params.heel, sc.params.toe), c,
+                             sc.controller.paper.limits.torque)
     hold = sc.plant.h * sc.plant.sample_every  # the first torques' hold to the first sample, s
     theta0 = start_pose(sc.params)
     meas = plant.reset(theta0, np.zeros(5), Phase.DSP)
     ctrl.reset(start=(theta0, np.zeros(5)))
+    lift_offs = 0
     while meas.t < 0.9:
         u = ctrl.step(meas)
-        g = rows.all_rows(meas.theta, meas.dtheta, u + joint_torque(obs.estimate),
-                          meas.phase is Phase.DSP, ctrl._unload, hold, ctrl.force_bias)[0]
+        dsp = meas.phase is Phase.DSP
+        g = rows.all_rows(meas.theta, meas.dtheta, u + joint_torque(obs.estimate), dsp,
+                          ctrl._unload, hold, ctrl.force_bias)[0]
         assert np.max(g[np.isfinite(g)]) < 1e-6, (meas.t, g)
+        if ctrl.lift_off and dsp:  # asked on the rear load under the torques the plant gets
+            lift_offs += 1
+            rear = rows.forces(meas.theta, meas.dtheta, u + joint_torque(obs.estimate), True)
+            assert rear[3] + ctrl.force_bias[3] <= c.liftoff_max_load + 1e-9, (meas.t, rear)
         meas = plant.step(u, lift_off=ctrl.lift_off, inner=ctrl.inner)
         assert plant.fall is None, plant.fall
+    assert lift_offs >= 1  # the walk's first lift-off is inside the 0.9 s

@@ -13,7 +13,9 @@ The terms, per prediction step k, at the ground forces of the start of interval 
   ``unload_target`` instead (with a finite ``unload_rate``: down to it from the measured load
   at that rate over the horizon, so that the load is handed over rather than thrown off; the
   friction rows follow, |lam_x| <= mu lam_y, at the tighter scale ``unload_friction_scale``:
-  the cone must hold as the load vanishes).
+  the cone must hold as the load vanishes; with a finite ``unload_band`` the load also stays
+  at least the ramp's target less the band, handed over at the ramp's rate rather than
+  dropped at once).
 
 The swing and torso NMPCs keep the base foot's rows too: their torques change its reaction.
 The forces are the nominal model's (``base_reaction``: (Fx, Fy), Fy positive up; lam: the
@@ -106,7 +108,9 @@ def rear_foot(ctx: Context, k: int) -> Terms:
     """DSP: the rear foot's lam_y >= normal_margin and |lam_x| <= mu_plan lam_y (soft, N);
     while unloading (flag ``unload``) lam_y at most unload_target instead, both lowered by
     ``unload_offset`` (the load the ground carried beyond the model at refused lift-offs,
-    ``contact.refusal_step``), which the cone rows then add to lam_y. Nothing in SSP."""
+    ``contact.refusal_step``), which the cone rows then add to lam_y; with a ramp
+    (``unload_rate``) and a finite ``unload_band``, also lam_y >= the ramp's target less the
+    band. Nothing in SSP."""
     if not ctx.dsp:
         return Terms()
     c = ctx.cfg.contact

@@ -233,7 +233,8 @@ class Controller:
                 u = self._project(theta, dtheta, u, self.tau_hat, dsp, unload)
                 self.stats["projection_failures"] = self._projection.failures
             first = u_plan = u
-        self.lift_off = want and (not unload or self.rear_load(theta, dtheta, u)
+        # the rear load under the torques the plant gets (u_plan + tau_hat = first + held)
+        self.lift_off = want and (not unload or self.rear_load(theta, dtheta, u_plan)
                                   <= self.cfg.contact.liftoff_max_load)
         self.plan[:, :-1] = self.plan[:, 1:].copy()  # warm start of the next interval
         self._u_plan, self._tau_ref, self._inner_steps = u_plan.copy(), self.tau_hat.copy(), \
