@@ -85,7 +85,6 @@ def test_off_by_default_and_only_with_the_inner_loop():
                                                  "observer_loop": "control"}})
 
 
-
 # A case-1 draw (seed 1's draw 3 of `make cancel-from-start`'s case-1 row) whose first
 # torques, projected before the cancellation, had the knee pushed past its limit by the
 # estimate's change: the clip took ~110 N m off the knee, the base foot's force fell by

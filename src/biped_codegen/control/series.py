@@ -226,7 +226,8 @@ class Controller:
             # first sample on, then the projection with the estimate they are held with, then
             # the limits (projected before the cancellation, a limit that then binds moves the
             # forces the projection kept)
-            first = self._first_torques(theta, dtheta, u, held, dsp, unload)
+            first = self._project_and_limit(theta, dtheta, u - (held - self.tau_hat), held,
+                                            dsp, unload)
             u_plan = first + (held - self.tau_hat)  # in the plan's frame, as the inner loop
         else:
             if self._projection is not None:  # the interval's first torques, before a sample
@@ -242,18 +243,17 @@ class Controller:
         self.stats["step_times"].append(time.perf_counter() - t_start)
         return first
 
-    def _first_torques(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray,
-                       held: np.ndarray, dsp: bool, unload: bool) -> np.ndarray:
-        """``estimate.cancel_from_start``: the interval's first torques (N m), as the inner
-        loop makes a sample's: the plan's u moved by the estimate's change since the plan,
-        u - (held - tau_hat), through the contact projection with ``held`` (when on), within
-        the actuator limits (a clip counted as the inner loop's is)."""
-        first = u - (held - self.tau_hat)
+    def _project_and_limit(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray,
+                           tau_j: np.ndarray, dsp: bool, unload: bool) -> np.ndarray:
+        """The torques the plant gets from the cancelled ones u (N m): through the contact
+        projection with the estimate ``tau_j`` they are held with (when on), then within the
+        actuator limits (a clip counted in ``inner_clipped``). The inner loop's last stage,
+        and with ``estimate.cancel_from_start`` the control step's."""
         if self._projection is not None:
-            first = self._project(theta, dtheta, first, held, dsp, unload)
+            u = self._project(theta, dtheta, u, tau_j, dsp, unload)
         lo, hi = self.cfg.paper.limits.torque
-        clipped = np.clip(first, lo, hi)
-        self.stats["inner_clipped"] += int(np.any(clipped != first))
+        clipped = np.clip(u, lo, hi)
+        self.stats["inner_clipped"] += int(np.any(clipped != u))
         return clipped
 
     def read(self, meas: Measurement) -> tuple[np.ndarray, np.ndarray, Samples]:
@@ -612,13 +612,9 @@ class Controller:
         c = self.cfg.contact
         if c.enabled and c.inner_ankle_clip:
             u = self._clip_ankle(sample, u, tau_j)
-        if self._projection is not None:
-            u = self._project(sample.theta[-1], sample.dtheta[-1], u, tau_j,
-                              Phase.parse(int(sample.phase[-1])) is Phase.DSP, self._unload)
-        lo, hi = self.cfg.paper.limits.torque
-        clipped = np.clip(u, lo, hi)
-        self.stats["inner_clipped"] += int(np.any(clipped != u))
-        return clipped
+        return self._project_and_limit(sample.theta[-1], sample.dtheta[-1], u, tau_j,
+                                       Phase.parse(int(sample.phase[-1])) is Phase.DSP,
+                                       self._unload)
 
     def _project(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray,
                  tau_j: np.ndarray, dsp: bool, unloading: bool) -> np.ndarray:
