@@ -149,7 +149,8 @@ load-share: codegen
 # 1.5x links alone, n = 100; case 1 and the model error without the share, n = 100; and two
 # settings beside them (session 18): case 1 with the unload ramp's floor
 # (contact.unload_band 30 N), n = 200, and its push with the observer holding the push as
-# an impact (observer.impulse_rate 0.3 rad/s), paired, n = 100. In
+# an impact (observer.impulse_rate 0.3 rad/s), paired, n = 100; the model error with
+# contact.normal_margin 30, 40 and 50 N and case 1 with 40 N, n = 100. In
 # results/cancel-from-start/<row>/.
 CFS_ON = --set controller.estimate.cancel_from_start=true
 cancel-from-start: codegen
@@ -176,6 +177,14 @@ cancel-from-start: codegen
 	$(MC) --n $(MC_N) $(LS_OBS) $(LS_ON) $(CFS_ON) --set observer.impulse_rate=0.3 --paired \
 	  --set 'disturbances=[$(CASE1),{type="Push",t=2.0,dtheta3_deg=5.0,ddtheta3=1.0}]' \
 	  --out results/cancel-from-start/push-impulse
+	for m in 30 40 50; do \
+	  $(MC) --n $(MC_N) $(LS_OBS) $(LS_ON) $(CFS_ON) --set controller.contact.normal_margin=$$m \
+	    --config docs/ranges/model-error.toml \
+	    --set 'disturbances=[{type="ParameterMismatch",mass_scale=1.0,inertia_scale=1.0,com_scale=1.0}]' \
+	    --out results/cancel-from-start/model-error-margin$$m || exit 1; \
+	done
+	$(MC) --n $(MC_N) $(LS_OBS) $(LS_ON) $(CFS_ON) --set controller.contact.normal_margin=40 \
+	  --set 'disturbances=[$(CASE1)]' --out results/cancel-from-start/case1-margin40
 
 # Every named scenario on the hybrid plant (ideal and strict contact) and on MuJoCo, in
 # results/plants/ (plants.json, plants.md: the README's table).
