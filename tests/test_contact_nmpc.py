@@ -4,6 +4,8 @@ the settings are off by default and leave the default problems as they were."""
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -393,3 +395,64 @@ def test_refused_lift_offs_raise_the_offset_up_to_its_cap(monkeypatch):
     ctrl.lift_off = False  # no request at the last step: nothing refused
     ctrl.update_refusal_offset(True, True)
     assert ctrl._refusal_offset == 0.0
+
+
+def _fed(lam, reading, unload=0.0, kappa=0.2, fy=500.0, fx=0.0, u1=0.0):
+    """A DSP context with the sensors' rows: zero bias, the last reading ``reading`` (base Fx,
+    Fy, rear lam_x, lam_y, tau1) and contact.change_margin ``kappa``."""
+    ctx = _ctx(fx, fy, lam=lam, u1=u1, dsp=True, force_feedback=True, change_margin=kappa)
+    ctx.data.update(unload=unload, force_bias=ca.DM.zeros(5, 1),
+                    force_reading=ca.DM(list(reading)))
+    return ctx
+
+
+def test_change_margin_keeps_a_share_of_the_planned_change_as_margin():
+    """contact.change_margin k: each force of the rows is taken at its worst within k |its
+    change from the last reading| (smoothed over 1 N): a rear load planned down from a
+    reading of 70 N needs lam_y >= 20 + k sqrt((70 - lam_y)^2 + 1) N, the cone shrinks by
+    the same, and a plan at the
+    reading keeps (almost) the plain rows; none of it while the rear foot is unloaded."""
+    m = ControllerConfig().contact.normal_margin
+    reading = (0.0, 500.0, -40.0, 70.0, 0.0)
+    lo, hi = m, 70.0  # the load that just meets lam_y >= m + k sqrt((70 - lam_y)^2 + 1)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if mid < m + 0.2 * math.hypot(70.0 - mid, 1.0) else (lo, mid)
+    need = 0.5 * (lo + hi)
+    assert need > m + 5.0
+    rows = contact.rear_foot(_fed((0.0, need - 0.1), (0.0, 500.0, 0.0, 70.0, 0.0)), 0).v
+    assert float(rows[0]) > 0  # the plain row (lam_y >= 20 N) holds, the margin's does not
+    rows = contact.rear_foot(_fed((0.0, need + 0.1), (0.0, 500.0, 0.0, 70.0, 0.0)), 0).v
+    assert float(rows[0]) < 0
+    assert _worst(contact.rear_foot(_fed((0.0, need - 0.1), reading, kappa=0.0), 0)) <= 0
+    # the cone: lam_x planned from -40 to -10 N at lam_y 20 N: plain |lam_x| <= 12 N holds
+    lam = (-10.0, 20.0)
+    assert _worst(contact.rear_foot(_fed(lam, reading, kappa=0.0), 0)) <= 0
+    assert _worst(contact.rear_foot(_fed(lam, reading), 0)) > 0
+    # while unloading the rear rows are the plain ones
+    plain = [float(v) for v in contact.rear_foot(_fed(lam, reading, unload=1.0, kappa=0.0),
+                                                  0).v]
+    fed = [float(v) for v in contact.rear_foot(_fed(lam, reading, unload=1.0), 0).v]
+    assert fed == pytest.approx(plain)
+    # at the reading only the 1 N smoothing is left
+    at = contact.rear_foot(_fed((-40.0, 70.0), reading), 0).v
+    flat = contact.rear_foot(_fed((-40.0, 70.0), reading, kappa=0.0), 0).v
+    assert float(at[0]) - float(flat[0]) == pytest.approx(0.2 / ControllerConfig().soft.scale_force)
+    # the base foot: normal force, cone and CoP rows with the base's change
+    base = (0.0, 30.0)  # Fy planned from 500 N down to 30 N
+    assert _worst(contact.normal_force(_fed(lam, reading, kappa=0.0, fy=30.0), 0)) <= 0
+    assert _worst(contact.normal_force(_fed(lam, reading, fy=base[1]), 0)) > 0
+    assert _worst(contact.friction_cone(_fed(lam, reading, kappa=0.0, fy=400.0, fx=200.0),
+                                        0)) <= 0
+    assert _worst(contact.friction_cone(_fed(lam, reading, fy=400.0, fx=200.0), 0)) > 0
+    u1 = (P.heel - ControllerConfig().contact.cop_margin) * 300.0 - 1.0  # CoP near the heel
+    assert _worst(contact.cop_on_sole(_fed(lam, reading, kappa=0.0, fy=300.0, u1=u1), 0)) <= 0
+    assert _worst(contact.cop_on_sole(_fed(lam, reading, fy=300.0, u1=u1), 0)) > 0
+
+
+def test_change_margin_needs_the_readings():
+    """Without the feet's readings there is no change to keep a margin of: refused by name."""
+    with pytest.raises(ConfigError, match="controller.contact.change_margin"):
+        ControllerConfig.from_dict({"contact": {"enabled": True, "change_margin": 0.2}})
+    ControllerConfig.from_dict({"contact": {"enabled": True, "force_feedback": True,
+                                            "change_margin": 0.2}})

@@ -393,6 +393,18 @@ class Contact(Group):
                                "the ankle torque is the last reading plus the nominal model's "
                                "change from it, in the NMPCs, the projection and the lift-off "
                                "decision (with enabled)")
+    change_margin: float = opt(0.0, lo=0, hi=1.0, doc="with force_feedback: each force "
+                               "row also keeps this fraction of the planned force's change "
+                               "from the last reading as margin (the reading is exact, the "
+                               "model's change from it is not: the robot is not the model); "
+                               "the rear foot's rows not while it is unloaded (0: off)")
+
+    def validate(self) -> None:
+        if self.change_margin > 0 and not (self.enabled and self.force_feedback):
+            raise ConfigError(f"{self.KEY}.change_margin: needs the feet's readings "
+                              "(controller.contact.enabled and force_feedback); got "
+                              f"enabled = {self.enabled}, force_feedback = "
+                              f"{self.force_feedback}: turn them on or set change_margin = 0")
 
 
 GROUPS: dict[str, type[Group]] = {

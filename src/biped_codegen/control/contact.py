@@ -8,6 +8,9 @@ The terms, per prediction step k, at the ground forces of the start of interval 
 * :func:`cop_on_sole`: -(toe - m) Fy <= tau1 <= (heel - m) Fy, m = ``cop_margin``, tau1 =
   u1 + tau_hat_1 (the planned ankle torque plus the estimate's ankle share, N m), i.e. the
   CoP -tau1/Fy on [-heel + m, toe - m];
+* with ``change_margin`` κ each force of these rows is taken at its worst within κ |its
+  change from the last reading| (``force_reading``): the reading is exact, the nominal
+  model's change from it is off by the robot not being the model, more the larger it is;
 * :func:`rear_foot` (DSP): lam_y >= ``normal_margin`` and |lam_x| <= ``mu_plan`` lam_y; while
   the controller unloads the rear foot for lift-off (the ``unload`` flag) lam_y is pulled to
   ``unload_target`` instead (with a finite ``unload_rate``: down to it from the measured load
@@ -60,12 +63,23 @@ def _forces(ctx: Context, k: int) -> Iterator[tuple[ca.MX, ca.MX]]:
             yield base + bias[0:2], (rear + bias[2:4] if ctx.dsp else rear)
 
 
+def _spread(ctx: Context, value: ca.MX, i: int) -> ca.MX | float:
+    """``change_margin`` times how far ``value`` (a force of the rows, N) lies from entry i of
+    the last reading (NLP field ``force_reading``, force_bias's order), smoothed near 0 over
+    1 N; 0 with the setting off."""
+    kappa = ctx.cfg.contact.change_margin
+    if kappa <= 0 or "force_reading" not in ctx.data:
+        return 0.0
+    d = value - ctx.data["force_reading"][i]
+    return kappa * ca.sqrt(d * d + 1.0)
+
+
 def normal_force(ctx: Context, k: int) -> Terms:
     """The base foot's normal force at least ``normal_margin`` (soft, N); with a finite
     ``max_normal_factor`` the feet's total normal force at most that times the weight (no
     CoP budget bought by vertical acceleration)."""
     c, s = ctx.cfg.contact, ctx.cfg.soft.scale_force
-    v = [(c.normal_margin - f[1]) / s for f, _ in _forces(ctx, k)]
+    v = [(c.normal_margin + _spread(ctx, f[1], 1) - f[1]) / s for f, _ in _forces(ctx, k)]
     if math.isfinite(c.max_normal_factor):
         p = ctx.data["p"]
         weight = ca.sum1(p[P_MASSES]) * p[P_GRAVITY]
@@ -80,7 +94,9 @@ def friction_cone(ctx: Context, k: int) -> Terms:
     c, s = ctx.cfg.contact, ctx.cfg.soft.scale_force
     v = []
     for f, _ in _forces(ctx, k):
-        v += [(f[0] - c.mu_plan * f[1]) / s, (-f[0] - c.mu_plan * f[1]) / s]
+        # the worst force within the change margin of each component
+        fx, fy = _spread(ctx, f[0], 0), f[1] - _spread(ctx, f[1], 1)
+        v += [(f[0] + fx - c.mu_plan * fy) / s, (-f[0] + fx - c.mu_plan * fy) / s]
     return Terms(v=v)
 
 
@@ -100,7 +116,8 @@ def cop_on_sole(ctx: Context, k: int) -> Terms:
     heel, toe = ctx.heel - c.cop_margin, ctx.toe - c.cop_margin
     v = []
     for f, _ in _forces(ctx, k):
-        v += [(tau1 - heel * f[1]) / c.scale_torque, (-toe * f[1] - tau1) / c.scale_torque]
+        fy = f[1] - _spread(ctx, f[1], 1)
+        v += [(tau1 - heel * fy) / c.scale_torque, (-toe * fy - tau1) / c.scale_torque]
     return Terms(v=v)
 
 
@@ -128,8 +145,12 @@ def rear_foot(ctx: Context, k: int) -> Terms:
     v = []
     for _, lam in _forces(ctx, k):
         held = lam[1] + offset
-        v += [(lower - lam[1]) / s, unload * (lam[1] - target) / s,
-              (lam[0] - c.mu_plan * held) / sf, (-lam[0] - c.mu_plan * held) / sf]
+        # the change margin only while the load is held, not while it is handed over
+        sx, sy = ((1.0 - unload) * _spread(ctx, lam[0], 2),
+                  (1.0 - unload) * _spread(ctx, lam[1], 3))
+        v += [(lower + sy - lam[1]) / s, unload * (lam[1] - target) / s,
+              (lam[0] + sx - c.mu_plan * (held - sy)) / sf,
+              (-lam[0] + sx - c.mu_plan * (held - sy)) / sf]
         if ramped and math.isfinite(c.unload_band):  # handed over at the ramp's rate
             v.append(unload * (target - c.unload_band - lam[1]) / s)
     return Terms(v=v)

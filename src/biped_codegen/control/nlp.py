@@ -67,9 +67,10 @@ Y_TIP_X, Y_TIP_Y, Y_DTIP_X, Y_DTIP_Y = range(6, 10)
 #: refused (contact.refusal_step); force_bias (contact.force_feedback), the feet's last
 #: sensor reading minus the nominal model's forces there: base (Fx, Fy), rear (lam_x, lam_y),
 #: N, and the ankle torque tau1, N m; load_share (contact.dsp_load_share), the static torques
-#: that hold the measured DSP pose with the least sum of squares (N m, nominal model).
+#: that hold the measured DSP pose with the least sum of squares (N m, nominal model);
+#: force_reading (contact.change_margin), the last reading itself, in force_bias's order.
 CONTACT_FIELDS = {"unload": 1, "rear_load0": 1, "stop_stage": 1, "unload_offset": 1,
-                  "force_bias": 5, "load_share": 5}
+                  "force_bias": 5, "load_share": 5, "force_reading": 5}
 
 
 @dataclass(frozen=True)

@@ -148,6 +148,7 @@ class Controller:
         #: contact.force_feedback: the feet's last reading minus the nominal model's forces
         #: there (base Fx, Fy, rear lam_x, lam_y, N; tau1, N m)
         self.force_bias = np.zeros(5)
+        self.force_reading = np.zeros(5)  # that reading itself (contact.change_margin)
         self._observer_started = False
         self.stats = {"solves": 0, "failures": 0, "max_iter": 0, "inner_clipped": 0,
                       "inner_ankle_clipped": 0, "inner_projected": 0, "projection_failures": 0,
@@ -377,6 +378,7 @@ class Controller:
                     step_length=self.step_length, u_prev=self.u_prev,
                     unload=float(self._unload), stop_stage=float(self._stop_stage),
                     unload_offset=self._refusal_offset, force_bias=self.force_bias,
+                    force_reading=self.force_reading,
                     rear_load0=self.rear_load(theta, dtheta, self.u_prev) if (
                         self._unload and dsp) else 0.0)
         data["load_share"] = self._load_share_now(theta, dsp, data["rear_load0"])
@@ -543,10 +545,14 @@ class Controller:
         model = np.zeros(5)
         model[: f.size] = f
         model[4] = q[0]
-        bias = np.asarray(samples.force[-1], dtype=float) - model
+        reading = np.asarray(samples.force[-1], dtype=float).copy()
+        if not dsp:
+            reading[2:4] = 0.0
+        bias = reading - model
         if not dsp:
             bias[2:4] = 0.0
         self.force_bias = bias
+        self.force_reading = reading
 
     @property
     def inner(self):
