@@ -150,7 +150,8 @@ load-share: codegen
 # settings beside them (session 18): case 1 with the unload ramp's floor
 # (contact.unload_band 30 N), n = 200, and its push with the observer holding the push as
 # an impact (observer.impulse_rate 0.3 rad/s), paired, n = 100; the model error with
-# contact.normal_margin 30, 40 and 50 N and case 1 with 40 N, n = 100. In
+# contact.normal_margin 30, 40 and 50 N and case 1 with 40 N, n = 100; the model error and
+# case 1 with contact.change_margin 0.1, 0.2 and 0.3, n = 100 (session 19). In
 # results/cancel-from-start/<row>/.
 CFS_ON = --set controller.estimate.cancel_from_start=true
 cancel-from-start: codegen
@@ -185,6 +186,14 @@ cancel-from-start: codegen
 	done
 	$(MC) --n $(MC_N) $(LS_OBS) $(LS_ON) $(CFS_ON) --set controller.contact.normal_margin=40 \
 	  --set 'disturbances=[$(CASE1)]' --out results/cancel-from-start/case1-margin40
+	for k in 0.1 0.2 0.3; do \
+	  $(MC) --n $(MC_N) $(LS_OBS) $(LS_ON) $(CFS_ON) --set controller.contact.change_margin=$$k \
+	    --config docs/ranges/model-error.toml \
+	    --set 'disturbances=[{type="ParameterMismatch",mass_scale=1.0,inertia_scale=1.0,com_scale=1.0}]' \
+	    --out results/cancel-from-start/model-error-change$$k || exit 1; \
+	  $(MC) --n $(MC_N) $(LS_OBS) $(LS_ON) $(CFS_ON) --set controller.contact.change_margin=$$k \
+	    --set 'disturbances=[$(CASE1)]' --out results/cancel-from-start/case1-change$$k || exit 1; \
+	done
 
 # Every named scenario on the hybrid plant (ideal and strict contact) and on MuJoCo, in
 # results/plants/ (plants.json, plants.md: the README's table).

@@ -23,6 +23,8 @@ from biped_codegen.montecarlo import (
     compare_steps,
     draw,
     factors_for,
+    failure_class,
+    failure_counts,
     paired_scenario,
     read_ranges,
     run_montecarlo,
@@ -207,6 +209,10 @@ def test_report_files(reports, tmp_path):
     assert len(rows) == 2 and "mass_scale" in rows[0] and "worker" in rows[0]
     assert paths[2].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "survival: 0/2" in r.table()
+    # 0.3 s walks no one to the goal: both stood outside it, at the start
+    assert data["failures"] == [{"where": "start", "how": "stood outside 1.2 +- 0.1 m",
+                                 "count": 2}]
+    assert "not survived: start: stood outside 1.2 +- 0.1 m 2" in r.table()
 
 
 def test_an_unpaired_report_has_no_paired_keys(reports, tmp_path):
@@ -390,3 +396,27 @@ def test_montecarlo_help_explains_every_option(capsys):
     for opt in ("--base", "--n", "--seed", "--scheduler", "--workers", "--config", "--set",
                 "--out", "--quiet", "Wilson", "1.3-1.7", "--paired"):
         assert opt in out
+
+
+def test_failures_are_counted_by_where_and_how():
+    """A run that did not survive is classed by the distance it travelled (start, backward,
+    walking, stop) and by its fall reason without the numbers; survivors are not counted."""
+    def run(d, reason=None, fell=True, error=None):
+        e = {"distance_m": d, "fell": fell, "fall_reason": reason, "error": error}
+        return {**e, "survived": survived(e)}
+
+    slip = "contact slip at the rear foot (|Fx| = 18.18 N at Fy = 16.53 N, mu = 0.8)"
+    runs = [run(1.15, slip), run(1.13, slip.replace("18.18", "3.0")), run(0.02, slip),
+            run(-0.36, "contact cop at the base foot (CoP -0.087 m at Fy = 11 N)"),
+            run(0.5, "hip below 0.5 m"), run(1.31, fell=False), run(1.2, fell=False),
+            run(None, fell=None, error="boom")]
+    assert failure_class(runs[6]) is None  # a survivor
+    assert failure_class(runs[0]) == ("stop", "contact slip at the rear foot")
+    assert failure_class(runs[2]) == ("start", "contact slip at the rear foot")
+    assert failure_class(runs[3]) == ("backward", "contact cop at the base foot")
+    assert failure_class(runs[4]) == ("walking", "hip below 0.5 m")
+    assert failure_class(runs[5]) == ("stop", "stood outside 1.2 +- 0.1 m")
+    assert failure_class(runs[7]) == ("-", "raised")
+    counts = failure_counts(runs)
+    assert counts[0] == {"where": "stop", "how": "contact slip at the rear foot", "count": 2}
+    assert sum(c["count"] for c in counts) == 7 and len(counts) == 6

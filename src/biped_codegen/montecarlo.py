@@ -100,6 +100,42 @@ def survived(entry: Mapping[str, Any]) -> bool:
             and abs(d - TARGET_DISTANCE_M) <= DISTANCE_TOL_M + 1e-12)
 
 
+#: Where a run that did not survive ended, by the CoM's distance d travelled (m): at the
+#: start |d| < 0.05, walking backward d <= -0.05, on the way to the goal, or at the stop
+#: d >= the goal less 0.2 m.
+WHERE_START_M, WHERE_STOP_M = 0.05, TARGET_DISTANCE_M - 0.2
+
+
+def failure_class(entry: Mapping[str, Any]) -> tuple[str, str] | None:
+    """(where, how) a run that did not survive ended, None for a survivor: where is "start",
+    "backward", "walking" or "stop" (:data:`WHERE_START_M`, :data:`WHERE_STOP_M`; "-" without
+    a distance); how is the fall reason without its numbers ("contact slip at the rear
+    foot"), "stood outside 1.2 +- 0.1 m" for a run that did not fall, or "raised"."""
+    if entry.get("survived"):
+        return None
+    if entry.get("error") is not None:
+        return "-", "raised"
+    d = entry.get("distance_m")
+    where = ("-" if d is None else "backward" if d <= -WHERE_START_M
+             else "start" if abs(d) < WHERE_START_M else "stop" if d >= WHERE_STOP_M
+             else "walking")
+    if not entry.get("fell"):
+        return where, f"stood outside {TARGET_DISTANCE_M:g} +- {DISTANCE_TOL_M:g} m"
+    return where, str(entry.get("fall_reason") or "fell").split(" (")[0].strip()
+
+
+def failure_counts(runs: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The runs that did not survive, counted by :func:`failure_class`, most frequent
+    first (ties by where, then how): [{"where", "how", "count"}, ...]."""
+    counts: dict[tuple[str, str], int] = {}
+    for r in runs:
+        c = failure_class(r)
+        if c is not None:
+            counts[c] = counts.get(c, 0) + 1
+    return [{"where": w, "how": h, "count": n}
+            for (w, h), n in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))]
+
+
 # -- draws -----------------------------------------------------------------------------------
 
 
@@ -302,6 +338,10 @@ class MonteCarloResult:
                 "paired_errors": sum(r.get("paired_error") is not None for r in self.runs)}
                if self.paired else {}),
             "errors": sum(r["error"] is not None for r in self.runs),
+            "failures_rule": f"where by the distance d travelled: start |d| < "
+                             f"{WHERE_START_M:g} m, backward d <= -{WHERE_START_M:g} m, stop "
+                             f"d >= {WHERE_STOP_M:g} m, else walking; how by the fall reason",
+            "failures": failure_counts(self.runs),
             "wall_s": self.wall_s,
             "runs": [{**r, "scenario": for_json(r["scenario"]),
                       **({"paired_scenario": for_json(r["paired_scenario"])}
@@ -322,6 +362,11 @@ class MonteCarloResult:
         if short is not None:
             out.append(line(f"shortened >= {SHORTENED_PCT:g} % (of survivors)", short)
                        + f", {short['compared']} compared")
+        fails = failure_counts(self.runs)
+        if fails:
+            shown = ", ".join(f"{f['where']}: {f['how']} {f['count']}" for f in fails[:6])
+            more = sum(f["count"] for f in fails[6:])
+            out.append(f"  not survived: {shown}" + (f", other {more}" if more else ""))
         errs = [r for r in self.runs if r["error"] is not None]
         if errs:
             out.append(f"  {len(errs)} runs raised, e.g. run {errs[0]['index']} on "
