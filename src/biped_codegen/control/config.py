@@ -267,6 +267,9 @@ class Solver(Group):
     max_iter: int = opt(12, lo=1, hi=1000)
     tol: float = opt(1e-3, lo=0, lo_open=True, doc="step size at which Gauss-Newton stops, N m")
     compile_nlp: bool = opt(True, doc="Gauss-Newton evaluates compiled C (cached)")
+    dsp_passes: int = opt(1, lo=1, hi=10, doc="in DSP the series is solved this many times "
+                          "per control step, each NMPC again from the others' latest torques "
+                          "(Gauss-Seidel passes; 1: once, as in SSP; series only)")
     options: dict = opt(factory=dict, doc="nlpsol options; Gauss-Newton: loop = 'c' | "
                         "'python'")
 

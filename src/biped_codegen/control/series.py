@@ -368,10 +368,10 @@ class Controller:
 
     def solve_series(self, meas: Measurement, theta: np.ndarray, dtheta: np.ndarray,
                      dsp: bool) -> np.ndarray:
-        """Solve the NMPCs in order, each with the latest torques of the others; a failed
-        solve keeps its clipped warm start. With ``_unload`` set (by ``step``) the DSP NMPCs
-        unload the rear foot (controller.contact.liftoff_unload). Returns the first
-        interval's torques (N m)."""
+        """Solve the NMPCs in order, each with the latest torques of the others (in DSP
+        ``solver.dsp_passes`` times over); a failed solve keeps its clipped warm start. With
+        ``_unload`` set (by ``step``) the DSP NMPCs unload the rear foot
+        (controller.contact.liftoff_unload). Returns the first interval's torques (N m)."""
         rear_rel = (meas.rear_x - meas.base_x) if (dsp and meas.rear_x is not None) else 0.0
         data = dict(x0=np.concatenate((theta, dtheta)), p=self._p, tau_hat=self.tau_hat,
                     rear_rel=rear_rel, s_offset=meas.base_x - self._com0,
@@ -385,7 +385,10 @@ class Controller:
         n = self.cfg.paper.horizon
         P = self.layout.pack(plan=self.plan, **data)
         plan_at = self.layout.span("plan")
-        for name in self.order:
+        # in DSP the rear foot's force depends on all five torques at once: the NMPCs there
+        # may be passed over again, each from the others' latest torques
+        passes = self.cfg.solver.dsp_passes if dsp else 1
+        for name in list(self.order) * passes:
             prob = self.problems[(name, dsp)]
             own = list(prob.own)
             P[plan_at] = self.plan.ravel(order="F")  # the others' latest torques
