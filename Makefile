@@ -151,9 +151,12 @@ load-share: codegen
 # (contact.unload_band 30 N), n = 200, and its push with the observer holding the push as
 # an impact (observer.impulse_rate 0.3 rad/s), paired, n = 100; the model error with
 # contact.normal_margin 30, 40 and 50 N and case 1 with 40 N, n = 100; the model error and
-# case 1 with contact.change_margin 0.1, 0.2 and 0.3, n = 100 (session 19). In
+# case 1 with contact.change_margin 0.1, 0.2 and 0.3, n = 100; and with two passes of the
+# series in DSP (solver.dsp_passes 2): case 1 (n = 200), its push (paired) and its noise, the
+# model error and the links (n = 100), and case 1 with three passes (n = 100; session 19). In
 # results/cancel-from-start/<row>/.
 CFS_ON = --set controller.estimate.cancel_from_start=true
+P2_ON  = --set controller.solver.dsp_passes=2
 cancel-from-start: codegen
 	$(MC) --n $(MC_STRICT_N) $(LS_OBS) $(LS_ON) $(CFS_ON) --set 'disturbances=[$(CASE1)]' \
 	  --out results/cancel-from-start/case1
@@ -194,6 +197,22 @@ cancel-from-start: codegen
 	  $(MC) --n $(MC_N) $(LS_OBS) $(LS_ON) $(CFS_ON) --set controller.contact.change_margin=$$k \
 	    --set 'disturbances=[$(CASE1)]' --out results/cancel-from-start/case1-change$$k || exit 1; \
 	done
+	$(MC) --n $(MC_STRICT_N) $(LS_OBS) $(LS_ON) $(CFS_ON) $(P2_ON) --set 'disturbances=[$(CASE1)]' \
+	  --out results/cancel-from-start/case1-passes2
+	$(MC) --n $(MC_N) $(LS_OBS) $(LS_ON) $(CFS_ON) --set controller.solver.dsp_passes=3 \
+	  --set 'disturbances=[$(CASE1)]' --out results/cancel-from-start/case1-passes3
+	$(MC) --n $(MC_N) $(LS_OBS) $(LS_ON) $(CFS_ON) $(P2_ON) --config docs/ranges/model-error.toml \
+	  --set 'disturbances=[{type="ParameterMismatch",mass_scale=1.0,inertia_scale=1.0,com_scale=1.0}]' \
+	  --out results/cancel-from-start/model-error-passes2
+	$(MC) --n $(MC_N) $(LS_OBS) $(LS_ON) $(CFS_ON) $(P2_ON) $(LS_LINKS) \
+	  --out results/cancel-from-start/links-passes2
+	$(MC) --n $(MC_N) $(LS_OBS) $(LS_ON) $(CFS_ON) $(P2_ON) --paired \
+	  --set 'disturbances=[$(CASE1),{type="Push",t=2.0,dtheta3_deg=5.0,ddtheta3=1.0}]' \
+	  --out results/cancel-from-start/push-passes2
+	$(MC) --n $(MC_N) $(LS_OBS) $(LS_ON) $(CFS_ON) $(P2_ON) --set seed=1 \
+	  --set 'disturbances=[$(CASE1),{type="MeasurementNoise",theta3_var=0.01,dtheta3_var=0.1}]' \
+	  --set 'controller.estimate.measurement_filter=[0.05,0.01]' \
+	  --out results/cancel-from-start/noise-passes2
 
 # Every named scenario on the hybrid plant (ideal and strict contact) and on MuJoCo, in
 # results/plants/ (plants.json, plants.md: the README's table).
