@@ -387,7 +387,7 @@ class Controller:
         plan_at = self.layout.span("plan")
         # in DSP the rear foot's force depends on all five torques at once: the NMPCs there
         # may be passed over again, each from the others' latest torques
-        passes = self.cfg.solver.dsp_passes if dsp else 1
+        passes = self.cfg.solver.dsp_passes if dsp and len(self.order) > 1 else 1
         for name in list(self.order) * passes:
             prob = self.problems[(name, dsp)]
             own = list(prob.own)
