@@ -172,3 +172,19 @@ def record_solves(name: str, t_max: float, overrides: tuple[str, ...] = ()) -> l
     finally:
         Controller.solve_series = real
     return calls
+
+
+def run_case1_draw(name: str, disturbances: list[dict], t_max: float,
+                   controller: dict | None = None) -> dict:
+    """The summary of one Monte-Carlo draw of case 1 (``disturbances``) as `make
+    cancel-from-start` runs it: `nominal-sensed` with the observer reading the rear foot's
+    force (c 1000), the load shared in DSP and the inner loop's cancellation from the control
+    step on, plus the ``controller`` tables given."""
+    from biped_codegen.scenarios import SCENARIOS, merge, run_scenario
+
+    base = {"contact": {"dsp_load_share": True}, "estimate": {"cancel_from_start": True}}
+    sc = merge(SCENARIOS["nominal-sensed"], {
+        "name": name, "t_max": t_max, "disturbances": disturbances,
+        "observer": {"c": 1000, "forces": True},
+        "controller": merge(base, controller or {})})
+    return run_scenario(sc).summary

@@ -6,10 +6,10 @@ latest torques: on case 1's heavy robot the plan the rows hold on is then the se
 from __future__ import annotations
 
 import pytest
+from conftest import run_case1_draw
 
 from biped_codegen.control import ControllerConfig
 from biped_codegen.control.config import ConfigError
-from biped_codegen.scenarios import SCENARIOS, merge, run_scenario
 
 # seed 1's draw 29 of case 1 (`make cancel-from-start`'s case-1 row): with one pass the rear
 # foot slips at its first unloading (0.50 s); with two it walks to rest
@@ -20,13 +20,7 @@ DRAW29 = [{"type": "ParameterMismatch", "mass_scale": 1.4525971730559681,
 
 
 def _start(passes: int) -> dict:
-    sc = merge(SCENARIOS["nominal-sensed"], {
-        "name": "draw-29", "t_max": 0.9, "disturbances": DRAW29,
-        "observer": {"c": 1000, "forces": True},
-        "controller": {"contact": {"dsp_load_share": True},
-                       "estimate": {"cancel_from_start": True},
-                       "solver": {"dsp_passes": passes}}})
-    return run_scenario(sc).summary
+    return run_case1_draw("draw-29", DRAW29, 0.9, {"solver": {"dsp_passes": passes}})
 
 
 @pytest.mark.parametrize("passes", [1, 2])

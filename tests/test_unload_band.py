@@ -8,8 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from biped_codegen.scenarios import SCENARIOS, merge, run_scenario
+from conftest import run_case1_draw
 
 # seed 1's draw 157 of case 1 (`make cancel-from-start`'s case-1 row): at 0.480 s the plan
 # dropped the rear load from 124 N to a predicted 20.6 N in one step; the ground gave 5.7 N
@@ -21,12 +20,7 @@ DRAW157 = [{"type": "ParameterMismatch", "mass_scale": 1.481804834582082,
 
 
 def _start(band: float) -> dict:
-    sc = merge(SCENARIOS["nominal-sensed"], {
-        "name": "draw-157", "t_max": 0.7, "disturbances": DRAW157,
-        "observer": {"c": 1000, "forces": True},
-        "controller": {"contact": {"dsp_load_share": True, "unload_band": band},
-                       "estimate": {"cancel_from_start": True}}})
-    return run_scenario(sc).summary
+    return run_case1_draw("draw-157", DRAW157, 0.7, {"contact": {"unload_band": band}})
 
 
 @pytest.mark.parametrize("band", [float("inf"), 30.0])

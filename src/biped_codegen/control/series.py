@@ -550,11 +550,8 @@ class Controller:
         model[4] = q[0]
         reading = np.asarray(samples.force[-1], dtype=float).copy()
         if not dsp:
-            reading[2:4] = 0.0
-        bias = reading - model
-        if not dsp:
-            bias[2:4] = 0.0
-        self.force_bias = bias
+            reading[2:4] = 0.0  # no rear foot (the model's rear entries are 0 too)
+        self.force_bias = reading - model
         self.force_reading = reading
 
     @property
