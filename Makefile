@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
 .PHONY: setup codegen test bench lint clean sim figures push-sweep family montecarlo plants \
-        neighbourhood departures budget gait load-share cancel-from-start
+        neighbourhood departures budget gait load-share cancel-from-start observer-gain
 
 setup: $(STAMP)
 
@@ -213,6 +213,55 @@ cancel-from-start: codegen
 	  --set 'disturbances=[$(CASE1),{type="MeasurementNoise",theta3_var=0.01,dtheta3_var=0.1}]' \
 	  --set 'controller.estimate.measurement_filter=[0.05,0.01]' \
 	  --out results/cancel-from-start/noise-passes2
+
+# The observer's gain with two passes of the series in DSP (session 20): `make
+# cancel-from-start`'s settings (nominal-sensed, the observer reading the rear foot's force,
+# the load shared, the cancellation from the control step on, strict) with
+# solver.dsp_passes 2, seed 1, n = 100 unless said. Case 1 at observer c 1500, 2000, 3000
+# and 4000 (c 1000 is cancel-from-start's case1-passes2), and at c 2000 with one pass; case 1
+# with contact.stop_offset 0, 0.02 and 0.04 m at c 1000 and 0.02, 0.04 and 0.06 m at c 2000,
+# 0.06 m at c 2000 over 200 draws and at c 3000; at c 2000 with contact.unload_band 30 N, and
+# with stop_offset 0.04 m, unload_band 10 N and unload_rate 1000 N/s; the nominal robot's
+# +-10 % model error at c 2000 (stop_offset 0.08 and 0.06 m); case 1's push (paired) and its
+# noise at c 2000. In results/observer-gain/<row>/.
+OG_ON   = $(LS_OBS) $(LS_ON) $(CFS_ON) $(P2_ON)
+OG_MC   = $(MC) $(OG_ON) --set 'disturbances=[$(CASE1)]'
+OG_OME  = --config docs/ranges/model-error.toml \
+          --set 'disturbances=[{type="ParameterMismatch",mass_scale=1.0,inertia_scale=1.0,com_scale=1.0}]'
+observer-gain: codegen
+	for c in 1500 2000 3000 4000; do \
+	  $(OG_MC) --n $(MC_N) --set observer.c=$$c --out results/observer-gain/case1-c$$c || exit 1; \
+	done
+	$(OG_MC) --n $(MC_N) --set observer.c=2000 --set controller.solver.dsp_passes=1 \
+	  --out results/observer-gain/case1-c2000-passes1
+	for s in 0.0 0.02 0.04; do \
+	  $(OG_MC) --n $(MC_N) --set controller.contact.stop_offset=$$s \
+	    --out results/observer-gain/case1-c1000-stop$$s || exit 1; \
+	done
+	for s in 0.02 0.04 0.06; do \
+	  $(OG_MC) --n $(MC_N) --set observer.c=2000 --set controller.contact.stop_offset=$$s \
+	    --out results/observer-gain/case1-c2000-stop$$s || exit 1; \
+	done
+	$(OG_MC) --n $(MC_STRICT_N) --set observer.c=2000 --set controller.contact.stop_offset=0.06 \
+	  --out results/observer-gain/case1-c2000-stop0.06-n200
+	$(OG_MC) --n $(MC_N) --set observer.c=3000 --set controller.contact.stop_offset=0.06 \
+	  --out results/observer-gain/case1-c3000-stop0.06
+	$(OG_MC) --n $(MC_N) --set observer.c=2000 --set controller.contact.unload_band=30 \
+	  --out results/observer-gain/case1-c2000-band30
+	$(OG_MC) --n $(MC_N) --set observer.c=2000 --set controller.contact.stop_offset=0.04 \
+	  --set controller.contact.unload_band=10 --set controller.contact.unload_rate=1000 \
+	  --out results/observer-gain/case1-c2000-stop0.04-band10-rate1000
+	$(MC) --n $(MC_N) $(OG_ON) $(OG_OME) --set observer.c=2000 \
+	  --out results/observer-gain/model-error-c2000
+	$(MC) --n $(MC_N) $(OG_ON) $(OG_OME) --set observer.c=2000 \
+	  --set controller.contact.stop_offset=0.06 --out results/observer-gain/model-error-c2000-stop0.06
+	$(MC) --n $(MC_N) $(OG_ON) --set observer.c=2000 --paired \
+	  --set 'disturbances=[$(CASE1),{type="Push",t=2.0,dtheta3_deg=5.0,ddtheta3=1.0}]' \
+	  --out results/observer-gain/push-c2000
+	$(MC) --n $(MC_N) $(OG_ON) --set observer.c=2000 --set seed=1 \
+	  --set 'disturbances=[$(CASE1),{type="MeasurementNoise",theta3_var=0.01,dtheta3_var=0.1}]' \
+	  --set 'controller.estimate.measurement_filter=[0.05,0.01]' \
+	  --out results/observer-gain/noise-c2000
 
 # Every named scenario on the hybrid plant (ideal and strict contact) and on MuJoCo, in
 # results/plants/ (plants.json, plants.md: the README's table).
