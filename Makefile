@@ -223,7 +223,8 @@ cancel-from-start: codegen
 # 0.06 m at c 2000 over 200 draws and at c 3000; at c 2000 with contact.unload_band 30 N, and
 # with stop_offset 0.04 m, unload_band 10 N and unload_rate 1000 N/s; the nominal robot's
 # +-10 % model error at c 2000 (stop_offset 0.08 and 0.06 m); case 1's push (paired) and its
-# noise at c 2000. In results/observer-gain/<row>/.
+# noise at c 2000; at c 2000 and stop_offset 0.06 m, the 1.5x links alone and case 1 with
+# contact.capture_offset -10 % and +10 % (0.0495, 0.0605 m). In results/observer-gain/<row>/.
 OG_ON   = $(LS_OBS) $(LS_ON) $(CFS_ON) $(P2_ON)
 OG_MC   = $(MC) $(OG_ON) --set 'disturbances=[$(CASE1)]'
 OG_OME  = --config docs/ranges/model-error.toml \
@@ -262,6 +263,13 @@ observer-gain: codegen
 	  --set 'disturbances=[$(CASE1),{type="MeasurementNoise",theta3_var=0.01,dtheta3_var=0.1}]' \
 	  --set 'controller.estimate.measurement_filter=[0.05,0.01]' \
 	  --out results/observer-gain/noise-c2000
+	$(MC) --n $(MC_N) $(OG_ON) $(LS_LINKS) --set observer.c=2000 \
+	  --set controller.contact.stop_offset=0.06 --out results/observer-gain/links-c2000-stop0.06
+	for o in 0.0495 0.0605; do \
+	  $(OG_MC) --n $(MC_N) --set observer.c=2000 --set controller.contact.stop_offset=0.06 \
+	    --set controller.contact.capture_offset=$$o \
+	    --out results/observer-gain/case1-c2000-stop0.06-capture$$o || exit 1; \
+	done
 
 # Every named scenario on the hybrid plant (ideal and strict contact) and on MuJoCo, in
 # results/plants/ (plants.json, plants.md: the README's table).
