@@ -224,7 +224,8 @@ cancel-from-start: codegen
 # with stop_offset 0.04 m, unload_band 10 N and unload_rate 1000 N/s; the nominal robot's
 # +-10 % model error at c 2000 (stop_offset 0.08 and 0.06 m); case 1's push (paired) and its
 # noise at c 2000; at c 2000 and stop_offset 0.06 m, the 1.5x links alone and case 1 with
-# contact.capture_offset -10 % and +10 % (0.0495, 0.0605 m). In results/observer-gain/<row>/.
+# contact.capture_offset -10 % and +10 % (0.0495, 0.0605 m), and with contact.change_margin
+# 0.1 and 0.2 (0.1 also over 200 draws). In results/observer-gain/<row>/.
 OG_ON   = $(LS_OBS) $(LS_ON) $(CFS_ON) $(P2_ON)
 OG_MC   = $(MC) $(OG_ON) --set 'disturbances=[$(CASE1)]'
 OG_OME  = --config docs/ranges/model-error.toml \
@@ -270,6 +271,14 @@ observer-gain: codegen
 	    --set controller.contact.capture_offset=$$o \
 	    --out results/observer-gain/case1-c2000-stop0.06-capture$$o || exit 1; \
 	done
+	for k in 0.1 0.2; do \
+	  $(OG_MC) --n $(MC_N) --set observer.c=2000 --set controller.contact.stop_offset=0.06 \
+	    --set controller.contact.change_margin=$$k \
+	    --out results/observer-gain/case1-c2000-stop0.06-change$$k || exit 1; \
+	done
+	$(OG_MC) --n $(MC_STRICT_N) --set observer.c=2000 --set controller.contact.stop_offset=0.06 \
+	  --set controller.contact.change_margin=0.1 \
+	  --out results/observer-gain/case1-c2000-stop0.06-change0.1-n200
 
 # Every named scenario on the hybrid plant (ideal and strict contact) and on MuJoCo, in
 # results/plants/ (plants.json, plants.md: the README's table).
