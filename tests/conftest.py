@@ -174,17 +174,19 @@ def record_solves(name: str, t_max: float, overrides: tuple[str, ...] = ()) -> l
     return calls
 
 
-def run_case1_draw(name: str, disturbances: list[dict], t_max: float,
-                   controller: dict | None = None) -> dict:
+def run_case1_draw(name: str, disturbances: list[dict], t_max: float | None = None,
+                   controller: dict | None = None, observer_c: float = 1000.0) -> dict:
     """The summary of one Monte-Carlo draw of case 1 (``disturbances``) as `make
-    cancel-from-start` runs it: `nominal-sensed` with the observer reading the rear foot's
-    force (c 1000), the load shared in DSP and the inner loop's cancellation from the control
-    step on, plus the ``controller`` tables given."""
+    cancel-from-start` runs it: `nominal-sensed` (strict; its t_max unless ``t_max``, s) with
+    the observer reading the rear foot's force (gain ``observer_c``, 1/s), the load shared in
+    DSP and the inner loop's cancellation from the control step on, plus the ``controller``
+    tables given."""
     from biped_codegen.scenarios import SCENARIOS, merge, run_scenario
 
     base = {"contact": {"dsp_load_share": True}, "estimate": {"cancel_from_start": True}}
-    sc = merge(SCENARIOS["nominal-sensed"], {
-        "name": name, "t_max": t_max, "disturbances": disturbances,
-        "observer": {"c": 1000, "forces": True},
-        "controller": merge(base, controller or {})})
-    return run_scenario(sc).summary
+    over = {"name": name, "disturbances": disturbances,
+            "observer": {"c": observer_c, "forces": True},
+            "controller": merge(base, controller or {})}
+    if t_max is not None:
+        over["t_max"] = t_max
+    return run_scenario(merge(SCENARIOS["nominal-sensed"], over)).summary
