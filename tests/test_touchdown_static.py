@@ -136,3 +136,45 @@ def test_the_stop_of_a_lighter_robot_holds_with_the_static_torques():
     assert not on["fell"], on["fall_reason"]
     assert on["ended_at_rest"] and abs(on["distance_m"] - 1.2) <= 0.05
     assert all(v == 0 for v in on["contact_violations"].values())
+
+
+@pytest.mark.parametrize("swaps", [1, 2, 3])
+def test_the_labels_swap_once_per_touchdown(swaps):
+    """Two touchdowns between control steps (a landing, then the old foot bouncing off and
+    landing behind it) swap the labels twice and put them back: the plan, u_prev and the
+    estimate are relabelled once per swap, as the observer and the sensor filter do (the
+    held ankle torque is dropped at each)."""
+    from biped_codegen.control.series import _relabel_joint_torque
+
+    ctrl, plan, u_prev, _ = _touchdown("off", steps_after=swaps)
+    want_plan, want_prev, want_tau = plan, u_prev, np.array([3.0, -2.0, 1.0, 4.0, -5.0])
+    for _ in range(swaps):
+        want_plan = relabel_held(want_plan.T).T
+        want_prev = relabel_held(want_prev)
+        want_tau = _relabel_joint_torque(want_tau)
+    np.testing.assert_allclose(ctrl.plan, want_plan, atol=1e-9)
+    np.testing.assert_allclose(ctrl.u_prev, want_prev, atol=1e-9)
+    np.testing.assert_allclose(ctrl.tau_hat, want_tau, atol=1e-9)
+    if swaps == 2:  # back in the old labels
+        np.testing.assert_allclose(ctrl.u_prev[1:], u_prev[1:], atol=1e-9)
+        np.testing.assert_allclose(ctrl.tau_hat, [3.0, -2.0, 1.0, 4.0, -5.0], atol=1e-9)
+
+
+@pytest.mark.parametrize("swaps", [1, 2])
+def test_the_inner_loop_relabels_once_per_touchdown(swaps):
+    """The same in the inner loop, between two sensor samples (without an event-triggered
+    re-solve): the torques it cancels against follow the labels' parity."""
+    cfg = ControllerConfig.from_dict({"solver": {"compile_nlp": False}})
+    ctrl = Controller(P, cfg)
+    theta0 = start_pose(P)
+    ctrl.on_touchdown(_meas(theta0, Phase.SSP), theta0, Phase.SSP)
+    u_plan = np.array([10.0, 140.0, -20.0, -15.0, 5.0])
+    ctrl._u_plan, ctrl._tau_ref, ctrl._inner_steps = u_plan.copy(), np.zeros(5), 0
+    sample = Samples(np.array([0.001]), theta0[None, :], np.zeros((1, 5)), u_plan[None, :],
+                     np.zeros(1, dtype=int), np.array([swaps]))
+    ctrl._inner_step(sample)  # the inner loop's step (a plant calls it at each sample)
+    want = u_plan
+    for _ in range(swaps):
+        want = relabel_held(want)
+    np.testing.assert_allclose(ctrl._u_plan, want, atol=1e-9)
+    assert ctrl._inner_steps == swaps

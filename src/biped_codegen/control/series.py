@@ -295,9 +295,12 @@ class Controller:
                 self.plan[:, :] = share[:, None]
                 self.u_prev = share.copy()
         elif meas.steps != self._steps:  # touchdown: the legs swapped labels
-            self.plan = relabel_held(self.plan.T).T
-            self.u_prev = relabel_held(self.u_prev)
-            self.tau_hat = _relabel_joint_torque(self.tau_hat)
+            # once per swap, as the observer and the sensor filter do: two touchdowns in one
+            # interval (a landing and the old foot's bounce) put the labels back
+            for _ in range(meas.steps - self._steps):
+                self.plan = relabel_held(self.plan.T).T
+                self.u_prev = relabel_held(self.u_prev)
+                self.tau_hat = _relabel_joint_torque(self.tau_hat)
             self._steps = meas.steps
             self._step_history.append(max(abs(meas.base_x - self._base_x), MIN_STEP_LENGTH))
             if self._stop_stage == 1:
@@ -609,8 +612,11 @@ class Controller:
                     and int(sample.steps[-1]) == self._steps + 1:
                 self._resolve_at_touchdown(sample)
             else:
-                self._u_plan = relabel_held(self._u_plan)
-                self._tau_ref = _relabel_joint_torque(self._tau_ref)
+                swaps = 1 if self._inner_steps is None else \
+                    int(sample.steps[-1]) - self._inner_steps
+                for _ in range(swaps):  # once per swap
+                    self._u_plan = relabel_held(self._u_plan)
+                    self._tau_ref = _relabel_joint_torque(self._tau_ref)
                 self._inner_steps = int(sample.steps[-1])
         tau_j = np.linalg.solve(R.T, t_hat)  # the estimate at this sample, joint torques
         self.update_force_bias(sample.theta[-1], sample.dtheta[-1], sample, tau_j)
