@@ -5,7 +5,8 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
 .PHONY: setup codegen test bench lint clean sim figures push-sweep family montecarlo plants \
-        neighbourhood departures budget gait load-share cancel-from-start observer-gain
+        neighbourhood departures budget gait load-share cancel-from-start observer-gain \
+        noise-limit
 
 setup: $(STAMP)
 
@@ -279,6 +280,27 @@ observer-gain: codegen
 	$(OG_MC) --n $(MC_STRICT_N) --set observer.c=2000 --set controller.contact.stop_offset=0.06 \
 	  --set controller.contact.change_margin=0.1 \
 	  --out results/observer-gain/case1-c2000-stop0.06-change0.1-n200
+
+# Where the noise enters (issue 14, session 21): at observer-gain's settings with observer c
+# 2000, contact.stop_offset 0.06 m and contact.change_margin 0.1, seed 1, n = 100: case 1's
+# noise at the paper's variances and with its standard deviations x 0.5 and x 0.25, each with
+# the noise scenario's torso filter (0.05, 0.01) s; and case 1 with that filter and with
+# (0.05, 0.005) s, no noise. In results/noise-limit/<row>/.
+NL_MC    = $(MC) $(OG_ON) --set observer.c=2000 --set controller.contact.stop_offset=0.06 \
+           --set controller.contact.change_margin=0.1 --set seed=1
+NL_NOISE = {type="MeasurementNoise",theta3_var=$(1),dtheta3_var=$(2)}
+noise-limit: codegen
+	$(NL_MC) --n $(MC_N) --set 'disturbances=[$(CASE1),$(call NL_NOISE,0.01,0.1)]' \
+	  --set 'controller.estimate.measurement_filter=[0.05,0.01]' --out results/noise-limit/noise
+	$(NL_MC) --n $(MC_N) --set 'disturbances=[$(CASE1),$(call NL_NOISE,0.0025,0.025)]' \
+	  --set 'controller.estimate.measurement_filter=[0.05,0.01]' --out results/noise-limit/noise-x0.5
+	$(NL_MC) --n $(MC_N) --set 'disturbances=[$(CASE1),$(call NL_NOISE,0.000625,0.00625)]' \
+	  --set 'controller.estimate.measurement_filter=[0.05,0.01]' --out results/noise-limit/noise-x0.25
+	for f in 0.01 0.005; do \
+	  $(NL_MC) --n $(MC_N) --set 'disturbances=[$(CASE1)]' \
+	    --set "controller.estimate.measurement_filter=[0.05,$$f]" \
+	    --out results/noise-limit/filter-$$f-no-noise || exit 1; \
+	done
 
 # Every named scenario on the hybrid plant (ideal and strict contact) and on MuJoCo, in
 # results/plants/ (plants.json, plants.md: the README's table).
