@@ -2,18 +2,22 @@
 README's "The observer's gain and the last foot's offset" (session 20, none a default):
 `make cancel-from-start`'s (conftest.run_case1_draw) with the observer at c 2000, two passes of
 the series in DSP, the last foot 0.06 m behind the capture point and the rows' margin on the
-planned change 0.1."""
+planned change 0.1; and with touchdowns into DSP started from the shared statics as well
+(`contact.touchdown_share`, session 21)."""
 
+import pytest
 from conftest import run_case1_draw
 
 from biped_codegen.robustness import case1_lines
 from biped_codegen.scenarios import SCENARIOS
 
 
-def test_case1_meets_its_line_on_the_strict_plant_with_the_session_20_settings():
+@pytest.mark.parametrize("share", [False, True])
+def test_case1_meets_its_line_on_the_strict_plant_with_the_session_20_settings(share):
     s = run_case1_draw("case1-strict", SCENARIOS["slow-disturbance"]["disturbances"],
                        observer_c=2000.0,
-                       controller={"contact": {"stop_offset": 0.06, "change_margin": 0.1},
+                       controller={"contact": {"stop_offset": 0.06, "change_margin": 0.1,
+                                               "touchdown_share": share},
                                    "solver": {"dsp_passes": 2}})
     assert not s["fell"], s["fall_reason"]
     assert case1_lines(s) == dict.fromkeys(case1_lines(s), True), (s["distance_m"], case1_lines(s))

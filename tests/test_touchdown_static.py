@@ -178,3 +178,64 @@ def test_the_inner_loop_relabels_once_per_touchdown(swaps):
         want = relabel_held(want)
     np.testing.assert_allclose(ctrl._u_plan, want, atol=1e-9)
     assert ctrl._inner_steps == swaps
+
+
+def _dsp_touchdown(share: bool):
+    """A controller with the load shared in DSP that saw the start, then a touchdown into DSP
+    at a step-length pose (the old stance foot 0.3 m behind, still on the ground)."""
+    cfg = ControllerConfig.from_dict({"contact": {"enabled": True, "touchdown_static": "both",
+                                                  "dsp_load_share": True,
+                                                  "touchdown_share": share},
+                                      "solver": {"compile_nlp": False}})
+    ctrl = Controller(P, cfg)
+    theta0 = start_pose(P)
+    ctrl.on_touchdown(_meas(theta0, Phase.DSP), theta0, Phase.DSP)  # the start
+    ctrl.tau_hat = np.array([3.0, -2.0, 1.0, 4.0, -5.0])
+    theta1 = start_pose(P, hip=(-0.12, 0.69), rear_foot=(-0.3, 0.0))
+    ctrl.on_touchdown(_meas(theta1, Phase.DSP, base_x=0.3, steps=1), theta1, Phase.DSP)
+    return ctrl, theta1
+
+
+@pytest.mark.parametrize("share", [False, True])
+def test_a_touchdown_into_double_support_takes_the_shared_statics(share):
+    """contact.touchdown_share: at a touchdown into DSP the warm start and the rate reference
+    hold the pose with the load shared (``load_share``), so the nominal model puts the rear
+    foot's force inside the planning cone with at least the normal margin. Without it they
+    are R^-T G(theta), which puts the whole weight on the new base foot: the rear foot
+    carries nothing."""
+    from biped_codegen.control.projection import dynamics_and_forces
+
+    ctrl, theta1 = _dsp_touchdown(share)
+    c = ctrl.cfg.contact
+    lo, hi = ctrl.cfg.paper.limits.torque
+    held = ctrl.load_share(theta1) if share else joint_torque(ctrl.model.G(theta1, ctrl._p))
+    want = np.clip(held - ctrl.tau_hat, lo, hi)
+    np.testing.assert_allclose(ctrl.u_prev, want, atol=1e-9)
+    np.testing.assert_allclose(ctrl.plan, np.repeat(want[:, None], ctrl.plan.shape[1], 1),
+                               atol=1e-9)
+    lam = dynamics_and_forces(ctrl.model, ctrl._p, theta1, np.zeros(5),
+                              ctrl.u_prev + ctrl.tau_hat, True)[1][2:]
+    if share:
+        assert lam[1] >= c.normal_margin - 1e-6, lam
+        assert abs(lam[0]) <= c.mu_plan * lam[1] + 1e-6, lam
+    else:
+        assert abs(lam[1]) < 1e-6, lam
+
+
+@pytest.mark.parametrize("load_share, phase", [(False, Phase.DSP), (True, Phase.SSP)])
+def test_the_shared_statics_need_the_share_and_a_double_support(load_share, phase):
+    """touchdown_share changes nothing without dsp_load_share, nor at a touchdown into SSP
+    (the old base foot released at the impact): the statics are R^-T G(theta) then."""
+    cfg = ControllerConfig.from_dict({"contact": {"enabled": True, "touchdown_static": "both",
+                                                  "dsp_load_share": load_share,
+                                                  "touchdown_share": True},
+                                      "solver": {"compile_nlp": False}})
+    ctrl = Controller(P, cfg)
+    theta0 = start_pose(P)
+    ctrl.on_touchdown(_meas(theta0, Phase.DSP), theta0, Phase.DSP)
+    ctrl.tau_hat = np.array([3.0, -2.0, 1.0, 4.0, -5.0])
+    theta1 = start_pose(P, hip=(-0.12, 0.69), rear_foot=(-0.3, 0.0))
+    ctrl.on_touchdown(_meas(theta1, phase, base_x=0.3, steps=1), theta1, phase)
+    lo, hi = cfg.paper.limits.torque
+    g_static = np.clip(joint_torque(ctrl.model.G(theta1, ctrl._p)) - ctrl.tau_hat, lo, hi)
+    np.testing.assert_allclose(ctrl.u_prev, g_static, atol=1e-9)

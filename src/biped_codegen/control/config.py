@@ -305,6 +305,9 @@ class Contact(Group):
         "off", doc="at a touchdown, the torque-rate term's reference (rate), the NMPCs' warm "
         "start (warm) or both are the static torques R^-T G(theta) minus the estimate at the "
         "touchdown state, not the relabelled ones of the legs' old roles (with enabled)")
+    touchdown_share: bool = opt(False, doc="with touchdown_static and dsp_load_share: a "
+                                "touchdown into DSP takes the static torques with the load "
+                                "shared (load_share), not R^-T G with the rear foot unloaded")
     liftoff_unload: bool = opt(False, doc="unload the rear foot before asking lift-off")
     liftoff_max_load: float = opt(0.5, lo=0, doc="ask lift-off only below this predicted "
                                   "rear load, N (with liftoff_unload)")

@@ -306,10 +306,10 @@ class Controller:
             if self._stop_stage == 1:
                 self._stop_stage = 2  # the last step has landed
             self.step_length = float(np.mean(self._step_history))  # L of eq. 18
-            self._touchdown_static(theta)
+            self._touchdown_static(theta, phase)
         self._base_x = meas.base_x
 
-    def _touchdown_static(self, theta: np.ndarray) -> None:
+    def _touchdown_static(self, theta: np.ndarray, phase: Phase = Phase.SSP) -> None:
         """``contact.touchdown_static``: after the relabelling at a touchdown, the torque-rate
         reference and/or the warm start become the torques that hold the touchdown pose
         still, R^-T G(theta) minus the estimate (N m, within the actuator limits). The
@@ -319,7 +319,10 @@ class Controller:
         if not c.enabled or c.touchdown_static == "off":
             return
         lo, hi = self.cfg.paper.limits.torque
-        static = np.clip(joint_torque(self.model.G(theta, self._p)) - self.tau_hat, lo, hi)
+        held = self.load_share(theta) if (
+            c.touchdown_share and c.dsp_load_share and phase is Phase.DSP) \
+            else joint_torque(self.model.G(theta, self._p))
+        static = np.clip(held - self.tau_hat, lo, hi)
         if c.touchdown_static in ("rate", "both"):
             self.u_prev = static.copy()
         if c.touchdown_static in ("warm", "both"):
