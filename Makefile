@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: setup codegen test bench lint clean sim figures push-sweep family montecarlo plants \
         neighbourhood departures budget gait load-share cancel-from-start observer-gain \
-        noise-limit
+        noise-limit touchdown-share
 
 setup: $(STAMP)
 
@@ -301,6 +301,23 @@ noise-limit: codegen
 	    --set "controller.estimate.measurement_filter=[0.05,$$f]" \
 	    --out results/noise-limit/filter-$$f-no-noise || exit 1; \
 	done
+
+# Touchdowns into double support start from the shared statics (controller.contact.
+# touchdown_share, session 21), at noise-limit's settings, seed 1: case 1 (n = 200) with
+# change_margin 0.1 and 0; the nominal robot's +-10 % model error, the 1.5x links alone, case
+# 1's push (paired) and its noise (n = 100). In results/touchdown-share/<row>/.
+TS_MC = $(NL_MC) --set controller.contact.touchdown_share=true
+touchdown-share: codegen
+	$(TS_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' --out results/touchdown-share/case1
+	$(TS_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' \
+	  --set controller.contact.change_margin=0 --out results/touchdown-share/case1-change0
+	$(TS_MC) --n $(MC_N) $(OG_OME) --out results/touchdown-share/model-error
+	$(TS_MC) --n $(MC_N) $(LS_LINKS) --out results/touchdown-share/links
+	$(TS_MC) --n $(MC_N) --paired \
+	  --set 'disturbances=[$(CASE1),{type="Push",t=2.0,dtheta3_deg=5.0,ddtheta3=1.0}]' \
+	  --out results/touchdown-share/push
+	$(TS_MC) --n $(MC_N) --set 'disturbances=[$(CASE1),$(call NL_NOISE,0.01,0.1)]' \
+	  --set 'controller.estimate.measurement_filter=[0.05,0.01]' --out results/touchdown-share/noise
 
 # Every named scenario on the hybrid plant (ideal and strict contact) and on MuJoCo, in
 # results/plants/ (plants.json, plants.md: the README's table).
