@@ -222,12 +222,12 @@ def test_a_touchdown_into_double_support_takes_the_shared_statics(share):
         assert abs(lam[1]) < 1e-6, lam
 
 
-@pytest.mark.parametrize("load_share, phase", [(False, Phase.DSP), (True, Phase.SSP)])
-def test_the_shared_statics_need_the_share_and_a_double_support(load_share, phase):
-    """touchdown_share changes nothing without dsp_load_share, nor at a touchdown into SSP
-    (the old base foot released at the impact): the statics are R^-T G(theta) then."""
+def test_the_shared_statics_in_single_support_and_their_prerequisites():
+    """touchdown_share changes nothing at a touchdown into SSP (the old base foot released at
+    the impact): the statics are R^-T G(theta) then. Without the shared load or the
+    touchdown statics it is refused, naming the key."""
     cfg = ControllerConfig.from_dict({"contact": {"enabled": True, "touchdown_static": "both",
-                                                  "dsp_load_share": load_share,
+                                                  "dsp_load_share": True,
                                                   "touchdown_share": True},
                                       "solver": {"compile_nlp": False}})
     ctrl = Controller(P, cfg)
@@ -235,7 +235,12 @@ def test_the_shared_statics_need_the_share_and_a_double_support(load_share, phas
     ctrl.on_touchdown(_meas(theta0, Phase.DSP), theta0, Phase.DSP)
     ctrl.tau_hat = np.array([3.0, -2.0, 1.0, 4.0, -5.0])
     theta1 = start_pose(P, hip=(-0.12, 0.69), rear_foot=(-0.3, 0.0))
-    ctrl.on_touchdown(_meas(theta1, phase, base_x=0.3, steps=1), theta1, phase)
+    ctrl.on_touchdown(_meas(theta1, Phase.SSP, base_x=0.3, steps=1), theta1, Phase.SSP)
     lo, hi = cfg.paper.limits.torque
     g_static = np.clip(joint_torque(ctrl.model.G(theta1, ctrl._p)) - ctrl.tau_hat, lo, hi)
     np.testing.assert_allclose(ctrl.u_prev, g_static, atol=1e-9)
+    assert ControllerConfig().contact.touchdown_share is False
+    for contact in ({"enabled": True, "touchdown_static": "both", "touchdown_share": True},
+                    {"enabled": True, "dsp_load_share": True, "touchdown_share": True}):
+        with pytest.raises(ConfigError, match="controller.contact.touchdown_share"):
+            ControllerConfig.from_dict({"contact": contact})

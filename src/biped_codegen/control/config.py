@@ -406,6 +406,14 @@ class Contact(Group):
                                "the rear foot's rows not while it is unloaded (0: off)")
 
     def validate(self) -> None:
+        if self.touchdown_share and not (self.enabled and self.dsp_load_share
+                                         and self.touchdown_static != "off"):
+            raise ConfigError(f"{self.KEY}.touchdown_share: needs the touchdown statics and "
+                              "the shared load (controller.contact.enabled, dsp_load_share and "
+                              "touchdown_static other than 'off'); got enabled = "
+                              f"{self.enabled}, dsp_load_share = {self.dsp_load_share}, "
+                              f"touchdown_static = {self.touchdown_static!r}: turn them on or "
+                              "set touchdown_share = false")
         if self.change_margin > 0 and not (self.enabled and self.force_feedback):
             raise ConfigError(f"{self.KEY}.change_margin: needs the feet's readings "
                               "(controller.contact.enabled and force_feedback); got "

@@ -312,15 +312,16 @@ class Controller:
     def _touchdown_static(self, theta: np.ndarray, phase: Phase = Phase.SSP) -> None:
         """``contact.touchdown_static``: after the relabelling at a touchdown, the torque-rate
         reference and/or the warm start become the torques that hold the touchdown pose
-        still, R^-T G(theta) minus the estimate (N m, within the actuator limits). The
+        still, R^-T G(theta) minus the estimate (N m, within the actuator limits); with
+        ``contact.touchdown_share`` at a touchdown into DSP (``phase``), ``load_share(theta)``
+        minus the estimate, the rear foot carrying its share of the load. The
         relabelled ones belong to the legs' old roles: the new stance knee would start from
         the old swing knee's few N m, and the rate term holds the first interval near them."""
         c = self.cfg.contact
         if not c.enabled or c.touchdown_static == "off":
             return
         lo, hi = self.cfg.paper.limits.torque
-        held = self.load_share(theta) if (
-            c.touchdown_share and c.dsp_load_share and phase is Phase.DSP) \
+        held = self.load_share(theta) if (c.touchdown_share and phase is Phase.DSP) \
             else joint_torque(self.model.G(theta, self._p))
         static = np.clip(held - self.tau_hat, lo, hi)
         if c.touchdown_static in ("rate", "both"):
