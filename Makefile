@@ -305,7 +305,8 @@ noise-limit: codegen
 # Touchdowns into double support start from the shared statics (controller.contact.
 # touchdown_share, session 21), at noise-limit's settings, seed 1: case 1 (n = 200) with
 # change_margin 0.1 and 0; the nominal robot's +-10 % model error, the 1.5x links alone, case
-# 1's push (paired) and its noise (n = 100). In results/touchdown-share/<row>/.
+# 1's push (paired) and its noise (n = 100); case 1 at observer c 1800 and 2200 and at
+# change_margin 0.09 and 0.11 (n = 200). In results/touchdown-share/<row>/.
 TS_MC = $(NL_MC) --set controller.contact.touchdown_share=true
 touchdown-share: codegen
 	$(TS_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' --out results/touchdown-share/case1
@@ -318,6 +319,15 @@ touchdown-share: codegen
 	  --out results/touchdown-share/push
 	$(TS_MC) --n $(MC_N) --set 'disturbances=[$(CASE1),$(call NL_NOISE,0.01,0.1)]' \
 	  --set 'controller.estimate.measurement_filter=[0.05,0.01]' --out results/touchdown-share/noise
+	for c in 1800 2200; do \
+	  $(TS_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' --set observer.c=$$c \
+	    --out results/touchdown-share/case1-c$$c || exit 1; \
+	done
+	for k in 0.09 0.11; do \
+	  $(TS_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' \
+	    --set controller.contact.change_margin=$$k --out results/touchdown-share/case1-change$$k \
+	    || exit 1; \
+	done
 
 # Every named scenario on the hybrid plant (ideal and strict contact) and on MuJoCo, in
 # results/plants/ (plants.json, plants.md: the README's table).
