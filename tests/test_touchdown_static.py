@@ -180,9 +180,10 @@ def test_the_inner_loop_relabels_once_per_touchdown(swaps):
     assert ctrl._inner_steps == swaps
 
 
-def _dsp_touchdown(share: bool):
-    """A controller with the load shared in DSP that saw the start, then a touchdown into DSP
-    at a step-length pose (the old stance foot 0.3 m behind, still on the ground)."""
+def _dsp_touchdown(share: bool, phase: Phase = Phase.DSP):
+    """A controller with the load shared in DSP that saw the start, then a touchdown at a
+    step-length pose into ``phase``: DSP (the old stance foot 0.3 m behind, still on the
+    ground) or SSP (released at the impact)."""
     cfg = ControllerConfig.from_dict({"contact": {"enabled": True, "touchdown_static": "both",
                                                   "dsp_load_share": True,
                                                   "touchdown_share": share},
@@ -192,7 +193,7 @@ def _dsp_touchdown(share: bool):
     ctrl.on_touchdown(_meas(theta0, Phase.DSP), theta0, Phase.DSP)  # the start
     ctrl.tau_hat = np.array([3.0, -2.0, 1.0, 4.0, -5.0])
     theta1 = start_pose(P, hip=(-0.12, 0.69), rear_foot=(-0.3, 0.0))
-    ctrl.on_touchdown(_meas(theta1, Phase.DSP, base_x=0.3, steps=1), theta1, Phase.DSP)
+    ctrl.on_touchdown(_meas(theta1, phase, base_x=0.3, steps=1), theta1, phase)
     return ctrl, theta1
 
 
@@ -226,17 +227,8 @@ def test_the_shared_statics_in_single_support_and_their_prerequisites():
     """touchdown_share changes nothing at a touchdown into SSP (the old base foot released at
     the impact): the statics are R^-T G(theta) then. Without the shared load or the
     touchdown statics it is refused, naming the key."""
-    cfg = ControllerConfig.from_dict({"contact": {"enabled": True, "touchdown_static": "both",
-                                                  "dsp_load_share": True,
-                                                  "touchdown_share": True},
-                                      "solver": {"compile_nlp": False}})
-    ctrl = Controller(P, cfg)
-    theta0 = start_pose(P)
-    ctrl.on_touchdown(_meas(theta0, Phase.DSP), theta0, Phase.DSP)
-    ctrl.tau_hat = np.array([3.0, -2.0, 1.0, 4.0, -5.0])
-    theta1 = start_pose(P, hip=(-0.12, 0.69), rear_foot=(-0.3, 0.0))
-    ctrl.on_touchdown(_meas(theta1, Phase.SSP, base_x=0.3, steps=1), theta1, Phase.SSP)
-    lo, hi = cfg.paper.limits.torque
+    ctrl, theta1 = _dsp_touchdown(True, Phase.SSP)
+    lo, hi = ctrl.cfg.paper.limits.torque
     g_static = np.clip(joint_torque(ctrl.model.G(theta1, ctrl._p)) - ctrl.tau_hat, lo, hi)
     np.testing.assert_allclose(ctrl.u_prev, g_static, atol=1e-9)
     assert ControllerConfig().contact.touchdown_share is False
