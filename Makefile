@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: setup codegen test bench lint clean sim figures push-sweep family montecarlo plants \
         neighbourhood departures budget gait load-share cancel-from-start observer-gain \
-        noise-limit touchdown-share
+        noise-limit touchdown-share unload-pull
 
 setup: $(STAMP)
 
@@ -368,3 +368,39 @@ lint: setup
 
 clean:
 	$(PY) -m codegen --clean
+
+# The rear foot unloaded through zero (controller.contact.unload_target -20 N: a pull, which
+# lifts the foot as the torques apply, session 22), at touchdown-share's settings, seed 1:
+# case 1 (n = 200) at -20, -10 and -30 N; the nominal robot's +-10 % model error, the 1.5x
+# links alone, case 1's push (paired) and its noise (n = 100); case 1 at the other tuned
+# settings' +-10 %: observer c 1800 / 2200, change_margin 0.09 / 0.11, stop_offset 0.054 /
+# 0.066 m (n = 200). In results/unload-pull/<row>/.
+UP_MC = $(TS_MC) --set controller.contact.unload_target=-20
+unload-pull: codegen
+	$(UP_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' --out results/unload-pull/case1
+	for t in -10 -30; do \
+	  $(UP_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' \
+	    --set controller.contact.unload_target=$$t --out results/unload-pull/case1-target$$t \
+	    || exit 1; \
+	done
+	$(UP_MC) --n $(MC_N) $(OG_OME) --out results/unload-pull/model-error
+	$(UP_MC) --n $(MC_N) $(LS_LINKS) --out results/unload-pull/links
+	$(UP_MC) --n $(MC_N) --paired \
+	  --set 'disturbances=[$(CASE1),{type="Push",t=2.0,dtheta3_deg=5.0,ddtheta3=1.0}]' \
+	  --out results/unload-pull/push
+	$(UP_MC) --n $(MC_N) --set 'disturbances=[$(CASE1),$(call NL_NOISE,0.01,0.1)]' \
+	  --set 'controller.estimate.measurement_filter=[0.05,0.01]' --out results/unload-pull/noise
+	for c in 1800 2200; do \
+	  $(UP_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' --set observer.c=$$c \
+	    --out results/unload-pull/case1-c$$c || exit 1; \
+	done
+	for k in 0.09 0.11; do \
+	  $(UP_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' \
+	    --set controller.contact.change_margin=$$k --out results/unload-pull/case1-change$$k \
+	    || exit 1; \
+	done
+	for s in 0.054 0.066; do \
+	  $(UP_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' \
+	    --set controller.contact.stop_offset=$$s --out results/unload-pull/case1-stop$$s \
+	    || exit 1; \
+	done

@@ -456,3 +456,46 @@ def test_change_margin_needs_the_readings():
         ControllerConfig.from_dict({"contact": {"enabled": True, "change_margin": 0.2}})
     ControllerConfig.from_dict({"contact": {"enabled": True, "force_feedback": True,
                                             "change_margin": 0.2}})
+
+
+@pytest.mark.parametrize("k", [0, 1, 2])
+def test_a_pull_target_drops_the_rear_cone_where_it_pulls(k):
+    """unload_target < 0 (a pull, which lifts the foot as the torques apply): while
+    unloading, a ramp's step keeps its load when that is at least normal_margin and is the
+    pull below it; the rear foot's cone rows are off at the pull's steps and kept where the
+    ramp still asks for a push; loaded, or with a target of 0, they hold."""
+    def rows(target, unload, lam=(30.0, -20.0)):
+        ctx = _ctx(0.0, 500.0, lam=lam, dsp=True, unload_rate=2000.0,
+                   unload_target=target)
+        ctx.data.update(unload=unload, rear_load0=100.0)
+        ctx.dt = 0.02
+        ctx.theta = [ca.DM.zeros(5, 1)] * 3
+        ctx.forces = [ctx.forces[0]] * 3
+        return [float(v) for v in contact.rear_foot(ctx, k).v]
+
+    margin = ControllerConfig().contact.normal_margin  # 20 N
+    ramp = 100.0 - 2000.0 * (k + 1) * 0.02  # 60, 20 and -20 N
+    pulled = rows(-20.0, 1.0)
+    if ramp >= margin:  # the ramp's target is a push: as with a target of 0
+        assert pulled == pytest.approx(rows(0.0, 1.0))
+        assert max(pulled[2:4]) > 0
+        assert pulled[1] == pytest.approx((-20.0 - ramp) / 10.0)  # unload_scale 10 N
+    else:
+        assert pulled[2:4] == [0.0, 0.0]
+        assert pulled[1] == pytest.approx(0.0, abs=1e-12)  # at the pull's target
+        assert max(rows(0.0, 1.0)[2:4]) > 0  # a target of 0 keeps the cone
+    assert max(rows(-20.0, 0.0)[2:4]) > 0  # loaded: the cone holds
+
+
+def test_a_pull_ramp_skips_the_loads_below_the_margin():
+    """With a pull the unloading plan's rear loads (the shares the NMPCs start from) are the
+    ramp's where they are at least normal_margin and the pull's below it."""
+    cfg = ControllerConfig.from_dict({**PY, "contact": {
+        "enabled": True, "liftoff_unload": True, "unload_rate": 3000.0,
+        "unload_target": -20.0}})
+    ctrl = Controller(P, cfg)
+    assert ctrl._ramp_loads(150.0) == pytest.approx([90.0, 30.0, -20.0])
+    assert ctrl._ramp_loads(75.0) == pytest.approx([-20.0, -20.0, -20.0])  # 15 N < 20 N
+    zero = Controller(P, ControllerConfig.from_dict({**PY, "contact": {
+        "enabled": True, "liftoff_unload": True, "unload_rate": 3000.0}}))
+    assert zero._ramp_loads(75.0) == pytest.approx([15.0, 0.0, 0.0])

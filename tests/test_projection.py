@@ -12,6 +12,7 @@ from biped_codegen.compiled import load_model
 from biped_codegen.control import Controller, ControllerConfig
 from biped_codegen.control.config import Contact
 from biped_codegen.control.projection import FORCE_WEIGHT, TORSO_WEIGHT, ContactProjection
+from biped_codegen.joints import R, joint_torque
 from biped_codegen.params import default_params
 from biped_codegen.poses import start_pose
 from biped_codegen.types import Phase, Samples
@@ -125,3 +126,30 @@ def test_the_rear_offset_shifts_the_unloaded_rear_cone(proj):
             assert bool(max(g[6:]) <= 0) is inside
     finally:
         proj.rear_offset = 0.0
+
+
+
+def test_a_pulled_rear_foot_keeps_no_cone_while_unloading():
+    """unload_target < 0: torques that pull the rear foot (lam_y <= 0 by the model) lift it
+    as they apply, so while unloading the projection drops its cone rows and leaves such
+    torques alone; with a target of 0, or not unloading, the same torques are moved."""
+    model = load_model()
+    theta, dtheta = start_pose(P), np.zeros(5)
+    pull = Contact(enabled=True, inner_projection=True, unload_target=-20.0)
+    pr = ContactProjection(model, P.vector(), (P.heel, P.toe), pull, (-300.0, 300.0))
+    base = ContactProjection(model, P.vector(), (P.heel, P.toe), C, (-300.0, 300.0))
+    # the statics u = R^-T (G - J^T lam) with the rear foot pulled by lam = (30, -20) N
+    lam = np.array([30.0, -20.0])
+    b = np.linalg.solve(R.T, np.asarray(model.tip_jacobian(theta, P.vector())).T)
+    u = joint_torque(np.asarray(model.G(theta, P.vector()), dtype=float).ravel()) - b @ lam
+    f = pr.forces(theta, dtheta, u, True)
+    assert f[2:] == pytest.approx(lam, abs=1e-6)
+    assert pr.pulled(theta, dtheta, u) and not base.pulled(theta, dtheta, u)
+    assert not pr.pulled(theta, dtheta, u, bias=np.array([0.0, 0.0, 0.0, 25.0, 0.0]))
+    v, changed = pr.project(theta, dtheta, u, np.zeros(5), True, unloading=True)
+    assert not changed  # a pull is left alone: the foot leaves with it
+    np.testing.assert_array_equal(v, u)
+    w, changed = base.project(theta, dtheta, u, np.zeros(5), True, unloading=True)
+    assert changed and base.forces(theta, dtheta, w, True)[3] > 0.0  # pressed into the cone
+    _, changed = pr.project(theta, dtheta, u, np.zeros(5), True, unloading=False)
+    assert changed  # a foot held on the ground keeps its rows

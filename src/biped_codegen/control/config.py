@@ -311,8 +311,11 @@ class Contact(Group):
     liftoff_unload: bool = opt(False, doc="unload the rear foot before asking lift-off")
     liftoff_max_load: float = opt(0.5, lo=0, doc="ask lift-off only below this predicted "
                                   "rear load, N (with liftoff_unload)")
-    unload_target: float = opt(0.0, lo=0, hi=100.0,
-                               doc="the rear load the NMPCs aim at while unloading, N")
+    unload_target: float = opt(0.0, lo=-100.0, hi=100.0,
+                               doc="the rear load the NMPCs aim at while unloading, N; "
+                               "negative: a pull, torques the ground cannot hold, so the "
+                               "foot leaves as they apply (the rear cone rows then hold only "
+                               "where the target is a push)")
     unload_com_ahead: float = opt(0.0, lo=-0.5, hi=0.5, doc="with liftoff_unload: unload "
                                   "once the CoM is this far past the front ankle, m")
     start_speed: float = opt(0.0, lo=0, hi=1.0, doc="the walk's first lift-off (before "

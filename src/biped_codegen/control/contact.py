@@ -18,7 +18,11 @@ The terms, per prediction step k, at the ground forces of the start of interval 
   friction rows follow, |lam_x| <= mu lam_y, at the tighter scale ``unload_friction_scale``:
   the cone must hold as the load vanishes; with a finite ``unload_band`` the load also stays
   at least the ramp's target less the band, handed over at the ramp's rate rather than
-  dropped at once).
+  dropped at once). A negative ``unload_target`` is a pull: torques the ground cannot hold,
+  so the foot leaves as they apply. The ramp's steps then hold at least ``normal_margin``
+  or go straight to the pull (a few newtons left on the foot is where the model's error
+  breaks the cone), and the cone rows are off at the steps whose target is <= 0 (a lifted
+  foot carries no tangential force).
 
 The swing and torso NMPCs keep the base foot's rows too: their torques change its reaction.
 The forces are the nominal model's (``base_reaction``: (Fx, Fy), Fy positive up; lam: the
@@ -141,7 +145,14 @@ def rear_foot(ctx: Context, k: int) -> Terms:
     target = c.unload_target - offset
     ramped = math.isfinite(c.unload_rate) and "rear_load0" in ctx.data
     if ramped:  # ramped down from its load
-        target = ca.fmax(target, ctx.data["rear_load0"] - c.unload_rate * (k + 1) * ctx.dt)
+        ramp = ctx.data["rear_load0"] - c.unload_rate * (k + 1) * ctx.dt
+        if c.unload_target < 0:  # through zero: held at normal_margin or more, else pulled
+            target = ca.if_else(ramp < c.normal_margin, target, ramp)
+        else:
+            target = ca.fmax(target, ramp)
+    # a pull (unload_target < 0) lifts the foot as the torques apply: it carries no
+    # tangential force then, so the cone holds only where the target is still a push
+    cone = 1.0 - unload * (target <= 0) if c.unload_target < 0 else 1.0
     v = []
     for _, lam in _forces(ctx, k):
         held = lam[1] + offset
@@ -149,8 +160,8 @@ def rear_foot(ctx: Context, k: int) -> Terms:
         sx, sy = ((1.0 - unload) * _spread(ctx, lam[0], 2),
                   (1.0 - unload) * _spread(ctx, lam[1], 3))
         v += [(lower + sy - lam[1]) / s, unload * (lam[1] - target) / s,
-              (lam[0] + sx - c.mu_plan * (held - sy)) / sf,
-              (-lam[0] + sx - c.mu_plan * (held - sy)) / sf]
+              cone * (lam[0] + sx - c.mu_plan * (held - sy)) / sf,
+              cone * (-lam[0] + sx - c.mu_plan * (held - sy)) / sf]
         if ramped and math.isfinite(c.unload_band):  # handed over at the ramp's rate
             v.append(unload * (target - c.unload_band - lam[1]) / s)
     return Terms(v=v)

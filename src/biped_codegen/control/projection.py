@@ -115,10 +115,11 @@ class ContactProjection:
         return dynamics_and_forces(self.model, self.p, theta, dtheta, q, dsp)[1]
 
     def rows(self, f: np.ndarray, tau1: float, dsp: bool, unloading: bool,
-             bias: np.ndarray | None = None) -> np.ndarray:
+             bias: np.ndarray | None = None, rear_cone: bool = True) -> np.ndarray:
         """The contact rows g <= 0 at forces f and total ankle torque tau1 (N, N m), each
         plus ``bias`` (base Fx, Fy, rear lam_x, lam_y, tau1: the sensors' correction of the
-        model, contact.force_feedback) when given."""
+        model, contact.force_feedback) when given; without ``rear_cone`` the rear foot's
+        friction rows are off (-inf: a foot the torques lift carries no tangential force)."""
         if bias is not None:
             f = f + (bias[:4] if dsp else bias[:2])
             tau1 = tau1 + bias[4]
@@ -130,24 +131,35 @@ class ContactProjection:
         if dsp:
             lx, ly = f[2], f[3]
             held = ly + (self.rear_offset if unloading else 0.0)
-            g += [-np.inf if unloading else nm - ly,  # no lower bound while unloaded
-                  lx - mu * held, -lx - mu * held]
+            off = -np.inf
+            g += [off if unloading else nm - ly,  # no lower bound while unloaded
+                  lx - mu * held if rear_cone else off, -lx - mu * held if rear_cone else off]
         return np.asarray(g, dtype=float)
 
     def all_rows(self, theta: np.ndarray, dtheta: np.ndarray, q: np.ndarray, dsp: bool,
-                 unloading: bool, hold_s: float, bias: np.ndarray | None = None
-                 ) -> tuple[np.ndarray, np.ndarray, float]:
+                 unloading: bool, hold_s: float, bias: np.ndarray | None = None,
+                 rear_cone: bool = True) -> tuple[np.ndarray, np.ndarray, float]:
         """(the rows at the state and at the end of the hold, the base foot's (Fx, Fy) and
         the torso's theta3'' (rad/s^2) at the state) under the joint torques q held for
         ``hold_s`` seconds (the state at its end by one Taylor step of the nominal model);
         the forces corrected by ``bias`` (see :meth:`rows`)."""
         acc, f = dynamics_and_forces(self.model, self.p, theta, dtheta, q, dsp)
-        g = [self.rows(f, q[0], dsp, unloading, bias)]
+        g = [self.rows(f, q[0], dsp, unloading, bias, rear_cone)]
         if hold_s > 0.0:
             th1 = theta + hold_s * dtheta + 0.5 * hold_s ** 2 * acc
             g.append(self.rows(self.forces(th1, dtheta + hold_s * acc, q, dsp), q[0], dsp,
-                               unloading, bias))
+                               unloading, bias, rear_cone))
         return np.concatenate(g), f[:2], float(acc[2])
+
+    def pulled(self, theta: np.ndarray, dtheta: np.ndarray, q: np.ndarray,
+               bias: np.ndarray | None = None) -> bool:
+        """DSP, ``unload_target`` < 0: do the joint torques q (N m) pull the rear foot (its
+        lam_y, plus the sensors' ``bias`` and the refusals' offset, <= 0 N)? The ground
+        cannot hold a pull: the foot leaves as they apply, with no tangential force."""
+        if self.c.unload_target >= 0.0:
+            return False
+        ly = self.forces(theta, dtheta, q, True)[3] + (0.0 if bias is None else bias[3])
+        return bool(ly + self.rear_offset <= 0.0)
 
     def project(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray,
                 tau_j: np.ndarray, dsp: bool, unloading: bool = False, hold_s: float = 0.0,
@@ -161,7 +173,8 @@ class ContactProjection:
         dtheta = np.asarray(dtheta, dtype=float)
         u = np.clip(np.asarray(u, dtype=float), self.lo, self.hi)
         q0 = u + tau_j
-        g0, f0, a0 = self.all_rows(theta, dtheta, q0, dsp, unloading, hold_s, bias)
+        rear_cone = not (dsp and unloading and self.pulled(theta, dtheta, q0, bias))
+        g0, f0, a0 = self.all_rows(theta, dtheta, q0, dsp, unloading, hold_s, bias, rear_cone)
         live = np.isfinite(g0)  # a row switched off (the unloaded rear foot) is -inf
         if np.all(g0[live] <= 0.0):
             return u, False
@@ -173,7 +186,8 @@ class ContactProjection:
         for i in range(5):
             dq = np.zeros(5)
             dq[i] = PROBE_NM
-            g, f, a = self.all_rows(theta, dtheta, q0 + dq, dsp, unloading, hold_s, bias)
+            g, f, a = self.all_rows(theta, dtheta, q0 + dq, dsp, unloading, hold_s, bias,
+                                    rear_cone)
             G[live, i] = (g[live] - g0[live]) / PROBE_NM
             F[:, i] = (f - f0) / PROBE_NM
             a3[i] = (a - a0) / PROBE_NM

@@ -519,13 +519,16 @@ class Controller:
     def _ramp_loads(self, load: float) -> list[float]:
         """The unload ramp's rear load at the end of each interval of the horizon (N): the
         rear load ``load`` now less unload_rate (k + 1) dt, not below unload_target (less the
-        refusals' offset), as the rear-foot rows hold it."""
+        refusals' offset), as the rear-foot rows hold it; with a pull (unload_target < 0) a
+        ramp's load below normal_margin is the pull's."""
         c = self.cfg.contact
         floor = c.unload_target - self._refusal_offset
         if not math.isfinite(c.unload_rate):
             return [floor] * self.plan.shape[1]
-        return [max(floor, load - c.unload_rate * (k + 1) * self.dt)
-                for k in range(self.plan.shape[1])]
+        ramp = [load - c.unload_rate * (k + 1) * self.dt for k in range(self.plan.shape[1])]
+        if c.unload_target < 0:  # through zero: at least normal_margin, else the pull
+            return [floor if r < c.normal_margin else r for r in ramp]
+        return [max(floor, r) for r in ramp]
 
     def rear_load(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray) -> float:
         """The rear foot's vertical reaction in DSP (N) that the nominal model predicts at
