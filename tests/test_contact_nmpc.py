@@ -462,8 +462,9 @@ def test_change_margin_needs_the_readings():
 def test_a_pull_target_drops_the_rear_cone_where_it_pulls(k):
     """unload_target < 0 (a pull, which lifts the foot as the torques apply): while
     unloading, a ramp's step keeps its load when that is at least normal_margin and is the
-    pull below it; the rear foot's cone rows are off at the pull's steps and kept where the
-    ramp still asks for a push; loaded, or with a target of 0, they hold."""
+    pull below it; at the pull's steps the rear foot's cone and margin rows are off, at the
+    ramp's steps both hold (held or pulled, no load in between); loaded, or with a target
+    of 0, the cone holds."""
     def rows(target, unload, lam=(30.0, -20.0)):
         ctx = _ctx(0.0, 500.0, lam=lam, dsp=True, unload_rate=2000.0,
                    unload_target=target)
@@ -476,10 +477,13 @@ def test_a_pull_target_drops_the_rear_cone_where_it_pulls(k):
     margin = ControllerConfig().contact.normal_margin  # 20 N
     ramp = 100.0 - 2000.0 * (k + 1) * 0.02  # 60, 20 and -20 N
     pulled = rows(-20.0, 1.0)
-    if ramp >= margin:  # the ramp's target is a push: as with a target of 0
-        assert pulled == pytest.approx(rows(0.0, 1.0))
+    if ramp >= margin:  # the ramp's target is a push: the cone, the ceiling and the margin
+        assert pulled[1:4] == pytest.approx(rows(0.0, 1.0)[1:4])
         assert max(pulled[2:4]) > 0
         assert pulled[1] == pytest.approx((-20.0 - ramp) / 10.0)  # unload_scale 10 N
+        assert pulled[0] == pytest.approx((margin + 20.0) / 10.0)  # a pull is not asked
+        assert rows(0.0, 1.0)[0] == pytest.approx(20.0 / 10.0)  # a target of 0: floor 0 N
+        assert rows(-20.0, 1.0, lam=(0.0, margin))[0] == pytest.approx(0.0)
     else:
         assert pulled[2:4] == [0.0, 0.0]
         assert pulled[1] == pytest.approx(0.0, abs=1e-12)  # at the pull's target

@@ -19,10 +19,10 @@ The terms, per prediction step k, at the ground forces of the start of interval 
   the cone must hold as the load vanishes; with a finite ``unload_band`` the load also stays
   at least the ramp's target less the band, handed over at the ramp's rate rather than
   dropped at once). A negative ``unload_target`` is a pull: torques the ground cannot hold,
-  so the foot leaves as they apply. The ramp's steps then hold at least ``normal_margin``
-  or go straight to the pull (a few newtons left on the foot is where the model's error
-  breaks the cone), and the cone rows are off at the steps whose target is <= 0 (a lifted
-  foot carries no tangential force).
+  so the foot leaves as they apply. The foot is then held or pulled, never left with a few
+  newtons, where the model's error breaks the cone: a ramp's step whose load would be below
+  ``normal_margin`` is the pull, the steps before it keep lam_y >= ``normal_margin``, and
+  the cone rows are off at the pull's steps (a lifted foot carries no tangential force).
 
 The swing and torso NMPCs keep the base foot's rows too: their torques change its reaction.
 The forces are the nominal model's (``base_reaction``: (Fx, Fy), Fy positive up; lam: the
@@ -131,7 +131,8 @@ def rear_foot(ctx: Context, k: int) -> Terms:
     ``unload_offset`` (the load the ground carried beyond the model at refused lift-offs,
     ``contact.refusal_step``), which the cone rows then add to lam_y; with a ramp
     (``unload_rate``) and a finite ``unload_band``, also lam_y >= the ramp's target less the
-    band. Nothing in SSP."""
+    band; with a pull (unload_target < 0) held or pulled (the module's notes). Nothing in
+    SSP."""
     if not ctx.dsp:
         return Terms()
     c = ctx.cfg.contact
@@ -150,9 +151,14 @@ def rear_foot(ctx: Context, k: int) -> Terms:
             target = ca.if_else(ramp < c.normal_margin, target, ramp)
         else:
             target = ca.fmax(target, ramp)
-    # a pull (unload_target < 0) lifts the foot as the torques apply: it carries no
-    # tangential force then, so the cone holds only where the target is still a push
-    cone = 1.0 - unload * (target <= 0) if c.unload_target < 0 else 1.0
+    if c.unload_target < 0:
+        # a pull lifts the foot as the torques apply: it carries no tangential force then.
+        # Where the target is still a push the foot keeps its cone and normal_margin: it is
+        # held or pulled, never left with a few newtons whose cone the model's error breaks
+        held_rows = 1.0 - unload * (target <= 0)
+        lower, cone = held_rows * c.normal_margin, held_rows
+    else:
+        cone = 1.0
     v = []
     for _, lam in _forces(ctx, k):
         held = lam[1] + offset
