@@ -467,7 +467,7 @@ def test_a_pull_target_drops_the_rear_cone_where_it_pulls(k):
     of 0, the cone holds."""
     def rows(target, unload, lam=(30.0, -20.0)):
         ctx = _ctx(0.0, 500.0, lam=lam, dsp=True, unload_rate=2000.0,
-                   unload_target=target)
+                   unload_target=target, liftoff_unload=True)
         ctx.data.update(unload=unload, rear_load0=100.0)
         ctx.dt = 0.02
         ctx.theta = [ca.DM.zeros(5, 1)] * 3

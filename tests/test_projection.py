@@ -135,7 +135,8 @@ def test_a_pulled_rear_foot_keeps_no_cone_while_unloading():
     torques alone; with a target of 0, or not unloading, the same torques are moved."""
     model = load_model()
     theta, dtheta = start_pose(P), np.zeros(5)
-    pull = Contact(enabled=True, inner_projection=True, unload_target=-20.0)
+    pull = Contact(enabled=True, inner_projection=True, liftoff_unload=True,
+                   unload_target=-20.0)
     pr = ContactProjection(model, P.vector(), (P.heel, P.toe), pull, (-300.0, 300.0))
     base = ContactProjection(model, P.vector(), (P.heel, P.toe), C, (-300.0, 300.0))
     # the statics u = R^-T (G - J^T lam) with the rear foot pulled by lam = (30, -20) N

@@ -7,6 +7,8 @@ with a target of 0."""
 import pytest
 from conftest import run_case1_draw
 
+from biped_codegen.control.config import ConfigError, ControllerConfig
+
 #: draw 3 of `make touchdown-share`'s case 1 (seed 1)
 DRAW3 = [{"type": "ParameterMismatch", "mass_scale": 1.38138209627046,
           "inertia_scale": 1.4049253361767398, "com_scale": 1.600145869052021},
@@ -29,3 +31,12 @@ def test_a_pulled_rear_foot_lifts_off_where_a_zero_target_slips(target):
     else:
         assert s["fell"] and "slip at the rear foot" in s["fall_reason"]
         assert s["fall_time_s"] < 0.5
+
+
+def test_a_pull_needs_an_unloading():
+    """A negative unload_target without the unloading (contact.enabled, liftoff_unload) would
+    do nothing: a ConfigError that names the key and what to turn on."""
+    with pytest.raises(ConfigError, match="controller.contact.unload_target.*liftoff_unload"):
+        ControllerConfig.from_dict({"contact": {"enabled": True, "unload_target": -20.0}})
+    ControllerConfig.from_dict({"contact": {"enabled": True, "liftoff_unload": True,
+                                            "unload_target": -20.0}})

@@ -314,8 +314,9 @@ class Contact(Group):
     unload_target: float = opt(0.0, lo=-100.0, hi=100.0,
                                doc="the rear load the NMPCs aim at while unloading, N; "
                                "negative: a pull, torques the ground cannot hold, so the "
-                               "foot leaves as they apply (the rear cone rows then hold only "
-                               "where the target is a push)")
+                               "foot leaves as they apply; the foot is then held (at least "
+                               "normal_margin, in the cone) or pulled (no rear rows), with "
+                               "enabled and liftoff_unload")
     unload_com_ahead: float = opt(0.0, lo=-0.5, hi=0.5, doc="with liftoff_unload: unload "
                                   "once the CoM is this far past the front ankle, m")
     start_speed: float = opt(0.0, lo=0, hi=1.0, doc="the walk's first lift-off (before "
@@ -417,6 +418,12 @@ class Contact(Group):
                               f"{self.enabled}, dsp_load_share = {self.dsp_load_share}, "
                               f"touchdown_static = {self.touchdown_static!r}: turn them on or "
                               "set touchdown_share = false")
+        if self.unload_target < 0 and not (self.enabled and self.liftoff_unload):
+            raise ConfigError(f"{self.KEY}.unload_target: a pull ({self.unload_target} N) is "
+                              "the unloading's target, and nothing unloads: it needs "
+                              "controller.contact.enabled and liftoff_unload; got enabled = "
+                              f"{self.enabled}, liftoff_unload = {self.liftoff_unload}: turn "
+                              "them on or set unload_target >= 0")
         if self.change_margin > 0 and not (self.enabled and self.force_feedback):
             raise ConfigError(f"{self.KEY}.change_margin: needs the feet's readings "
                               "(controller.contact.enabled and force_feedback); got "
