@@ -302,6 +302,13 @@ noise-limit: codegen
 	    --out results/noise-limit/filter-$$f-no-noise || exit 1; \
 	done
 
+# $(call CASE1_SWEEP,MC,KEY,VALUES,OUT): case 1's draws (n = MC_STRICT_N) by the Monte-Carlo
+# command MC at each value of the setting KEY, one at a time, into OUT<value>/.
+CASE1_SWEEP = for v in $(3); do \
+	  $(1) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' --set $(2)=$$v --out $(4)$$v \
+	    || exit 1; \
+	done
+
 # Touchdowns into double support start from the shared statics (controller.contact.
 # touchdown_share, session 21), at noise-limit's settings, seed 1: case 1 (n = 200) with
 # change_margin 0.1 and 0; the nominal robot's +-10 % model error, the 1.5x links alone, case
@@ -319,15 +326,8 @@ touchdown-share: codegen
 	  --out results/touchdown-share/push
 	$(TS_MC) --n $(MC_N) --set 'disturbances=[$(CASE1),$(call NL_NOISE,0.01,0.1)]' \
 	  --set 'controller.estimate.measurement_filter=[0.05,0.01]' --out results/touchdown-share/noise
-	for c in 1800 2200; do \
-	  $(TS_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' --set observer.c=$$c \
-	    --out results/touchdown-share/case1-c$$c || exit 1; \
-	done
-	for k in 0.09 0.11; do \
-	  $(TS_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' \
-	    --set controller.contact.change_margin=$$k --out results/touchdown-share/case1-change$$k \
-	    || exit 1; \
-	done
+	$(call CASE1_SWEEP,$(TS_MC),observer.c,1800 2200,results/touchdown-share/case1-c)
+	$(call CASE1_SWEEP,$(TS_MC),controller.contact.change_margin,0.09 0.11,results/touchdown-share/case1-change)
 
 # Every named scenario on the hybrid plant (ideal and strict contact) and on MuJoCo, in
 # results/plants/ (plants.json, plants.md: the README's table).
@@ -378,11 +378,7 @@ clean:
 UP_MC = $(TS_MC) --set controller.contact.unload_target=-20
 unload-pull: codegen
 	$(UP_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' --out results/unload-pull/case1
-	for t in -10 -30; do \
-	  $(UP_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' \
-	    --set controller.contact.unload_target=$$t --out results/unload-pull/case1-target$$t \
-	    || exit 1; \
-	done
+	$(call CASE1_SWEEP,$(UP_MC),controller.contact.unload_target,-10 -30,results/unload-pull/case1-target)
 	$(UP_MC) --n $(MC_N) $(OG_OME) --out results/unload-pull/model-error
 	$(UP_MC) --n $(MC_N) $(LS_LINKS) --out results/unload-pull/links
 	$(UP_MC) --n $(MC_N) --paired \
@@ -390,17 +386,6 @@ unload-pull: codegen
 	  --out results/unload-pull/push
 	$(UP_MC) --n $(MC_N) --set 'disturbances=[$(CASE1),$(call NL_NOISE,0.01,0.1)]' \
 	  --set 'controller.estimate.measurement_filter=[0.05,0.01]' --out results/unload-pull/noise
-	for c in 1800 2200; do \
-	  $(UP_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' --set observer.c=$$c \
-	    --out results/unload-pull/case1-c$$c || exit 1; \
-	done
-	for k in 0.09 0.11; do \
-	  $(UP_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' \
-	    --set controller.contact.change_margin=$$k --out results/unload-pull/case1-change$$k \
-	    || exit 1; \
-	done
-	for s in 0.054 0.066; do \
-	  $(UP_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' \
-	    --set controller.contact.stop_offset=$$s --out results/unload-pull/case1-stop$$s \
-	    || exit 1; \
-	done
+	$(call CASE1_SWEEP,$(UP_MC),observer.c,1800 2200,results/unload-pull/case1-c)
+	$(call CASE1_SWEEP,$(UP_MC),controller.contact.change_margin,0.09 0.11,results/unload-pull/case1-change)
+	$(call CASE1_SWEEP,$(UP_MC),controller.contact.stop_offset,0.054 0.066,results/unload-pull/case1-stop)
