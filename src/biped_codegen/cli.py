@@ -331,6 +331,37 @@ def _parser() -> argparse.ArgumentParser:
     gt.add_argument("--out", metavar="DIR", type=Path, default=None,
                     help="also write DIR/gait.json")
 
+    pr = sub.add_parser(
+        "push-recovery", formatter_class=_SubFormatter,
+        help="does any controller recover the pushes? for each pushed draw of a `biped "
+        "montecarlo` folder, whether a recovery in a few steps exists on the strict ground",
+        description="For each draw of a Monte-Carlo folder whose scenarios hold one Push (e.g. "
+        "`make unload-pull`'s results/unload-pull/push), run it without its push up to the "
+        "push's time, apply the push's jump, and solve (CasADi/IPOPT, multiple shooting on the "
+        "draw's true model) for torques that catch the robot in --steps single-support steps "
+        "with released touchdowns: every contact row the strict plant checks at every node "
+        "(by default with the controller's planning margins: mu 0.6, 20 N, 1 cm), torques "
+        "within +-300 N m, Table 2's joint ranges, the hip at least 0.68 m up, and at the end "
+        "the capture point over the new sole with the torso within 6 deg and 0.5 rad/s. Each "
+        "recovery found is replayed open loop on the hybrid plant with strict contact. Prints "
+        "the table; writes DIR/recovery.json. A solve shows a recovery exists; a failure is "
+        "evidence, not proof, that none does.",
+    )
+    pr.add_argument("--from", dest="source", metavar="DIR", type=Path, required=True,
+                    help="a `biped montecarlo` output folder (its montecarlo.json)")
+    pr.add_argument("--n", type=int, default=None,
+                    help="study only the first N draws (default: all)")
+    pr.add_argument("--steps", type=int, default=2, help="steps to catch the robot in (>= 1)")
+    pr.add_argument("--set", dest="overrides", metavar="FIELD=VALUE", action="append",
+                    default=[], help="a recovery field (repeatable), e.g. mu=0.8 or hip_min=0.55: "
+                    "steps, n_intervals, substeps, duration, mu, normal_margin, cop_margin, "
+                    "hip_min, torso_max_deg, min_step, end_torso_deg, end_rate")
+    _cluster_args(pr)
+    pr.add_argument("--out", metavar="DIR", type=Path, default=Path("results/push-recovery"),
+                    help="output folder (default: results/push-recovery); its recovery.json "
+                    "is replaced")
+    pr.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
+
     dep = sub.add_parser(
         "departures", formatter_class=_SubFormatter,
         help="what each departure from the paper buys: survival and at-rest rates (95 %% "
@@ -854,6 +885,42 @@ def _cmd_gait(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_push_recovery(args: argparse.Namespace) -> int:
+    import json
+
+    from biped_codegen import recovery
+    from biped_codegen.compiled import LibraryError, load_model
+    from biped_codegen.outputs import check_output_dir, write_atomic
+    from biped_codegen.overrides import parse_overrides
+
+    try:
+        if args.n is not None and args.n < 1:
+            raise ValueError(f"--n: must be >= 1, got {args.n}")
+        if args.steps < 1:
+            raise ValueError(f"--steps: must be >= 1, got {args.steps}")
+        check_output_dir(args.out)
+        fields = {**parse_overrides(args.overrides), "steps": args.steps}
+        scenarios = recovery.read_draws(args.source, args.n)
+        load_model()
+        result = recovery.run_study(scenarios, fields, args.scheduler, args.workers,
+                                    progress=_stderr_progress(args.quiet))
+    except LibraryError as exc:
+        _err(str(exc))
+        return EXIT_LIBRARY
+    except ValueError as exc:
+        _err(f"push-recovery: {exc}")
+        return EXIT_INPUT
+    result["source"] = str(args.source)
+    print(recovery.table(result), end="")
+    print(f"  {result['summary']['draws']} draws on {result['workers']} workers in "
+          f"{result['wall_s']:.1f} s")
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / "recovery.json"
+    write_atomic(path, (json.dumps(result, indent=1) + "\n").encode())
+    print(f"  wrote {path}")
+    return EXIT_OK
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``biped``; returns the exit code (0 ok, 1 library, 2 bad input, 130 a
     report interrupted)."""
@@ -894,6 +961,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _cmd_budget(args)
     if args.command == "gait":
         return _cmd_gait(args)
+    if args.command == "push-recovery":
+        return _cmd_push_recovery(args)
     parser.error(f"unknown command {args.command!r}")  # pragma: no cover
     return EXIT_INPUT  # pragma: no cover
 

@@ -113,9 +113,11 @@ class Gait:
                 "u_nm": self.u.tolist()}
 
 
-class _Model:
+class TrueModel:
     """The robot's functions in CasADi: dynamics under the disturbances, ground force,
-    outputs, the released impact and the relabelling."""
+    outputs, the released impact and the relabelling. ``spec`` gives the disturbances
+    (``friction`` (K1, K2, smoothing), ``constant_torque``) and the RK4 ``substeps``
+    (a :class:`GaitSpec` or a :class:`biped_codegen.recovery.RecoverySpec`)."""
 
     def __init__(self, spec: GaitSpec, params: Params, model) -> None:
         self.spec = spec
@@ -233,7 +235,7 @@ def periodic_gait(spec: GaitSpec, limits: Limits | None = None, model=None,
     params = default_params()
     if spec.scale != 1.0:
         params = params.perturbed(spec.scale, spec.scale, spec.scale)
-    m = _Model(spec, params, model)
+    m = TrueModel(spec, params, model)
     n = spec.n_intervals
     opti = ca.Opti()
     X = opti.variable(10, n + 1)
@@ -466,7 +468,7 @@ def start_from_rest(spec: GaitSpec, dsp_period: tuple[float, float] = (0.1, 1.5)
     params = default_params()
     if spec.scale != 1.0:
         params = params.perturbed(spec.scale, spec.scale, spec.scale)
-    m = _Model(spec, params, model)
+    m = TrueModel(spec, params, model)
     n1, n2 = 15, spec.n_intervals
     opti = ca.Opti()
     X1, U1, T1 = opti.variable(10, n1 + 1), opti.variable(5, n1), opti.variable()
