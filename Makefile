@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: setup codegen test bench lint clean sim figures push-sweep family montecarlo plants \
         neighbourhood departures budget gait load-share cancel-from-start observer-gain \
-        noise-limit touchdown-share unload-pull
+        noise-limit touchdown-share unload-pull push-recovery
 
 setup: $(STAMP)
 
@@ -68,6 +68,8 @@ MC_MUJOCO_N ?= 50
 MC_BASES = slow-disturbance push noise
 # case 1's disturbances (scenarios._CASE1), for the bases run with `nominal-sensed`'s settings
 CASE1 = {type="ParameterMismatch",mass_scale=1.5,inertia_scale=1.5,com_scale=1.5},{type="JointFriction",k1=50.0,k2=6.0},{type="ConstantTorque",torque=30.0}
+# The same read as printed (slow-disturbance-generalized): friction and torque on every theta_i.
+CASE1_GEN = {type="ParameterMismatch",mass_scale=1.5,inertia_scale=1.5,com_scale=1.5},{type="JointFriction",k1=50.0,k2=6.0,space="generalized"},{type="ConstantTorque",torque=30.0,space="generalized"}
 MC     = $(VENV)/bin/biped montecarlo --seed $(MC_SEED) \
          $(if $(SCHEDULER),--scheduler $(SCHEDULER))
 montecarlo: codegen
@@ -302,6 +304,19 @@ noise-limit: codegen
 	    --out results/noise-limit/filter-$$f-no-noise || exit 1; \
 	done
 
+# $(call PUSH_ROW,MC,OUT): case 1's push (paired, n = MC_N) by the Monte-Carlo command MC.
+PUSH_ROW = $(1) --n $(MC_N) --paired \
+	  --set 'disturbances=[$(CASE1),{type="Push",t=2.0,dtheta3_deg=5.0,ddtheta3=1.0}]' \
+	  --out $(2)
+
+# $(call CASE1_ROWS,MC,DIR): the n = MC_N rows by MC: the nominal robot's +-10 % model error,
+# the 1.5x links alone, case 1's push (paired) and its noise, into DIR/<row>/.
+CASE1_ROWS = $(1) --n $(MC_N) $(OG_OME) --out $(2)/model-error && \
+	$(1) --n $(MC_N) $(LS_LINKS) --out $(2)/links && \
+	$(call PUSH_ROW,$(1),$(2)/push) && \
+	$(1) --n $(MC_N) --set 'disturbances=[$(CASE1),$(call NL_NOISE,0.01,0.1)]' \
+	  --set 'controller.estimate.measurement_filter=[0.05,0.01]' --out $(2)/noise
+
 # $(call CASE1_SWEEP,MC,KEY,VALUES,OUT): case 1's draws (n = MC_STRICT_N) by the Monte-Carlo
 # command MC at each value of the setting KEY, one at a time, into OUT<value>/.
 CASE1_SWEEP = for v in $(3); do \
@@ -319,13 +334,7 @@ touchdown-share: codegen
 	$(TS_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' --out results/touchdown-share/case1
 	$(TS_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' \
 	  --set controller.contact.change_margin=0 --out results/touchdown-share/case1-change0
-	$(TS_MC) --n $(MC_N) $(OG_OME) --out results/touchdown-share/model-error
-	$(TS_MC) --n $(MC_N) $(LS_LINKS) --out results/touchdown-share/links
-	$(TS_MC) --n $(MC_N) --paired \
-	  --set 'disturbances=[$(CASE1),{type="Push",t=2.0,dtheta3_deg=5.0,ddtheta3=1.0}]' \
-	  --out results/touchdown-share/push
-	$(TS_MC) --n $(MC_N) --set 'disturbances=[$(CASE1),$(call NL_NOISE,0.01,0.1)]' \
-	  --set 'controller.estimate.measurement_filter=[0.05,0.01]' --out results/touchdown-share/noise
+	$(call CASE1_ROWS,$(TS_MC),results/touchdown-share)
 	$(call CASE1_SWEEP,$(TS_MC),observer.c,1800 2200,results/touchdown-share/case1-c)
 	$(call CASE1_SWEEP,$(TS_MC),controller.contact.change_margin,0.09 0.11,results/touchdown-share/case1-change)
 
@@ -374,18 +383,25 @@ clean:
 # case 1 (n = 200) at -20, -10 and -30 N; the nominal robot's +-10 % model error, the 1.5x
 # links alone, case 1's push (paired) and its noise (n = 100); case 1 at the other tuned
 # settings' +-10 %: observer c 1800 / 2200, change_margin 0.09 / 0.11, stop_offset 0.054 /
-# 0.066 m (n = 200). In results/unload-pull/<row>/.
+# 0.066 m (n = 200); case 1 read as printed, slow-disturbance-generalized (n = 100). In
+# results/unload-pull/<row>/.
 UP_MC = $(TS_MC) --set controller.contact.unload_target=-20
 unload-pull: codegen
 	$(UP_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' --out results/unload-pull/case1
 	$(call CASE1_SWEEP,$(UP_MC),controller.contact.unload_target,-10 -30,results/unload-pull/case1-target)
-	$(UP_MC) --n $(MC_N) $(OG_OME) --out results/unload-pull/model-error
-	$(UP_MC) --n $(MC_N) $(LS_LINKS) --out results/unload-pull/links
-	$(UP_MC) --n $(MC_N) --paired \
-	  --set 'disturbances=[$(CASE1),{type="Push",t=2.0,dtheta3_deg=5.0,ddtheta3=1.0}]' \
-	  --out results/unload-pull/push
-	$(UP_MC) --n $(MC_N) --set 'disturbances=[$(CASE1),$(call NL_NOISE,0.01,0.1)]' \
-	  --set 'controller.estimate.measurement_filter=[0.05,0.01]' --out results/unload-pull/noise
+	$(call CASE1_ROWS,$(UP_MC),results/unload-pull)
 	$(call CASE1_SWEEP,$(UP_MC),observer.c,1800 2200,results/unload-pull/case1-c)
 	$(call CASE1_SWEEP,$(UP_MC),controller.contact.change_margin,0.09 0.11,results/unload-pull/case1-change)
 	$(call CASE1_SWEEP,$(UP_MC),controller.contact.stop_offset,0.054 0.066,results/unload-pull/case1-stop)
+	$(UP_MC) --n $(MC_N) --set 'disturbances=[$(CASE1_GEN)]' --out results/unload-pull/generalized
+
+# Does any controller recover case 1's pushes? (session 23, biped_codegen.recovery): for each
+# draw of unload-pull's push row (run first if missing; about 6 min), whether torques exist
+# that catch the pushed robot in two released steps on the strict ground, within the
+# controller's planning margins, each found replayed open loop on the hybrid plant. About
+# 13 min on 2 cores. In results/push-recovery/2-step/.
+results/unload-pull/push/montecarlo.json: | codegen
+	$(call PUSH_ROW,$(UP_MC),results/unload-pull/push)
+push-recovery: codegen results/unload-pull/push/montecarlo.json
+	$(VENV)/bin/biped push-recovery --from results/unload-pull/push --steps 2 \
+	  --out results/push-recovery/2-step
