@@ -399,7 +399,7 @@ unload-pull: codegen
 # draw of unload-pull's push row (run first if missing; about 6 min), whether torques exist
 # that catch the pushed robot in two released steps on the strict ground, within the
 # controller's planning margins, each found replayed open loop on the hybrid plant. About
-# 13 min on 2 cores. In results/push-recovery/2-step/.
+# 10 min on 2 cores. In results/push-recovery/2-step/.
 results/unload-pull/push/montecarlo.json: | codegen
 	$(call PUSH_ROW,$(UP_MC),results/unload-pull/push)
 push-recovery: codegen results/unload-pull/push/montecarlo.json
