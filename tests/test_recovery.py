@@ -97,3 +97,26 @@ def test_cli_names_a_missing_folder(tmp_path, capsys):
     assert main(["push-recovery", "--from", str(tmp_path / "none"), "--out",
                  str(tmp_path / "out")]) == 2
     assert "montecarlo.json not found" in capsys.readouterr().err
+
+
+def test_cli_steps_only_by_its_option(tmp_path, capsys):
+    assert main(["push-recovery", "--from", str(tmp_path), "--set", "steps=3", "--out",
+                 str(tmp_path / "out")]) == 2
+    assert "--set steps: give the number of steps as --steps N" in capsys.readouterr().err
+
+
+def test_cli_studies_a_folder_and_writes_its_json(tmp_path, capsys, model):
+    """End to end on one draw: the table printed, recovery.json written, the journal gone."""
+    (tmp_path / "mc").mkdir()
+    (tmp_path / "mc" / "montecarlo.json").write_text(json.dumps(
+        {"runs": [{"scenario": _pushed_scenario()}]}))
+    out = tmp_path / "out"
+    assert main(["push-recovery", "--from", str(tmp_path / "mc"), "--steps", "1",
+                 "--workers", "1", "--quiet", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "| all | 1 | 1 (100 %" in printed
+    data = json.loads((out / "recovery.json").read_text())
+    assert data["summary"]["caught"]["count"] == 1 and data["fields"]["steps"] == 1
+    assert data["rows"][0]["caught"] and data["rows"][0]["replay_clean"]
+    assert data["source"] == str(tmp_path / "mc")
+    assert not (tmp_path / "out.journal.jsonl").exists()

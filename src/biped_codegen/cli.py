@@ -3,11 +3,12 @@ make the paper's figures, map push recovery over a gait cycle (``push-sweep``), 
 acceptance lines kept over a family of perturbed runs (``family``), and state survival rates
 with their uncertainty over random draws around case 1 (``montecarlo``), and show how much of
 the torque range gravity alone takes in single support (``budget``), and whether a periodic
-walk exists within the limits on a ground that only pushes (``gait``). The reports run in
-parallel on a local Dask cluster, or on a cluster named by ``--scheduler``.
+walk exists within the limits on a ground that only pushes (``gait``), and whether any
+torques could catch each pushed draw of a Monte-Carlo report (``push-recovery``). The reports
+run in parallel on a local Dask cluster, or on a cluster named by ``--scheduler``.
 
 The reports on the cluster (push-sweep, family, plants, montecarlo, neighbourhood,
-departures) keep each finished run in a journal beside their output folder,
+departures, push-recovery) keep each finished run in a journal beside their output folder,
 ``<out>.journal.jsonl``, so that an interrupted report resumes where it stopped; it is deleted
 once the output is written (``--fresh`` starts over).
 
@@ -42,18 +43,19 @@ examples:
   biped montecarlo --base noise --n 20 --scheduler tcp://10.0.0.5:8786 --out mc-noise
   biped budget --scale 1.5 --hip-band 0.688 0.700
   biped gait --only "case 1" --out results/gait
+  biped push-recovery --from results/unload-pull/push --n 10 --set mu=0.8
   biped bench --quick
 
 A TOML config holds the tables of a scenario (description, t_max, seed, [params],
 [controller], [plant], [[disturbances]] with a `type`); `base = "NAME"` starts from a named
 scenario and overrides only the keys given.
 
-Parallel commands (push-sweep, family, montecarlo) start a local Dask cluster, one worker
-process per core; --scheduler tcp://HOST:PORT (or $BIPED_SCHEDULER) uses an existing cluster.
-A worker needs this package installed, `make codegen` done, a C compiler and a writable
-generated/; each is checked on every worker before any run. The reports on the cluster keep
-each finished run in OUT.journal.jsonl beside their --out folder: the same command run again
-after an interruption resumes from it (--fresh starts over); it is deleted once OUT is written.
+Parallel commands (push-sweep, family, montecarlo, push-recovery) start a local Dask cluster, one
+worker process per core; --scheduler tcp://HOST:PORT (or $BIPED_SCHEDULER) uses an existing
+cluster. A worker needs this package installed, `make codegen` done, a C compiler and a writable
+generated/; each is checked on every worker before any run. The reports on the cluster keep each
+finished run in OUT.journal.jsonl beside their --out folder: the same command run again after an
+interruption resumes from it (--fresh starts over); it is deleted once OUT is written.
 
 exit codes: 0 success (also if the robot fell: see the summary), 1 compiled library missing
 or stale (run `make codegen`), 2 bad input (also an unreachable scheduler or a bad worker),
@@ -359,7 +361,7 @@ def _parser() -> argparse.ArgumentParser:
     _cluster_args(pr)
     pr.add_argument("--out", metavar="DIR", type=Path, default=Path("results/push-recovery"),
                     help="output folder (default: results/push-recovery); its recovery.json "
-                    "is replaced")
+                    "is replaced, a journal beside it resumes an interrupted study")
     pr.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
 
     dep = sub.add_parser(
@@ -886,11 +888,7 @@ def _cmd_gait(args: argparse.Namespace) -> int:
 
 
 def _cmd_push_recovery(args: argparse.Namespace) -> int:
-    import json
-
     from biped_codegen import recovery
-    from biped_codegen.compiled import LibraryError, load_model
-    from biped_codegen.outputs import check_output_dir, write_atomic
     from biped_codegen.overrides import parse_overrides
 
     try:
@@ -898,25 +896,24 @@ def _cmd_push_recovery(args: argparse.Namespace) -> int:
             raise ValueError(f"--n: must be >= 1, got {args.n}")
         if args.steps < 1:
             raise ValueError(f"--steps: must be >= 1, got {args.steps}")
-        check_output_dir(args.out)
-        fields = {**parse_overrides(args.overrides), "steps": args.steps}
+        fields = parse_overrides(args.overrides)
+        if "steps" in fields:
+            raise ValueError("--set steps: give the number of steps as --steps N")
+        fields["steps"] = args.steps
         scenarios = recovery.read_draws(args.source, args.n)
-        load_model()
-        result = recovery.run_study(scenarios, fields, args.scheduler, args.workers,
-                                    progress=_stderr_progress(args.quiet))
-    except LibraryError as exc:
-        _err(str(exc))
-        return EXIT_LIBRARY
     except ValueError as exc:
         _err(f"push-recovery: {exc}")
         return EXIT_INPUT
-    result["source"] = str(args.source)
-    print(recovery.table(result), end="")
-    print(f"  {result['summary']['draws']} draws on {result['workers']} workers in "
-          f"{result['wall_s']:.1f} s")
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "recovery.json"
-    write_atomic(path, (json.dumps(result, indent=1) + "\n").encode())
+    progress = _stderr_progress(args.quiet)
+    done = _run_and_save("push-recovery", lambda journal: recovery.run_study(
+        scenarios, fields, args.scheduler, args.workers, progress=progress, journal=journal,
+        source=str(args.source)), args.out, (ValueError, RuntimeError), args.fresh)
+    if isinstance(done, int):
+        return done
+    result, path = done
+    print(result.table(), end="")
+    print(f"  {result.summary['draws']} draws on {result.workers} workers in "
+          f"{result.wall_s:.1f} s")
     print(f"  wrote {path}")
     return EXIT_OK
 

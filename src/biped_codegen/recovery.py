@@ -32,10 +32,14 @@ into double support, whose two feet could take more of the push, is not in this 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from biped_codegen.control.nlp import (
     Y_COM_X,
@@ -136,9 +140,13 @@ def _guess_nodes(params: Params, theta0: np.ndarray, hip0: np.ndarray, tip0: np.
     return th, np.gradient(th, duration / n, axis=1)
 
 
-def recover(spec: RecoverySpec, theta0, dtheta0, guesses=((0.3, 0.25), (0.4, 0.3),
-            (0.25, 0.2), (0.5, 0.35)), limits: Limits | None = None, model=None,
-            max_iter: int = 1500) -> Recovery:
+#: Initial guesses tried in turn: (first step's x ahead of the base ankle m, duration s).
+GUESSES: tuple[tuple[float, float], ...] = ((0.3, 0.25), (0.4, 0.3), (0.25, 0.2), (0.5, 0.35))
+
+
+def recover(spec: RecoverySpec, theta0: ArrayLike, dtheta0: ArrayLike,
+            guesses: Sequence[tuple[float, float]] = GUESSES, limits: Limits | None = None,
+            model: Any = None, max_iter: int = 1500) -> Recovery:
     """Solve from the pushed SSP state (``theta0``, ``dtheta0``; rad, rad/s, base labels) for
     a recovery (module docstring), trying each (step x ahead of the base ankle m, duration s)
     initial guess in turn until one solves. The last attempt's outcome is returned if none
@@ -264,8 +272,8 @@ def _solve(spec, m, lim, params, theta0, dtheta0, y0, step_x, duration, max_iter
                     [np.array(sol.value(U)) for U in us], figures)
 
 
-def replay(rec: Recovery, theta0, dtheta0, model=None, dt: float = 0.001,
-           mu: float = 0.8) -> dict:
+def replay(rec: Recovery, theta0: ArrayLike, dtheta0: ArrayLike, model: Any = None,
+           dt: float = 0.001, mu: float = 0.8) -> dict:
     """The recovery's torques open loop on the hybrid plant (its own integrator at 1/3 ms,
     its impact and its ``strict`` contact check) with the spec's disturbances, from the
     pushed state: each step's torques held for T_j / n each, the next step's from the
@@ -403,12 +411,11 @@ def summarize(rows: list[dict]) -> dict:
     return out
 
 
-def read_draws(folder, n: int | None = None) -> list[dict]:
+def read_draws(folder: str | Path, n: int | None = None) -> list[dict]:
     """The pushed draws' scenarios of a ``biped montecarlo`` folder (its montecarlo.json),
     the first ``n`` of them; ``ValueError`` naming the file when it is missing or its runs
     have no Push."""
     import json
-    from pathlib import Path
 
     path = Path(folder) / "montecarlo.json"
     if not path.is_file():
@@ -422,10 +429,43 @@ def read_draws(folder, n: int | None = None) -> list[dict]:
     return scenarios
 
 
+@dataclass
+class Study:
+    """A study's outcome: the spec fields used, the :func:`summarize` figures, one row per
+    draw (:func:`study_one`), where it ran and how long it took (s)."""
+
+    fields: dict
+    summary: dict
+    rows: list[dict]
+    workers: int
+    wall_s: float
+    source: str | None = None  # the Monte-Carlo folder the draws came from
+
+    def to_dict(self) -> dict:
+        """Plain data (JSON)."""
+        return asdict(self)
+
+    def table(self) -> str:
+        """The summary as a markdown table (:func:`table`)."""
+        return table(self.to_dict())
+
+    def save(self, folder: str | Path) -> Path:
+        """Write ``folder``/recovery.json atomically; returns its path."""
+        import json
+
+        from biped_codegen.outputs import write_atomic
+
+        path = Path(folder) / "recovery.json"
+        write_atomic(path, (json.dumps(self.to_dict(), indent=1) + "\n").encode())
+        return path
+
+
 def run_study(scenarios: list[dict], fields: dict | None = None, scheduler: str | None = None,
-              workers: int | None = None, progress=None) -> dict:
-    """:func:`study_one` for every scenario on the parallel runner; the rows, the
-    :func:`summarize` figures and the spec fields used."""
+              workers: int | None = None, progress: Callable[[str], None] | None = None,
+              journal: Path | None = None, source: str | None = None) -> Study:
+    """:func:`study_one` for every scenario on the parallel runner (``journal``: resume an
+    interrupted study, see :func:`~biped_codegen.parallel.run_jobs`); a bad field raises
+    ``ValueError`` naming it before any run, a draw that raised ``RuntimeError``."""
     from biped_codegen.parallel import run_jobs
 
     fields = dict(fields or {})
@@ -434,18 +474,19 @@ def run_study(scenarios: list[dict], fields: dict | None = None, scheduler: str 
         raise ValueError(f"--set {bad[0]}: not a recovery field; the fields: "
                          f"{', '.join(STUDY_FIELDS)}")
     RecoverySpec(**fields)  # a bad value raises here, before any run
+    from biped_codegen.compiled import load_model
+
+    load_model()  # the client's own library first: LibraryError (make codegen) if missing
     batch = run_jobs(study_one, [(sc, fields) for sc in scenarios], scheduler=scheduler,
-                     workers=workers, progress=progress, label="draws")
+                     workers=workers, progress=progress, label="draws", journal=journal)
     errors = [(sc.get("name"), o.error) for sc, o in zip(scenarios, batch.outcomes,
                                                          strict=True) if o.error]
     if errors:
         raise RuntimeError(f"{len(errors)} draws raised; the first, {errors[0][0]}: "
                            f"{errors[0][1]}")
     rows = [o.value for o in batch.outcomes]
-    return {"fields": {**asdict(RecoverySpec(**fields)), **fields,
-                       "robot": "per draw, from its scenario"},
-            "summary": summarize(rows), "rows": rows, "workers": batch.workers,
-            "wall_s": batch.wall_s}
+    used = {**asdict(RecoverySpec(**fields)), **fields, "robot": "per draw, from its scenario"}
+    return Study(used, summarize(rows), rows, batch.workers, batch.wall_s, source)
 
 
 def table(result: dict) -> str:
