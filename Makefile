@@ -383,8 +383,8 @@ clean:
 # case 1 (n = 200) at -20, -10 and -30 N; the nominal robot's +-10 % model error, the 1.5x
 # links alone, case 1's push (paired) and its noise (n = 100); case 1 at the other tuned
 # settings' +-10 %: observer c 1800 / 2200, change_margin 0.09 / 0.11, stop_offset 0.054 /
-# 0.066 m (n = 200); case 1 read as printed, slow-disturbance-generalized (n = 100). In
-# results/unload-pull/<row>/.
+# 0.066 m (n = 200); case 1 read as printed, slow-disturbance-generalized (n = 100); case 1
+# on MuJoCo (n = 50). In results/unload-pull/<row>/.
 UP_MC = $(TS_MC) --set controller.contact.unload_target=-20
 unload-pull: codegen
 	$(UP_MC) --n $(MC_STRICT_N) --set 'disturbances=[$(CASE1)]' --out results/unload-pull/case1
@@ -394,6 +394,9 @@ unload-pull: codegen
 	$(call CASE1_SWEEP,$(UP_MC),controller.contact.change_margin,0.09 0.11,results/unload-pull/case1-change)
 	$(call CASE1_SWEEP,$(UP_MC),controller.contact.stop_offset,0.054 0.066,results/unload-pull/case1-stop)
 	$(UP_MC) --n $(MC_N) --set 'disturbances=[$(CASE1_GEN)]' --out results/unload-pull/generalized
+	$(UP_MC) --n $(MC_MUJOCO_N) --set 'disturbances=[$(CASE1)]' --set 'plant.engine="mujoco"' \
+	  --set 'plant.contact_check="ideal"' --set 'plant.impact="pinned"' \
+	  --set plant.event_samples=false --out results/unload-pull/mujoco-case1
 
 # Does any controller recover case 1's pushes? (session 23, biped_codegen.recovery): for each
 # draw of unload-pull's push row (run first if missing; about 6 min), whether torques exist
