@@ -78,6 +78,8 @@ def test_the_landing_cone_is_what_the_ground_accepts(state, model):
 def test_spec_and_study_inputs_are_checked(tmp_path):
     with pytest.raises(ValueError, match="RecoverySpec.steps"):
         recovery.RecoverySpec(steps=0)
+    with pytest.raises(ValueError, match="guesses is empty"):
+        recovery.recover(recovery.RecoverySpec(), np.zeros(5), np.zeros(5), guesses=())
     with pytest.raises(ValueError, match="--set hip_height: not a recovery field"):
         recovery.run_study([], {"hip_height": 0.6})
     with pytest.raises(ValueError, match="montecarlo.json not found"):

@@ -151,6 +151,8 @@ def recover(spec: RecoverySpec, theta0: ArrayLike, dtheta0: ArrayLike,
     a recovery (module docstring), trying each (step x ahead of the base ankle m, duration s)
     initial guess in turn until one solves. The last attempt's outcome is returned if none
     does."""
+    if not guesses:
+        raise ValueError("recover: guesses is empty; give at least one (step x m, duration s)")
     if model is None:
         from biped_codegen.compiled import load_model
 
@@ -160,11 +162,12 @@ def recover(spec: RecoverySpec, theta0: ArrayLike, dtheta0: ArrayLike,
     m = TrueModel(spec, params, model)
     theta0, dtheta0 = np.asarray(theta0, dtype=float), np.asarray(dtheta0, dtype=float)
     y0 = np.array(m.out(theta0, dtheta0, m.p)).ravel()
-    out = None
+    out: Recovery | None = None
     for step_x, duration in guesses:
         out = _solve(spec, m, lim, params, theta0, dtheta0, y0, step_x, duration, max_iter)
         if out.caught:
             break
+    assert out is not None
     return out
 
 
