@@ -356,8 +356,8 @@ def _parser() -> argparse.ArgumentParser:
     pr.add_argument("--steps", type=int, default=2, help="steps to catch the robot in (>= 1)")
     pr.add_argument("--set", dest="overrides", metavar="FIELD=VALUE", action="append",
                     default=[], help="a recovery field (repeatable), e.g. mu=0.8 or hip_min=0.55: "
-                    "steps, n_intervals, substeps, duration, mu, normal_margin, cop_margin, "
-                    "hip_min, torso_max_deg, min_step, end_torso_deg, end_rate")
+                    "n_intervals, substeps, duration, mu, normal_margin, cop_margin, hip_min, "
+                    "torso_max_deg, min_step, end_torso_deg, end_rate (steps: --steps)")
     _cluster_args(pr)
     pr.add_argument("--out", metavar="DIR", type=Path, default=Path("results/push-recovery"),
                     help="output folder (default: results/push-recovery); its recovery.json "
