@@ -122,3 +122,14 @@ def test_cli_studies_a_folder_and_writes_its_json(tmp_path, capsys, model):
     assert data["rows"][0]["caught"] and data["rows"][0]["replay_clean"]
     assert data["source"] == str(tmp_path / "mc")
     assert not (tmp_path / "out.journal.jsonl").exists()
+
+
+def test_pushed_state_takes_the_push_defaults(state, model):
+    """A Push given only its time jumps by the class's defaults (+5 deg, +1 rad/s), as the
+    plant's push does."""
+    bare = merge(SCENARIOS["nominal-sensed"], {"name": "bare", "disturbances": [
+        {"type": "Push", "t": 1.2}]})
+    got = recovery.pushed_state(bare)
+    assert got["push_rate"] == 1.0
+    np.testing.assert_allclose(got["theta"], state["theta"], atol=1e-12)  # +5 deg both
+    np.testing.assert_allclose(got["dtheta"] - state["dtheta"], [0, 0, 0.2, 0, 0], atol=1e-12)

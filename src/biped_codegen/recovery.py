@@ -336,38 +336,41 @@ def pushed_state(scenario: dict) -> dict:
     recovery starts from (rad, rad/s), the phase then and the robot's spec fields (the
     scenario's ParameterMismatch, JointFriction in joint space and ConstantTorque in joint
     space; other disturbances raise ``ValueError`` naming the type)."""
-    from biped_codegen.scenarios import run_scenario
+    from biped_codegen import disturbances as dist
+    from biped_codegen.scenarios import get_scenario, run_scenario
 
-    pushes = [d for d in scenario.get("disturbances", []) if d.get("type") == "Push"]
+    resolved = get_scenario(scenario).disturbances  # the defaults of every field filled in
+    pushes = [i for i, d in enumerate(resolved) if isinstance(d, dist.Push)]
     if len(pushes) != 1:
         raise ValueError(f"scenario {scenario.get('name')!r}: expected one Push disturbance, "
                          f"got {len(pushes)}")
-    push = pushes[0]
+    push = resolved[pushes[0]]
     robot: dict = {}
-    for d in scenario["disturbances"]:
-        kind = d["type"]
-        if kind == "ParameterMismatch":
-            robot.update(mass_scale=d.get("mass_scale", 1.5),
-                         inertia_scale=d.get("inertia_scale", 1.5),
-                         com_scale=d.get("com_scale", 1.5))
-        elif kind == "JointFriction" and d.get("space", "joint") == "joint":
-            robot["friction"] = (d.get("k1", 50.0), d.get("k2", 6.0), 0.05)
-        elif kind == "ConstantTorque" and d.get("space", "joint") == "joint":
-            robot["constant_torque"] = d.get("torque", 30.0)
-        elif kind != "Push":
-            raise ValueError(f"scenario {scenario.get('name')!r}: disturbance {kind} "
-                             f"({d.get('space', 'joint')} space) is not in the recovery's model")
-    run = dict(scenario, disturbances=[d for d in scenario["disturbances"] if d is not push],
-               t_max=float(push["t"]) + 1e-6)
+    for d in resolved:
+        space = getattr(d, "space", "joint")
+        if isinstance(d, dist.ParameterMismatch):
+            robot.update(mass_scale=d.mass_scale, inertia_scale=d.inertia_scale,
+                         com_scale=d.com_scale)
+        elif isinstance(d, dist.JointFriction) and space == "joint":
+            robot["friction"] = (d.k1, d.k2, d.smoothing)
+        elif isinstance(d, dist.ConstantTorque) and space == "joint":
+            robot["constant_torque"] = d.torque
+        elif not isinstance(d, dist.Push):
+            raise ValueError(f"scenario {scenario.get('name')!r}: disturbance "
+                             f"{type(d).__name__} ({space} space) is not in the recovery's "
+                             f"model")
+    run = dict(scenario, disturbances=[d for i, d in enumerate(scenario["disturbances"])
+                                       if i != pushes[0]],
+               t_max=push.t + 1e-6)
     result = run_scenario(run)
     a = result.log.arrays()
-    i = int(np.argmin(np.abs(a["t"] - float(push["t"]))))
+    i = int(np.argmin(np.abs(a["t"] - push.t)))
     theta, dtheta = a["theta"][i].copy(), a["dtheta"][i].copy()
-    theta[2] += math.radians(push.get("dtheta3_deg", 0.0))
-    dtheta[2] += push.get("ddtheta3", 0.0)
+    theta[2] += math.radians(push.dtheta3_deg)
+    dtheta[2] += push.ddtheta3
     return {"theta": theta, "dtheta": dtheta, "t_s": float(a["t"][i]),
             "phase": int(a["phase"][i]), "fell": bool(result.summary["fell"]),
-            "push_rate": float(push.get("ddtheta3", 0.0)), "robot": robot}
+            "push_rate": float(push.ddtheta3), "robot": robot}
 
 
 def study_one(job: tuple[dict, dict]) -> dict:
