@@ -201,6 +201,40 @@ class TrueModel:
         return sol[2:7], sol[7:9], sol[0:2]
 
 
+def base_foot_rows(opti: ca.Opti, force, tau1, mu: float, normal_margin: float,
+                   heel: float, toe: float, cop_margin: float) -> None:
+    """The strict plant's rows on the base foot: its vertical force Fy >= ``normal_margin``
+    (N), |Fx| <= ``mu`` Fy, and the CoP on the sole, -(toe - m) Fy <= tau1 <= (heel - m) Fy
+    (tau1 the total ankle torque, N m; m = ``cop_margin``, m)."""
+    opti.subject_to(force[1] >= normal_margin)
+    opti.subject_to(opti.bounded(-mu * force[1], force[0], mu * force[1]))
+    opti.subject_to(opti.bounded(-(toe - cop_margin) * force[1], tau1,
+                                 (heel - cop_margin) * force[1]))
+
+
+def released_landing(opti: ca.Opti, m: TrueModel, theta, dtheta, mu: float):
+    """The touchdown at (``theta``, ``dtheta``) as the plant's released impact, its rows: the
+    landing impulse's normal part >= 0 and inside the ``mu`` cone, the old base foot leaving
+    the ground. Returns (dtheta+, landing impulse N s, old base foot velocity m/s)."""
+    d_plus, landing, base_v = m.released_impact(theta, dtheta)
+    opti.subject_to(landing[1] >= 0)
+    opti.subject_to(opti.bounded(-mu * landing[1], landing[0], mu * landing[1]))
+    opti.subject_to(base_v[1] >= 0)  # the old base foot leaves the ground
+    return d_plus, landing, base_v
+
+
+def solve_ipopt(opti: ca.Opti, max_iter: int):
+    """IPOPT (limited-memory Hessian, tol 1e-6, quiet) on ``opti``: (solution, or the last
+    iterate if it failed; whether it succeeded; its stats)."""
+    opti.solver("ipopt", {"print_time": False},
+                {"max_iter": max_iter, "print_level": 0, "sb": "yes", "tol": 1e-6,
+                 "hessian_approximation": "limited-memory"})
+    try:
+        return opti.solve(), True, opti.stats()
+    except RuntimeError:
+        return opti.debug, False, opti.stats()
+
+
 def relabel_theta(th):
     """The legs swap roles (the conventions' theta')."""
     return ca.vertcat(th[4] - math.pi, th[3] - math.pi, th[2], th[1] + math.pi,
@@ -264,18 +298,13 @@ def periodic_gait(spec: GaitSpec, limits: Limits | None = None, model=None,
             opti.subject_to(y[Y_TIP_Y] >= spec.tip_clearance)
         for uk in ([U[:, k]] if k < n else []) + ([U[:, k - 1]] if k > 0 else []):
             force, tau1 = m.contact(X[:, k], uk)
-            opti.subject_to(force[1] >= spec.normal_margin)
-            opti.subject_to(opti.bounded(-spec.mu * force[1], force[0], spec.mu * force[1]))
-            opti.subject_to(opti.bounded(-(toe - mg) * force[1], tau1, (heel - mg) * force[1]))
+            base_foot_rows(opti, force, tau1, spec.mu, spec.normal_margin, heel, toe, mg)
             ground.append((force, tau1))
     y_end = m.out(X[:5, n], X[5:, n], m.p)
     opti.subject_to(y_end[Y_TIP_Y] == 0)
     opti.subject_to(y_end[Y_TIP_X] == step)
     opti.subject_to(y_end[Y_DTIP_Y] <= -0.01)  # the tip comes down onto the ground
-    d_plus, landing, base_v = m.released_impact(X[:5, n], X[5:, n])
-    opti.subject_to(landing[1] >= 0)
-    opti.subject_to(opti.bounded(-spec.mu * landing[1], landing[0], spec.mu * landing[1]))
-    opti.subject_to(base_v[1] >= 0)  # the old base foot leaves the ground
+    d_plus, landing, _ = released_landing(opti, m, X[:5, n], X[5:, n], spec.mu)
     opti.subject_to(X[:5, 0] == relabel_theta(X[:5, n]))
     opti.subject_to(X[5:, 0] == relabel_rate(d_plus))
     opti.minimize(cost)
@@ -284,16 +313,7 @@ def periodic_gait(spec: GaitSpec, limits: Limits | None = None, model=None,
     opti.set_initial(X, np.vstack((th0, dth0)))
     opti.set_initial(U, np.zeros((5, n)))
     opti.set_initial(T, period0)
-    opti.solver("ipopt", {"print_time": False},
-                {"max_iter": max_iter, "print_level": 0, "sb": "yes", "tol": 1e-6,
-                 "hessian_approximation": "limited-memory"})
-    try:
-        sol = opti.solve()
-        solved = True
-    except RuntimeError:
-        sol = opti.debug
-        solved = False
-    stats = opti.stats()
+    sol, solved, stats = solve_ipopt(opti, max_iter)
     xv, uv, tv = np.array(sol.value(X)), np.array(sol.value(U)), float(sol.value(T))
     forces = np.array([[float(sol.value(f[0])), float(sol.value(f[1])), float(sol.value(t))]
                        for f, t in ground])
@@ -499,9 +519,7 @@ def start_from_rest(spec: GaitSpec, dsp_period: tuple[float, float] = (0.1, 1.5)
         return y
 
     def base_rows(force, tau1):
-        opti.subject_to(force[1] >= spec.normal_margin)
-        opti.subject_to(opti.bounded(-mu * force[1], force[0], mu * force[1]))
-        opti.subject_to(opti.bounded(-(toe - mg) * force[1], tau1, (heel - mg) * force[1]))
+        base_foot_rows(opti, force, tau1, mu, spec.normal_margin, heel, toe, mg)
         worst["ratio"].append(ca.fabs(force[0]) / force[1])
         worst["cop"].append(-tau1 / force[1])
 
@@ -532,10 +550,7 @@ def start_from_rest(spec: GaitSpec, dsp_period: tuple[float, float] = (0.1, 1.5)
     opti.subject_to(y_end[Y_TIP_Y] == 0)
     opti.subject_to(y_end[Y_TIP_X] == step)
     opti.subject_to(y_end[Y_DTIP_Y] <= -0.01)
-    _, landing, base_v = m.released_impact(X2[:5, n2], X2[5:, n2])
-    opti.subject_to(landing[1] >= 0)
-    opti.subject_to(opti.bounded(-mu * landing[1], landing[0], mu * landing[1]))
-    opti.subject_to(base_v[1] >= 0)
+    _, landing, base_v = released_landing(opti, m, X2[:5, n2], X2[5:, n2], mu)
     opti.subject_to(opti.bounded(lim.torque[0], ca.vec(ca.horzcat(U1, U2)), lim.torque[1]))
     opti.minimize(cost)
     # start: standing still through DSP, then the periodic guess's swing from 0.1 m behind
@@ -547,16 +562,7 @@ def start_from_rest(spec: GaitSpec, dsp_period: tuple[float, float] = (0.1, 1.5)
     opti.set_initial(U2, np.zeros((5, n2)))
     opti.set_initial(T2, 0.36)
     opti.set_initial(step, 0.1)
-    opti.solver("ipopt", {"print_time": False},
-                {"max_iter": max_iter, "print_level": 0, "sb": "yes", "tol": 1e-6,
-                 "hessian_approximation": "limited-memory"})
-    try:
-        sol = opti.solve()
-        solved = True
-    except RuntimeError:
-        sol = opti.debug
-        solved = False
-    st = opti.stats()
+    sol, solved, st = solve_ipopt(opti, max_iter)
     u = np.hstack((np.array(sol.value(U1)), np.array(sol.value(U2))))
     val = lambda e: float(sol.value(e))  # noqa: E731
     return {"spec": asdict(spec), "solved": solved, "status": st["return_status"],

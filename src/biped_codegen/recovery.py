@@ -52,7 +52,14 @@ from biped_codegen.control.nlp import (
     Y_TIP_Y,
     joint_angles_mx,
 )
-from biped_codegen.gait import TrueModel, relabel_rate, relabel_theta
+from biped_codegen.gait import (
+    TrueModel,
+    base_foot_rows,
+    relabel_rate,
+    relabel_theta,
+    released_landing,
+    solve_ipopt,
+)
 from biped_codegen.params import Limits, Params, default_limits, default_params
 
 
@@ -203,20 +210,13 @@ def _solve(spec, m, lim, params, theta0, dtheta0, y0, step_x, duration, max_iter
                     opti.subject_to(y[Y_TIP_Y] >= 0.0)
             for uk in ([U[:, k]] if k < n else []) + ([U[:, k - 1]] if k > 0 else []):
                 force, tau1 = m.contact(X[:, k], uk)
-                opti.subject_to(force[1] >= spec.normal_margin)
-                opti.subject_to(opti.bounded(-spec.mu * force[1], force[0],
-                                             spec.mu * force[1]))
-                opti.subject_to(opti.bounded(-(toe - cm) * force[1], tau1,
-                                             (heel - cm) * force[1]))
+                base_foot_rows(opti, force, tau1, spec.mu, spec.normal_margin, heel, toe, cm)
                 ground.append((force, tau1))
         y_end = m.out(X[:5, n], X[5:, n], m.p)
         opti.subject_to(y_end[Y_TIP_Y] == 0)
         opti.subject_to(y_end[Y_DTIP_Y] <= -0.01)
         opti.subject_to(y_end[Y_TIP_X] >= spec.min_step)
-        d_plus, landing, base_v = m.released_impact(X[:5, n], X[5:, n])
-        opti.subject_to(landing[1] >= 0)
-        opti.subject_to(opti.bounded(-spec.mu * landing[1], landing[0], spec.mu * landing[1]))
-        opti.subject_to(base_v[1] >= 0)
+        d_plus, landing, _ = released_landing(opti, m, X[:5, n], X[5:, n], spec.mu)
         impacts.append((y_end[Y_TIP_X], landing))
         x_start = ca.vertcat(relabel_theta(X[:5, n]), relabel_rate(d_plus))
     th_e, dth_e = x_start[:5], x_start[5:]
@@ -240,28 +240,18 @@ def _solve(spec, m, lim, params, theta0, dtheta0, y0, step_x, duration, max_iter
         opti.set_initial(ts[j], duration)
         th_j = np.array(relabel_theta(ca.DM(th_g[:, -1]))).ravel()
         hip, tip = hip1 - np.array([step_x, 0.0]), np.array([-step_x, 0.0])
-    opti.solver("ipopt", {"print_time": False},
-                {"max_iter": max_iter, "print_level": 0, "sb": "yes", "tol": 1e-6,
-                 "hessian_approximation": "limited-memory"})
-    try:
-        sol = opti.solve()
-        caught = True
-    except RuntimeError:
-        sol = opti.debug
-        caught = False
-    stats = opti.stats()
+    sol, caught, stats = solve_ipopt(opti, max_iter)
     xv = [np.array(sol.value(X)) for X in xs]
     forces = np.array([[float(sol.value(f[0])), float(sol.value(f[1])), float(sol.value(t))]
                        for f, t in ground])
+    hips = [float(sol.value(m.out(x[:5, k], x[5:, k], m.p)[Y_HIP_Y]))
+            for x in xv for k in range(n + 1)]
     figures = {
         "max_abs_u_nm": float(max(np.abs(np.array(sol.value(U))).max() for U in us)),
         "min_fy_n": float(forces[:, 1].min()),
         "torso_deg": [float(np.degrees(min(x[2].min() for x in xv))),
                       float(np.degrees(max(x[2].max() for x in xv)))],
-        "hip_height_m": [float(min(sol.value(m.out(x[:5, k], x[5:, k], m.p)[Y_HIP_Y])
-                                   for x in xv for k in range(n + 1))),
-                         float(max(sol.value(m.out(x[:5, k], x[5:, k], m.p)[Y_HIP_Y])
-                                   for x in xv for k in range(n + 1)))],
+        "hip_height_m": [min(hips), max(hips)],
         "end_capture_point_m": float(sol.value(cp)),
         "landing_impulses_ns": [np.array(sol.value(imp)).ravel().tolist()
                                 for _, imp in impacts],
