@@ -401,8 +401,9 @@ unload-pull: codegen
 # Does any controller recover case 1's pushes? (session 23, biped_codegen.recovery): for each
 # draw of unload-pull's push row (run first if missing; about 6 min), whether torques exist
 # that catch the pushed robot in two released steps on the strict ground, within the
-# controller's planning margins, each found replayed open loop on the hybrid plant. About
-# 10 min on 2 cores. In results/push-recovery/2-step/.
+# controller's planning margins, each found replayed on the hybrid plant open loop and tracked
+# by LQR feedback on the exact state (session 24). About 11 min on 2 cores. In
+# results/push-recovery/2-step/.
 results/unload-pull/push/montecarlo.json: | codegen
 	$(call PUSH_ROW,$(UP_MC),results/unload-pull/push)
 push-recovery: codegen results/unload-pull/push/montecarlo.json

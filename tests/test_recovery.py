@@ -61,6 +61,27 @@ def test_one_step_recovery_replays_on_the_hybrid_plant(state, model):
     assert abs(out["end_torso_rate"]) <= 1.0
 
 
+def test_tracking_follows_the_plan_where_open_loop_drifts(state, model):
+    """A two-step recovery replayed from a start it was not planned for (the torso's rate
+    0.2 rad/s off): the tracking's feedback ends the torso nearer the plan's end than the
+    open-loop torques do, either way off, and still lands both steps."""
+    rec = recovery.recover(recovery.RecoverySpec(), state["theta"], state["dtheta"],
+                           model=model)
+    assert rec.caught, rec.status
+    gains = recovery.tracking_gains(rec, model=model)
+    assert [len(g) for g in gains] == [rec.spec.n_intervals] * 2
+    assert all(k.shape == (5, 10) and np.all(np.isfinite(k)) for g in gains for k in g)
+    planned = rec.theta[-1][2, -1]  # the torso is not relabelled at the touchdown
+    for off in (0.2, -0.2):
+        dtheta = state["dtheta"] + np.array([0.0, 0.0, off, 0.0, 0.0])
+        drift = recovery.replay(rec, state["theta"], dtheta, model=model)
+        tracked = recovery.replay(rec, state["theta"], dtheta, model=model, gains=gains)
+        assert tracked["fall"] is None and len(tracked["touchdowns"]) == 2, tracked
+        assert "end_torso_rad" in drift, drift
+        assert abs(tracked["end_torso_rad"] - planned) \
+            < 0.6 * abs(drift["end_torso_rad"] - planned)
+
+
 def test_the_landing_cone_is_what_the_ground_accepts(state, model):
     """The landing impulse's cone is the plan's: planned with mu 2 the touchdown's impulse
     leaves the ground's cone (0.8) and the strict plant ends the replay there; planned with
@@ -120,6 +141,8 @@ def test_cli_studies_a_folder_and_writes_its_json(tmp_path, capsys, model):
     data = json.loads((out / "recovery.json").read_text())
     assert data["summary"]["caught"]["count"] == 1 and data["fields"]["steps"] == 1
     assert data["rows"][0]["caught"] and data["rows"][0]["replay_clean"]
+    assert data["rows"][0]["tracked_clean"] and data["summary"]["tracked_clean"]["count"] == 1
+    assert "| replay clean, tracked |" in printed
     assert data["source"] == str(tmp_path / "mc")
     assert not (tmp_path / "out.journal.jsonl").exists()
 

@@ -345,7 +345,8 @@ def _parser() -> argparse.ArgumentParser:
         "(by default with the controller's planning margins: mu 0.6, 20 N, 1 cm), torques "
         "within +-300 N m, Table 2's joint ranges, the hip at least 0.68 m up, and at the end "
         "the capture point over the new sole with the torso within 6 deg and 0.5 rad/s. Each "
-        "recovery found is replayed open loop on the hybrid plant with strict contact. Prints "
+        "recovery found is replayed on the hybrid plant with strict contact, open loop and "
+        "tracked by time-varying LQR feedback on the exact state and model. Prints "
         "the table; writes DIR/recovery.json. A solve shows a recovery exists; a failure is "
         "evidence, not proof, that none does.",
     )

@@ -25,8 +25,13 @@ x_CoM + xdot_CoM / omega lies over the new sole (``cop_margin`` inside) with the
 
 Minimising the torques' squares picks one recovery among those that exist. A solve shows that
 one exists; failures from every initial guess tried are evidence, not proof, that none does (a
-local solver cannot show the converse). The released impacts are a restriction: a touchdown
-into double support, whose two feet could take more of the push, is not in this family.
+local solver cannot show the converse). Each recovery found is replayed on the hybrid plant open
+loop and tracked by time-varying LQR feedback on the plant's exact state
+(:func:`tracking_gains`): whether the plan can be followed on the plant's own integrator, impact
+and contact check, given the robot's true model (which a controller does not have).
+
+The released impacts are a restriction: a touchdown into double support, whose two feet could
+take more of the push, is not in this family.
 """
 
 from __future__ import annotations
@@ -265,16 +270,68 @@ def _solve(spec, m, lim, params, theta0, dtheta0, y0, step_x, duration, max_iter
                     [np.array(sol.value(U)) for U in us], figures)
 
 
+#: The tracking's weights (:func:`tracking_gains`): per interval on each angle (1/rad^2) and
+#: each rate ((s/rad)^2), on each torque (1/(N m)^2), and at the last impact's state. Chosen
+#: once, not tuned: a stiffer set (10x the state weights, R 1e-5) tracks fewer draws.
+TRACK_WEIGHTS: dict[str, tuple[float, ...]] = {"q": (100.0, 1.0), "r": (1e-4,),
+                                                "q_end": (1000.0, 10.0)}
+
+
+def tracking_gains(rec: Recovery, model: Any = None,
+                   weights: dict[str, tuple[float, ...]] | None = None) -> list[list[np.ndarray]]:
+    """Time-varying LQR gains along the recovery: per step, per interval, K (5 x 10) with
+    u = u_k - K (x - x_k) at the interval's start. A discrete Riccati recursion on the
+    solve's own interval maps (its RK4 over T_j / n, linearized at the nodes), carried back
+    through each touchdown by the released impact's and the relabelling's Jacobian; weights
+    :data:`TRACK_WEIGHTS` (angles and rates, torques, the end state)."""
+    w = {**TRACK_WEIGHTS, **(weights or {})}
+    if model is None:
+        from biped_codegen.compiled import load_model
+
+        model = load_model()
+    m = TrueModel(rec.spec, rec.spec.params(), model)
+    x, u, h = ca.MX.sym("x", 10), ca.MX.sym("u", 5), ca.MX.sym("h")
+    x_next = m.rk4(x, u, h)
+    lin = ca.Function("lin", [x, u, h], [ca.jacobian(x_next, x), ca.jacobian(x_next, u)])
+    d_plus, _, _ = m.released_impact(x[:5], x[5:])
+    jump = ca.Function("jump", [x], [ca.jacobian(
+        ca.vertcat(relabel_theta(x[:5]), relabel_rate(d_plus)), x)])
+    q = np.diag([w["q"][0]] * 5 + [w["q"][1]] * 5)
+    r = w["r"][0] * np.eye(5)
+    p = np.diag([w["q_end"][0]] * 5 + [w["q_end"][1]] * 5)
+    out: list[list[np.ndarray]] = [[] for _ in rec.u]
+    for j in reversed(range(len(rec.u))):
+        xs, us = np.vstack((rec.theta[j], rec.dtheta[j])), rec.u[j]
+        n = us.shape[1]
+        if j < len(rec.u) - 1:  # the next step's cost-to-go, back through this touchdown
+            g = np.array(jump(xs[:, n]))
+            p = g.T @ p @ g
+        ks = []
+        for k in reversed(range(n)):
+            a, b = (np.array(v) for v in lin(xs[:, k], us[:, k], rec.durations_s[j] / n))
+            gain = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
+            p = q + a.T @ p @ (a - b @ gain)
+            p = 0.5 * (p + p.T)
+            ks.append(gain)
+        out[j] = ks[::-1]
+    return out
+
+
 def replay(rec: Recovery, theta0: ArrayLike, dtheta0: ArrayLike, model: Any = None,
-           dt: float = 0.001, mu: float = 0.8) -> dict:
-    """The recovery's torques open loop on the hybrid plant (its own integrator at 1/3 ms,
-    its impact and its ``strict`` contact check) with the spec's disturbances, from the
-    pushed state: each step's torques held for T_j / n each, the next step's from the
-    plant's own touchdown on. Returns per step the touchdown time against T_j (s), the
-    plant's fall if any, its contact figures, and after the last touchdown the capture point
-    ahead of the new base ankle (m) and the torso (rad, rad/s). Open loop the state drifts
-    from the nodes; a clean replay is an independent check of the solve, a fall is not proof
-    against it. ``mu`` is the plant's ground (the solve's rows may keep a smaller one)."""
+           dt: float = 0.001, mu: float = 0.8,
+           gains: list[list[np.ndarray]] | None = None) -> dict:
+    """The recovery's torques on the hybrid plant (its own integrator at 1/3 ms, its impact
+    and its ``strict`` contact check) with the spec's disturbances, from the pushed state:
+    each step's torques held for T_j / n each, the next step's from the plant's own
+    touchdown on. Open loop without ``gains``; with them (:func:`tracking_gains`) each
+    interval starts from u_k - K (x - x_k) at the plant's state then, within Table 2's
+    torque range: the plan tracked by feedback on the exact state and the exact model (a
+    check that the plan can be followed, not a controller). Returns per step the touchdown
+    time against T_j (s), the plant's fall if any, its contact figures, and after the last
+    touchdown the capture point ahead of the new base ankle (m) and the torso (rad, rad/s).
+    Open loop the state drifts from the nodes; a clean replay is an independent check of the
+    solve, a fall is not proof against it. ``mu`` is the plant's ground (the solve's rows may
+    keep a smaller one)."""
     from biped_codegen.disturbances import ConstantTorque, JointFriction, ParameterMismatch
     from biped_codegen.plant import Plant, PlantConfig
 
@@ -291,12 +348,20 @@ def replay(rec: Recovery, theta0: ArrayLike, dtheta0: ArrayLike, model: Any = No
     plant = Plant(default_params(), disturbances=tuple(dist), model=model,
                   config=PlantConfig(dt=dt, substeps=3, contact_check="strict",
                                      impact="unilateral", mu=mu))
+    lo, hi = default_limits().torque
     meas = plant.reset(theta0, dtheta0, "SSP")
     touchdowns = []
-    for T, u in zip(rec.durations_s, rec.u, strict=True):
-        n, before, t = u.shape[1], meas.steps, 0.0
+    for j, (T, u) in enumerate(zip(rec.durations_s, rec.u, strict=True)):
+        n, before, t, k_held, held = u.shape[1], meas.steps, 0.0, -1, u[:, 0]
+        nodes = np.vstack((rec.theta[j], rec.dtheta[j]))
         while meas.steps == before and plant.fall is None and t < T + 0.1:
-            meas = plant.step(u[:, min(int(t / (T / n)), n - 1)])
+            k = min(int(t / (T / n)), n - 1)
+            if k != k_held:  # an interval starts: its torques, with feedback if tracked
+                held, k_held = u[:, k], k
+                if gains is not None:
+                    x = np.concatenate((meas.theta, meas.dtheta))
+                    held = np.clip(held - gains[j][k] @ (x - nodes[:, k]), lo, hi)
+            meas = plant.step(held)
             t += dt
         if meas.steps == before:
             break
@@ -381,21 +446,31 @@ def study_one(job: tuple[dict, dict]) -> dict:
                step_x_m=rec.step_x_m, figures=rec.figures)
     if rec.caught:
         rp = replay(rec, state["theta"], state["dtheta"])
-        row.update(replay=rp, replay_clean=rp["fall"] is None and "end_capture_point_m" in rp)
+        tr = replay(rec, state["theta"], state["dtheta"], gains=tracking_gains(rec))
+        row.update(replay=rp, replay_clean=_clean(rp), tracked=tr, tracked_clean=_clean(tr))
     else:
-        row["replay_clean"] = False
+        row.update(replay_clean=False, tracked_clean=False)
     return row
+
+
+def _clean(replayed: dict) -> bool:
+    """Every step landed and nothing fell (:func:`replay`'s outcome)."""
+    return replayed["fall"] is None and "end_capture_point_m" in replayed
 
 
 def summarize(rows: list[dict]) -> dict:
     """Rates over the studied draws (95 % Wilson intervals): caught, and caught with a clean
-    open-loop replay; and the same by push rate (rad/s) in quarter bands from 0.5."""
+    replay open loop and tracked; and the same by push rate (rad/s) in quarter bands from
+    0.5. A row without ``tracked_clean`` (a study from before the tracking) counts as not
+    tracked."""
     from biped_codegen.montecarlo import rate
 
     studied = [r for r in rows if r["studied"]]
     out = {"draws": len(rows), "studied": len(studied),
            "caught": rate(sum(r["caught"] for r in studied), len(studied)),
            "replay_clean": rate(sum(r["replay_clean"] for r in studied), len(studied)),
+           "tracked_clean": rate(sum(r.get("tracked_clean", False) for r in studied),
+                                 len(studied)),
            "by_push_rate": []}
     for lo in (0.5, 0.75, 1.0, 1.25):
         band = [r for r in studied if lo <= r["push_rate"] < lo + 0.25 or (
@@ -403,7 +478,8 @@ def summarize(rows: list[dict]) -> dict:
         out["by_push_rate"].append({
             "rad_s": [lo, lo + 0.25], "n": len(band),
             "caught": sum(r["caught"] for r in band),
-            "replay_clean": sum(r["replay_clean"] for r in band)})
+            "replay_clean": sum(r["replay_clean"] for r in band),
+            "tracked_clean": sum(r.get("tracked_clean", False) for r in band)})
     return out
 
 
@@ -495,9 +571,12 @@ def table(result: dict) -> str:
 
     lines = [f"steps {result['fields']['steps']}; {s['studied']} of {s['draws']} draws "
              "studied (alive and in single support at their push)", "",
-             "| push rate, rad/s | n | caught | open-loop replay clean |", "|---|---|---|---|"]
+             "| push rate, rad/s | n | caught | replay clean, open loop | replay clean, "
+             "tracked |", "|---|---|---|---|---|"]
     for b in s["by_push_rate"]:
         lines.append(f"| {b['rad_s'][0]:.2f}–{b['rad_s'][1]:.2f} | {b['n']} | {b['caught']} "
-                     f"| {b['replay_clean']} |")
-    lines.append(f"| all | {s['studied']} | {pct(s['caught'])} | {pct(s['replay_clean'])} |")
+                     f"| {b['replay_clean']} | {b.get('tracked_clean', '—')} |")
+    tracked = s.get("tracked_clean")
+    lines.append(f"| all | {s['studied']} | {pct(s['caught'])} | {pct(s['replay_clean'])} "
+                 f"| {pct(tracked) if tracked else '—'} |")
     return "\n".join(lines) + "\n"
