@@ -82,6 +82,20 @@ def test_tracking_follows_the_plan_where_open_loop_drifts(state, model):
             < 0.6 * abs(drift["end_torso_rad"] - planned)
 
 
+def test_tracking_inputs_are_checked(state, model):
+    rec = recovery.recover(recovery.RecoverySpec(steps=1), state["theta"], state["dtheta"],
+                           model=model)
+    with pytest.raises(ValueError, match=r"weights\['Q'\] is not a weight"):
+        recovery.tracking_gains(rec, model=model, weights={"Q": (1.0, 1.0)})
+    with pytest.raises(ValueError, match=r"weights\['r'\] = \(0.0,\); give 1 number"):
+        recovery.tracking_gains(rec, model=model, weights={"r": (0.0,)})
+    gains = recovery.tracking_gains(rec, model=model)
+    with pytest.raises(ValueError, match="compute them with tracking_gains"):
+        recovery.replay(rec, state["theta"], state["dtheta"], model=model, gains=gains * 2)
+    out = recovery.replay(rec, state["theta"], state["dtheta"], model=model, gains=gains)
+    assert out["intervals_clipped"] >= 0 and out["fall"] is None
+
+
 def test_the_landing_cone_is_what_the_ground_accepts(state, model):
     """The landing impulse's cone is the plan's: planned with mu 2 the touchdown's impulse
     leaves the ground's cone (0.8) and the strict plant ends the replay there; planned with

@@ -279,12 +279,21 @@ TRACK_WEIGHTS: dict[str, tuple[float, ...]] = {"q": (100.0, 1.0), "r": (1e-4,),
 
 def tracking_gains(rec: Recovery, model: Any = None,
                    weights: dict[str, tuple[float, ...]] | None = None) -> list[list[np.ndarray]]:
-    """Time-varying LQR gains along the recovery: per step, per interval, K (5 x 10) with
-    u = u_k - K (x - x_k) at the interval's start. A discrete Riccati recursion on the
-    solve's own interval maps (its RK4 over T_j / n, linearized at the nodes), carried back
-    through each touchdown by the released impact's and the relabelling's Jacobian; weights
-    :data:`TRACK_WEIGHTS` (angles and rates, torques, the end state)."""
+    """Time-varying LQR gains along the recovery: per step, per interval, K (5 x 10; N m per
+    rad on the angles, N m s per rad on the rates) with u = u_k - K (x - x_k) at the
+    interval's start. A discrete Riccati recursion on the solve's own interval maps (its RK4
+    over T_j / n, linearized at the nodes), carried back through each touchdown by the
+    released impact's and the relabelling's Jacobian; ``weights`` override
+    :data:`TRACK_WEIGHTS`'s entries (each value > 0)."""
+    bad = sorted(set(weights or {}) - set(TRACK_WEIGHTS))
+    if bad:
+        raise ValueError(f"tracking_gains: weights[{bad[0]!r}] is not a weight; the keys: "
+                         f"{', '.join(TRACK_WEIGHTS)}")
     w = {**TRACK_WEIGHTS, **(weights or {})}
+    for key, shape in TRACK_WEIGHTS.items():
+        if len(w[key]) != len(shape) or not all(float(v) > 0 for v in w[key]):
+            raise ValueError(f"tracking_gains: weights[{key!r}] = {w[key]!r}; give "
+                             f"{len(shape)} number(s) > 0, like {shape}")
     if model is None:
         from biped_codegen.compiled import load_model
 
@@ -325,8 +334,9 @@ def replay(rec: Recovery, theta0: ArrayLike, dtheta0: ArrayLike, model: Any = No
     each step's torques held for T_j / n each, the next step's from the plant's own
     touchdown on. Open loop without ``gains``; with them (:func:`tracking_gains`) each
     interval starts from u_k - K (x - x_k) at the plant's state then, within Table 2's
-    torque range: the plan tracked by feedback on the exact state and the exact model (a
-    check that the plan can be followed, not a controller). Returns per step the touchdown
+    torque range (the intervals cut counted in ``intervals_clipped``): the plan tracked by
+    feedback on the exact state and the exact model (a check that the plan can be followed,
+    not a controller). Returns per step the touchdown
     time against T_j (s), the plant's fall if any, its contact figures, and after the last
     touchdown the capture point ahead of the new base ankle (m) and the torso (rad, rad/s).
     Open loop the state drifts from the nodes; a clean replay is an independent check of the
@@ -348,9 +358,13 @@ def replay(rec: Recovery, theta0: ArrayLike, dtheta0: ArrayLike, model: Any = No
     plant = Plant(default_params(), disturbances=tuple(dist), model=model,
                   config=PlantConfig(dt=dt, substeps=3, contact_check="strict",
                                      impact="unilateral", mu=mu))
+    if gains is not None and [len(g) for g in gains] != [u.shape[1] for u in rec.u]:
+        raise ValueError(f"replay: gains has {[len(g) for g in gains]} intervals per step, the "
+                         f"recovery {[u.shape[1] for u in rec.u]}; compute them with "
+                         "tracking_gains(rec)")
     lo, hi = default_limits().torque
     meas = plant.reset(theta0, dtheta0, "SSP")
-    touchdowns = []
+    touchdowns, clipped = [], 0
     for j, (T, u) in enumerate(zip(rec.durations_s, rec.u, strict=True)):
         n, before, t, k_held, held = u.shape[1], meas.steps, 0.0, -1, u[:, 0]
         nodes = np.vstack((rec.theta[j], rec.dtheta[j]))
@@ -360,7 +374,9 @@ def replay(rec: Recovery, theta0: ArrayLike, dtheta0: ArrayLike, model: Any = No
                 held, k_held = u[:, k], k
                 if gains is not None:
                     x = np.concatenate((meas.theta, meas.dtheta))
-                    held = np.clip(held - gains[j][k] @ (x - nodes[:, k]), lo, hi)
+                    wanted = held - gains[j][k] @ (x - nodes[:, k])
+                    held = np.clip(wanted, lo, hi)
+                    clipped += int(np.any(held != wanted))
             meas = plant.step(held)
             t += dt
         if meas.steps == before:
@@ -370,6 +386,8 @@ def replay(rec: Recovery, theta0: ArrayLike, dtheta0: ArrayLike, model: Any = No
            "min_vertical_reaction_n": plant.validity.min_vertical_reaction,
            "max_friction_ratio": plant.validity.max_friction_ratio,
            "contact_violations": dict(plant.validity.contact_violations)}
+    if gains is not None:
+        out["intervals_clipped"] = clipped  # feedback torques cut to +-300 N m
     if len(touchdowns) == len(rec.durations_s) and plant.fall is None:
         th, dth = np.asarray(meas.theta), np.asarray(meas.dtheta)
         y = np.array(model.casadi_function("nmpc_outputs")(th, dth, plant.p_true)).ravel()
