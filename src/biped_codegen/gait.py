@@ -52,6 +52,15 @@ from biped_codegen.params import Limits, Params, default_limits, default_params
 JOINT_NAMES = ("ankle", "stance knee", "stance hip", "swing hip", "swing knee")
 
 
+def check_fields(spec: object, checks: dict[str, bool]) -> None:
+    """Raise ``ValueError`` naming the first field of ``spec`` whose check is False."""
+    for key, ok in checks.items():
+        if not ok:
+            raise ValueError(f"{type(spec).__name__}.{key}: out of range "
+                             f"({getattr(spec, key)!r}); see the field's comment for what "
+                             "it takes")
+
+
 @dataclass(frozen=True)
 class GaitSpec:
     """The robot, its disturbances and the gait asked for (SI units)."""
@@ -76,10 +85,7 @@ class GaitSpec:
                   "period": 0 < self.period[0] <= self.period[1],
                   "friction": self.friction[0] >= 0 and self.friction[1] >= 0
                   and self.friction[2] > 0}
-        for key, ok in checks.items():
-            if not ok:
-                raise ValueError(f"GaitSpec.{key}: out of range ({getattr(self, key)!r}); "
-                                 "see the field's comment for what it takes")
+        check_fields(self, checks)
 
     @classmethod
     def case1(cls, **kw) -> GaitSpec:

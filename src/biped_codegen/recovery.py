@@ -60,6 +60,7 @@ from biped_codegen.control.nlp import (
 from biped_codegen.gait import (
     TrueModel,
     base_foot_rows,
+    check_fields,
     relabel_rate,
     relabel_theta,
     released_landing,
@@ -102,10 +103,7 @@ class RecoverySpec:
                   "end_torso_deg": self.end_torso_deg > 0, "end_rate": self.end_rate > 0,
                   "friction": self.friction[0] >= 0 and self.friction[1] >= 0
                   and self.friction[2] > 0}
-        for key, ok in checks.items():
-            if not ok:
-                raise ValueError(f"RecoverySpec.{key}: out of range ({getattr(self, key)!r}); "
-                                 "see the field's comment for what it takes")
+        check_fields(self, checks)
 
     def params(self) -> Params:
         """Table 1 with this robot's scales."""
@@ -366,7 +364,7 @@ def replay(rec: Recovery, theta0: ArrayLike, dtheta0: ArrayLike, model: Any = No
     meas = plant.reset(theta0, dtheta0, "SSP")
     touchdowns, clipped = [], 0
     for j, (T, u) in enumerate(zip(rec.durations_s, rec.u, strict=True)):
-        n, before, t, k_held, held = u.shape[1], meas.steps, 0.0, -1, u[:, 0]
+        n, before, t, k_held = u.shape[1], meas.steps, 0.0, -1
         nodes = np.vstack((rec.theta[j], rec.dtheta[j]))
         while meas.steps == before and plant.fall is None and t < T + 0.1:
             k = min(int(t / (T / n)), n - 1)
