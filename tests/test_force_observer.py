@@ -83,7 +83,7 @@ def test_samples_without_readings_are_refused_with_the_setting_named():
 def test_the_scenario_table_checks_the_key():
     with pytest.raises(ScenarioError, match="observer.forces: expected true or false"):
         get_scenario({"observer": {"forces": "yes"}})
-    with pytest.raises(ScenarioError, match=r"allowed: c, forces, impulse_rate, on"):
+    with pytest.raises(ScenarioError, match=r"allowed: c, forces, impulse_rate, kind, on"):
         get_scenario({"observer": {"gain": 3}})
     for bad, what in ((0.0, "must be > 0"), ("fast", "expected a number")):
         with pytest.raises(ScenarioError, match=f"observer.impulse_rate: {what}"):

@@ -556,16 +556,12 @@ def record_walk(name: str, t_max: float, model: CompiledModel) -> tuple[list[_Re
     step; returns (the records, the plant)."""
     from biped_codegen.control.series import Controller
     from biped_codegen.poses import start_pose
-    from biped_codegen.scenarios import SCENARIOS, get_scenario, make_plant
+    from biped_codegen.scenarios import SCENARIOS, get_scenario, make_observer, make_plant
     from biped_codegen.types import Phase
 
     sc = get_scenario(dict(SCENARIOS[name], name=name, t_max=t_max))
     plant = make_plant(sc, model)
-    observer = None
-    if sc.observer and sc.observer.get("on", True):
-        from biped_codegen.observer import Observer
-
-        observer = Observer(sc.params, **{k: v for k, v in sc.observer.items() if k != "on"})
+    observer = make_observer(sc, model)
     ctrl = Controller(sc.params, sc.controller, model=model, observer=observer, dt=sc.plant.dt)
     step_solves: list = []
     for key, solver in ctrl.solvers.items():

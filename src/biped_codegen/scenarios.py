@@ -294,18 +294,34 @@ def _number(value: Any, key: str, what: str) -> float:
     return float(value)
 
 
+OBSERVER_KINDS = ("ndo", "kalman")
+_NDO_KEYS = ("on", "kind", "c", "forces", "impulse_rate")
+
+
 def _observer_table(table: Any) -> dict | None:
-    """The ``[observer]`` table checked: ``on`` (bool), ``c`` (the gain, 1/s, > 0),
-    ``forces`` (bool: read the rear foot's measured force in DSP) and ``impulse_rate``
-    (rad/s, > 0, inf for off: a rate jump the model does not explain held as an impact)."""
+    """The ``[observer]`` table checked: ``on`` (bool), ``kind`` ("ndo", the paper's, or
+    "kalman": kalman_observer.py), ``forces`` (bool: read the rear foot's measured force in
+    DSP); for the NDO ``c`` (the gain, 1/s, > 0) and ``impulse_rate`` (rad/s, > 0, inf for
+    off: a rate jump the model does not explain held as an impact); for the Kalman filter
+    the keys of ``kalman_observer.KEYS``, checked when it is built."""
     if table is None:
         return None
     if not isinstance(table, Mapping):
         raise ScenarioError(f"observer: expected a table, got {table!r}")
+    kind = table.get("kind", "ndo")
+    if kind not in OBSERVER_KINDS:
+        raise ScenarioError(f"observer.kind: expected one of {', '.join(OBSERVER_KINDS)}, "
+                            f"got {kind!r}")
+    if kind == "kalman":
+        from biped_codegen.kalman_observer import KEYS
+
+        allowed = ("on", "kind", "forces", *KEYS)
+    else:
+        allowed = _NDO_KEYS
     for key in table:
-        if key not in ("on", "c", "forces", "impulse_rate"):
-            raise ScenarioError(f"observer.{key}: unknown key (allowed: c, forces, "
-                                f"impulse_rate, on)")
+        if key not in allowed:
+            raise ScenarioError(f"observer.{key}: unknown key for observer.kind = {kind!r} "
+                                f"(allowed: {', '.join(sorted(allowed))})")
     for key in ("on", "forces"):
         if key in table and not isinstance(table[key], bool):
             raise ScenarioError(f"observer.{key}: expected true or false, got {table[key]!r}")
@@ -445,6 +461,24 @@ class _SettledStart:
             self.plant.tau_ext = self.full * self.start.ramp(t)
 
 
+def make_observer(sc: Scenario, model: CompiledModel | None = None):
+    """The scenario's observer (``[observer]``: the NDO, or the Kalman filter with
+    ``kind = "kalman"``), or None when it has none or it is off."""
+    if not sc.observer or not sc.observer.get("on", True):
+        return None
+    args = {k: v for k, v in sc.observer.items() if k not in ("on", "kind")}
+    if sc.observer.get("kind", "ndo") == "kalman":
+        from biped_codegen.kalman_observer import KalmanObserver
+
+        try:
+            return KalmanObserver(sc.params, model=model, **args)
+        except ValueError as e:
+            raise ScenarioError(str(e)) from None
+    from biped_codegen.observer import Observer
+
+    return Observer(sc.params, model=model, **args)
+
+
 def run_scenario(
     name_or_config: str | Mapping[str, Any] | Scenario | Path,
     progress: Callable[[str], None] | None = None,
@@ -454,12 +488,7 @@ def run_scenario(
     wall0 = time.perf_counter()
     model = load_model()
     plant = make_plant(sc, model)
-    observer = None
-    if sc.observer:
-        from biped_codegen.observer import Observer
-
-        observer = Observer(sc.params, **{k: v for k, v in sc.observer.items() if k != "on"}) \
-            if sc.observer.get("on", True) else None
+    observer = make_observer(sc, model)
     ctrl = Controller(sc.params, sc.controller, model=model, observer=observer,
                       dt=sc.plant.dt)
     settle = None if sc.start is None else _SettledStart(sc.start, plant, ctrl)

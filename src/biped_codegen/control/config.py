@@ -249,7 +249,16 @@ class Estimate(Group):
                                          "applied torques and the estimate) before each "
                                          "sample pulls it: lag-free without the model error")
 
+    observer_rates: bool = opt(False, doc="with observer_loop 'sample': the controller reads "
+                               "the rates the observer estimates (observer.kind = 'kalman': "
+                               "the model's motion pulled to each reading by its noise) "
+                               "instead of the sensor filter's")
+
     def validate(self) -> None:
+        if self.observer_rates and self.observer_loop != "sample":
+            raise ConfigError(f"{self.KEY}.observer_rates: needs observer_loop = 'sample' (the "
+                              "observer's rates at every sensor sample); got observer_loop = "
+                              f"{self.observer_loop!r}: set one of them")
         if self.cancel_from_start and self.observer_loop != "sample":
             raise ConfigError(f"{self.KEY}.cancel_from_start: needs observer_loop = 'sample' "
                               "(the inner loop's cancellation it starts at the control step); "

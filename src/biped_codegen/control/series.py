@@ -16,7 +16,7 @@ import numpy as np
 
 from biped_codegen.compiled import CompiledModel, load_model
 from biped_codegen.control import monolithic, stance, swing, torso
-from biped_codegen.control.config import ControllerConfig
+from biped_codegen.control.config import ConfigError, ControllerConfig
 from biped_codegen.control.filter import MeasurementFilter
 from biped_codegen.control.nlp import Layout, Problem
 from biped_codegen.control.projection import ContactProjection, dynamics_and_forces, phase_dynamics
@@ -92,6 +92,11 @@ class Controller:
         self.cfg = config or ControllerConfig()
         self.model = model or load_model()
         self.observer = observer
+        if self.cfg.estimate.observer_rates and not hasattr(observer, "rates_estimate"):
+            raise ConfigError("controller.estimate.observer_rates: the observer estimates no "
+                              "rates (it needs observer.kind = 'kalman'); got "
+                              f"{type(observer).__name__ if observer is not None else 'none'}"
+                              ": set observer.kind = 'kalman' or observer_rates = false")
         self.dt = float(dt)
         self._p = self.params.vector()
         self.layout = Layout(self.cfg.paper.horizon, contact=self.cfg.contact.enabled)
@@ -259,7 +264,8 @@ class Controller:
 
     def read(self, meas: Measurement) -> tuple[np.ndarray, np.ndarray, Samples]:
         """Read and filter: (theta, dtheta, samples) as the controller sees them (rad, rad/s),
-        through the measurement filter when one is set."""
+        through the measurement filter when one is set (with ``estimate.observer_rates``, the
+        observer's rates at the inner loop's last sample)."""
         theta = np.asarray(meas.theta, dtype=float)
         dtheta = np.asarray(meas.dtheta, dtype=float)
         if theta.shape != (5,) or dtheta.shape != (5,):
@@ -268,14 +274,14 @@ class Controller:
         if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(dtheta))):
             raise ValueError("measurement contains NaN or infinity")
         samples = meas.samples
-        if self.mfilter is not None:  # the controller and the observer see filtered samples
-            if self.inner is not None and self._filtered is not None:
-                theta, dtheta = self._filtered  # the inner loop has filtered them already
-            else:
-                samples = self.mfilter.update(meas.samples)
-                if len(samples):
-                    theta, dtheta = samples.theta[-1].copy(), samples.dtheta[-1].copy()
-                    self._filtered = (theta, dtheta)
+        inner_read = self.mfilter is not None or self.cfg.estimate.observer_rates
+        if inner_read and self.inner is not None and self._filtered is not None:
+            theta, dtheta = self._filtered  # the inner loop has filtered them already
+        elif self.mfilter is not None:  # the controller and the observer see filtered samples
+            samples = self.mfilter.update(meas.samples)
+            if len(samples):
+                theta, dtheta = samples.theta[-1].copy(), samples.dtheta[-1].copy()
+                self._filtered = (theta, dtheta)
         return theta, dtheta, samples
 
     def on_touchdown(self, meas: Measurement, theta: np.ndarray, phase: Phase) -> None:
@@ -611,6 +617,8 @@ class Controller:
             self._filtered = (sample.theta[-1].copy(), sample.dtheta[-1].copy())
         if self.observer is not None and self.cfg.estimate.observer_loop == "sample":
             t_hat = self.observer.update(sample)
+            if self.cfg.estimate.observer_rates:  # the rest of the step reads the filter's
+                sample = self._with_rates(sample, self.observer.rates_estimate)
         else:
             t_hat = R.T @ self.tau_hat  # no inner-loop estimate: no correction
         if int(sample.steps[-1]) != self._inner_steps:  # touchdown inside the interval
@@ -634,6 +642,15 @@ class Controller:
         return self._project_and_limit(sample.theta[-1], sample.dtheta[-1], u, tau_j,
                                        Phase.parse(int(sample.phase[-1])) is Phase.DSP,
                                        self._unload)
+
+    def _with_rates(self, sample: Samples, rates: np.ndarray) -> Samples:
+        """``estimate.observer_rates``: the sample with its last rates (rad/s) replaced by
+        the observer's, which the control step then reads too."""
+        dtheta = np.array(sample.dtheta, dtype=float)
+        dtheta[-1] = rates
+        self._filtered = (np.array(sample.theta[-1], dtype=float), dtheta[-1].copy())
+        return Samples(t=sample.t, theta=sample.theta, dtheta=dtheta, u=sample.u,
+                       phase=sample.phase, steps=sample.steps, force=sample.force)
 
     def _project(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray,
                  tau_j: np.ndarray, dsp: bool, unloading: bool) -> np.ndarray:

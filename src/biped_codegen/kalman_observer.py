@@ -1,0 +1,279 @@
+"""A disturbance observer that knows its rate sensors' noise: a Kalman filter (``observer.kind
+= "kalman"``).
+
+The NDO (observer.py) has one gain for every direction: L = c D_n^-1. Its fast modes
+(c / lambda_min(D_n), about 1250 1/s at c 1000) differentiate the measured rates within a
+sample, so the noise of one noisy rate (case 3: sigma = 0.32 rad/s per sample on theta3') is
+passed through D_n's coupling into every generalized force, hundreds of N m. Yet with the other
+four rates exact, only one direction of the disturbance is seen through the noisy rate alone:
+the one that accelerates theta3 and nothing else, D_n e3. A Kalman filter weighs each rate by
+its noise and finds that split by itself.
+
+State x = (theta', T) in R^10 (R^15 with the friction's K1, below): the rates (rad/s) and
+the generalized disturbance force on theta (N m), with the nominal model in between (eq. 25)
+and T a random walk:
+
+    theta'_k+1 = theta'_k + h (a_free + M (R^T u + T_k)) + w_v,    T_k+1 = T_k + w_T
+    y_k = theta'_k + n_k,   n_k ~ N(0, diag(r))
+
+Var(w_T) = q h I (q in (N m)^2/s: how fast the disturbance may move), Var(w_v) = q_v h I,
+r (rad/s)^2 per sample and per rate: the sensors' variances, the exact rates given a small
+floor (the model's own error, not a sensor's). a_free, M are the NDO's pieces with the rear
+foot's force read (``forces``: the feet's sensors) at the trapezoid mean of each sample
+interval, u the torque of the interval's end sample (the plant holds it over the interval).
+
+At a touchdown the labels are swapped (the rates and the forces both reverse their order), the
+rates restart from the measured post-impact ones with their sensor variance, and the estimate is
+held over the impact interval, as the NDO does; a touchdown behind the base foot likewise, with
+the labels kept.
+
+The friction's form (``q_k`` set): the direction D_n e3 is where case 1's disturbance moves
+fastest, by the joints' Coulomb friction flipping at each reversal (2 K1 within milliseconds).
+With the Coulomb coefficient K1 of each joint as five more states, T = T_rest + R^T
+(-K1_j tanh(w_j / s)), w = R theta' the filter's joint rates, a reversal acts through the sign
+of the estimated rate and only K1 (a random walk, q_k) and the rest T_rest are estimated. The
+viscous part and the constant stay in T_rest.
+
+The filter also gives the rates it estimates (``rates_estimate``): the model's motion under the
+estimate between samples, pulled to each reading by its noise; the controller may read those
+instead of a low-pass of the noisy rate (``controller.estimate.observer_rates``).
+
+Why written here: the filter's model is the compiled biped's, frozen per sensor sample, with
+the legs' relabelling and the impacts in it; a general Kalman library would only do the
+few lines of matrix algebra below.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from biped_codegen.compiled import CompiledModel
+from biped_codegen.joints import R
+from biped_codegen.observer import Observer
+from biped_codegen.params import Params
+from biped_codegen.types import Samples
+
+N = 5
+#: The prior standard deviation of the disturbance at the first sample, N m.
+T0_STD = 300.0
+#: What ``observer.kind = "kalman"`` accepts besides the NDO's keys, and their meaning.
+KEYS = {
+    "q": "the disturbance's random-walk intensity, (N m)^2/s, >= 0",
+    "r": "the five rates' variances per sample, (rad/s)^2, each > 0",
+    "q_v": "the rates' own model noise, (rad/s^2)^2 s, >= 0",
+    "q_k": "the friction's K1 per joint as states, its random walk in (N m)^2/s, >= 0 "
+           "(absent: not modelled)",
+    "k_std": "the K1 states' prior standard deviation, N m, > 0",
+    "smoothing": "the Coulomb sign's tanh width, rad/s, > 0",
+}
+
+
+def _number(key: str, v: Any, positive: bool) -> float:
+    """A finite number (> 0 or >= 0); ValueError names ``observer.<key>``."""
+    if isinstance(v, bool) or not isinstance(v, int | float | np.floating | np.integer) \
+            or not math.isfinite(v) or (v <= 0 if positive else v < 0):
+        raise ValueError(f"observer.{key}: expected {KEYS[key]}; got {v!r}")
+    return float(v)
+
+
+class KalmanObserver(Observer):
+    """Kalman-filter disturbance observer on the nominal model ``params`` (module docstring;
+    the arguments are :data:`KEYS`). In double support it reads the rear foot's force
+    (``forces`` must be true); samples of single support may come without readings. Same
+    interface as :class:`Observer`, plus :attr:`rates_estimate` and :attr:`friction_k1`."""
+
+    def __init__(self, params: Params, q: float = 1e4, r: Any = (1e-6,) * 5,
+                 q_v: float = 0.0, q_k: float | None = None, k_std: float = 50.0,
+                 smoothing: float = 0.05, model: CompiledModel | None = None,
+                 forces: bool = True) -> None:
+        if forces is not True:
+            raise ValueError("observer.forces: observer.kind = 'kalman' needs true (it reads "
+                             f"the rear foot's force in double support); got {forces!r}")
+        super().__init__(params, c=1.0, model=model, forces=True)
+        if isinstance(r, str) or not hasattr(r, "__len__") or len(r) != N:
+            raise ValueError(f"observer.r: expected {KEYS['r']} (a list of five); got {r!r}")
+        r = np.array([_number("r", x, positive=True) for x in r])
+        self.q = _number("q", q, positive=False)
+        self.q_v = _number("q_v", q_v, positive=False)
+        self.r = r
+        #: the Coulomb friction's K1 per joint as states (N m), random walk q_k (N m)^2/s;
+        #: None: not modelled (the friction is all in T)
+        self.q_k = None if q_k is None else _number("q_k", q_k, positive=False)
+        self.k_std = _number("k_std", k_std, positive=True)
+        self.smoothing = _number("smoothing", smoothing, positive=True)
+        self.reset()
+
+    def reset(self) -> None:
+        super().reset()
+        self._v = np.zeros(N)
+        self._k = np.zeros(N)  # K1 per joint, N m
+        self._cov: np.ndarray | None = None
+
+    @property
+    def n_state(self) -> int:
+        """The filter's state size: 10, or 15 with the friction's K1."""
+        return 2 * N + (N if self.q_k is not None else 0)
+
+    @property
+    def friction_k1(self) -> np.ndarray:
+        """The Coulomb friction K1 per joint (5,), N m (zeros when not modelled)."""
+        return self._k.copy()
+
+    def _friction(self, v: np.ndarray) -> np.ndarray:
+        """The regressor: generalized force on theta per unit K1 of each joint (5, 5)."""
+        y = -np.tanh((R @ v) / self.smoothing)
+        return R.T * y[None, :]
+
+    @property
+    def estimate(self) -> np.ndarray:
+        """T_hat (5,), N m: the estimate's rest plus, when modelled, the fitted friction at
+        the filter's rates."""
+        if self.q_k is None:
+            return self._t_hat.copy()
+        return self._t_hat + self._friction(self._v) @ self._k
+
+    @property
+    def psi(self) -> np.ndarray:
+        """The NDO's auxiliary state has no counterpart here: the estimate itself (5,), N m."""
+        return self.estimate
+
+    @property
+    def state(self) -> dict[str, Any]:
+        """Plain data for logging: t (s), steps, phase, kind, the estimate (N m), the filter's
+        rates (rad/s), the K1 states (N m) and the rear foot's read force lambda (N)."""
+        last = self._last
+        return {
+            "t": None if last is None else last["t"],
+            "steps": None if last is None else last["steps"],
+            "phase": None if last is None else last["phase"],
+            "kind": "kalman",
+            "estimate": self.estimate,
+            "dtheta": self.rates_estimate,
+            "k1": self.friction_k1,
+            "lam": self._lam.copy(),
+        }
+
+    def rates(self, theta: np.ndarray) -> np.ndarray:
+        """The NDO's error decay rates; the filter's gain is not fixed."""
+        raise NotImplementedError("KalmanObserver.rates: the filter has no fixed gain c; its "
+                                  "gain follows the covariance (kalman_observer.py)")
+
+    @property
+    def rates_estimate(self) -> np.ndarray:
+        """The filter's rates at the last sample (5,), rad/s (zeros before any sample)."""
+        return self._v.copy()
+
+    def update(self, samples: Samples) -> np.ndarray:
+        """Filter the new sensor samples of one control interval; returns T_hat (5,), N m,
+        in the labels of the last sample. The first sample ever seen starts the filter at the
+        read rates with T_hat = 0 (prior std T0_STD) and K1 = 0 (prior std k_std)."""
+        t = np.asarray(samples.t, dtype=float).reshape(-1)
+        k = t.shape[0]
+        if k == 0:
+            return self.estimate
+        theta = np.asarray(samples.theta, dtype=float).reshape(k, N)
+        dtheta = np.asarray(samples.dtheta, dtype=float).reshape(k, N)
+        u = np.asarray(samples.u, dtype=float).reshape(k, N)
+        phase = np.asarray(samples.phase, dtype=int).reshape(k)
+        steps = np.asarray(samples.steps, dtype=int).reshape(k)
+        for name, a in (("t", t), ("theta", theta), ("dtheta", dtheta), ("u", u)):
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"KalmanObserver.update: samples.{name} contains NaN or "
+                                 "infinity")
+        if samples.force is None and not np.any(phase == 1):
+            lam = np.zeros((k, 2))  # single support: no rear foot, nothing to read
+        else:
+            lam = self._rear_force(samples, k)
+        if self._last is None:  # the first sample: the rates as read, no disturbance yet
+            self._v = dtheta[0].copy()
+            diag = [self.r, np.full(N, T0_STD ** 2)]
+            if self.q_k is not None:
+                diag.append(np.full(N, self.k_std ** 2))
+            self._cov = np.diag(np.concatenate(diag))
+            self._t_hat = np.zeros(N)
+        else:
+            last = self._last
+            lam = np.vstack((last["lam_meas"], lam))
+            t = np.concatenate(([last["t"]], t))
+            theta = np.vstack((last["theta"], theta))
+            dtheta = np.vstack((last["dtheta"], dtheta))
+            u = np.vstack((last["u"], u))
+            phase = np.concatenate(([last["phase"]], phase))
+            steps = np.concatenate(([last["steps"]], steps))
+        n_int = t.shape[0] - 1
+        if n_int > 0:
+            if np.any(np.diff(steps) < 0):
+                raise ValueError("KalmanObserver.update: samples.steps decreased (call "
+                                 "reset())")
+            a_free, mm, dj = self._affine_measured(theta, dtheta)
+            a_bar = 0.5 * (a_free[:-1] + a_free[1:]) + np.einsum(
+                "nij,nj->ni", 0.5 * (dj[:-1] + dj[1:]), lam[1:])
+            m_bar = 0.5 * (mm[:-1] + mm[1:])
+            self._filter(t, dtheta, u, phase, steps, a_bar, m_bar)
+        if not np.all(np.isfinite(self._t_hat)):
+            raise FloatingPointError("KalmanObserver.update: the estimate became non-finite")
+        self._last = {
+            "t": float(t[-1]), "theta": theta[-1].copy(), "dtheta": dtheta[-1].copy(),
+            "u": u[-1].copy(), "phase": int(phase[-1]), "steps": int(steps[-1]),
+            "lam_meas": lam[-1].copy(),
+        }
+        self._lam = lam[-1].copy() if self._last["phase"] == 1 else np.zeros(2)
+        return self.estimate
+
+    def _filter(self, t, dtheta, u, phase, steps, a_bar, m_bar) -> None:
+        """The predict / update recursion over the sample intervals."""
+        v, t_hat, kf, cov = self._v, self._t_hat, self._k, self._cov
+        n = self.n_state
+        r_mat = np.diag(self.r)
+        qd = np.zeros(n)
+        qd[:N] = self.q_v
+        qd[N:2 * N] = self.q
+        if self.q_k is not None:
+            qd[2 * N:] = self.q_k
+        rev = np.arange(N)[::-1]
+        for j in range(t.shape[0] - 1):
+            h = t[j + 1] - t[j]
+            if steps[j + 1] != steps[j] or (phase[j] == 0 and phase[j + 1] == 1) or h <= 0:
+                # an impact: a touchdown swaps the labels; the estimate is held, the rates
+                # restart from the reading
+                for _ in range(int(steps[j + 1] - steps[j])):
+                    t_hat = t_hat[rev].copy()
+                    idx = np.arange(n)
+                    idx[N:2 * N] = N + rev
+                    cov = cov[np.ix_(idx, idx)]
+                v = np.array(dtheta[j + 1], dtype=float)
+                cov[:N, :] = 0.0
+                cov[:, :N] = 0.0
+                cov[:N, :N] = r_mat
+                continue
+            hm = h * m_bar[j]
+            f = np.zeros((N, n))  # d v_next / d state, besides the identity on v
+            f[:, N:2 * N] = hm
+            gen = R.T @ u[j + 1] + t_hat
+            if self.q_k is not None:
+                y = self._friction(v)
+                f[:, 2 * N:] = hm @ y
+                gen = gen + y @ kf
+            v = v + h * a_bar[j] + hm @ gen
+            # P <- F P F^T + Q with F = I + [f on the v rows]
+            fp = f @ cov  # (5, n)
+            cov = cov.copy()
+            cov[:N, :] += fp
+            cov[:, :N] += fp.T
+            cov[:N, :N] += fp @ f.T
+            cov[np.diag_indices(n)] += qd * h
+            # the reading of every rate: H = [I 0]
+            s_mat = cov[:N, :N] + r_mat
+            gain = np.linalg.solve(s_mat, cov[:N, :]).T  # (n, 5)
+            innov = dtheta[j + 1] - v
+            dx = gain @ innov
+            v = v + dx[:N]
+            t_hat = t_hat + dx[N:2 * N]
+            if self.q_k is not None:
+                kf = kf + dx[2 * N:]
+            cov = cov - gain @ cov[:N, :]
+            cov = 0.5 * (cov + cov.T)
+        self._v, self._t_hat, self._k, self._cov = v, t_hat, kf, cov

@@ -1,0 +1,186 @@
+"""The Kalman-filter disturbance observer (``observer.kind = "kalman"``, kalman_observer.py) on
+the plant's 1 kHz samples, beside the NDO.
+
+The plant is held near the start pose by test_observer's PD law. The filter weighs each rate
+by its variance: with case 3's noise on theta3' it must pass far less of it into the estimate
+than the NDO, whose fast modes differentiate the noisy rate, and than itself when told the
+rate is exact. Each bound sits several times away from the value measured beside it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_observer import FREE, P_NOM, T_TRUE, TAU, ZERO, R, pd_hold, run
+
+from biped_codegen import disturbances as dist
+from biped_codegen.control import Controller, ControllerConfig
+from biped_codegen.control.config import ConfigError
+from biped_codegen.kalman_observer import KalmanObserver
+from biped_codegen.observer import Observer
+from biped_codegen.plant import Plant, PlantConfig
+from biped_codegen.poses import start_pose
+from biped_codegen.relabel import relabel
+from biped_codegen.scenarios import SCENARIOS, ScenarioError, get_scenario, merge
+from biped_codegen.types import Phase, Samples
+
+EXACT = (1e-6,) * 5
+NOISY3 = (1e-6, 1e-6, 0.1, 1e-6, 1e-6)  # case 3's variance on theta3', (rad/s)^2
+
+
+def _ankle_error(est: np.ndarray, t: np.ndarray) -> float:
+    """Std of the stance ankle's joint-torque error R^-T (T_hat - T) after 0.25 s, N m."""
+    err = np.linalg.solve(R.T, (est - T_TRUE).T).T[:, 0]
+    return float(err[t >= 0.25].std())
+
+
+def test_a_constant_torque_is_found():
+    theta0 = start_pose()
+    plant = Plant(P_NOM, disturbances=(dist.ConstantTorque(TAU),), config=FREE)
+    kf = KalmanObserver(P_NOM, q=1e4, r=EXACT)
+    t, (est,), _ = run(plant, pd_hold(theta0), 25, theta0, observers=(kf,))
+    err = np.abs(est[t >= 0.25] - T_TRUE).max()
+    assert err < 2e-4, err  # measured 2.2e-5 N m
+    # its rates are the plant's to the reading's floor
+    np.testing.assert_allclose(kf.rates_estimate, plant.state.dtheta, atol=5e-3)
+
+
+@pytest.fixture(scope="module")
+def noisy():
+    """The same hold with case 3's noise on theta3 and its rate: the estimates of the NDO
+    (c 1000) and of the filter told the rate's variance and told it is exact."""
+    theta0 = start_pose()
+    plant = Plant(P_NOM, disturbances=(dist.ConstantTorque(TAU), dist.MeasurementNoise()),
+                  seed=7, config=FREE)
+    obs = (Observer(P_NOM), KalmanObserver(P_NOM, q=1e4, r=NOISY3),
+           KalmanObserver(P_NOM, q=1e4, r=EXACT))
+    t, est, samples = run(plant, pd_hold(theta0), 50, theta0, observers=obs)
+    return t, est, obs, plant
+
+
+def test_the_noisy_rate_is_weighed_by_its_variance(noisy):
+    t, (ndo, kf, blind), _, _ = noisy
+    e_ndo, e_kf, e_blind = (_ankle_error(e, t) for e in (ndo, kf, blind))
+    # measured (rms, N m): the NDO 229, the filter told the rate is exact 1071, told its
+    # variance 30
+    assert e_kf < 0.3 * e_ndo, (e_kf, e_ndo)
+    assert e_kf < 0.1 * e_blind, (e_kf, e_blind)
+    bias = np.abs((kf[t >= 0.25] - T_TRUE).mean(axis=0)).max()
+    assert bias < 0.3 * e_kf, bias  # zero-mean: measured 1.4 N m
+
+
+def test_its_rates_are_smoother_than_the_reading(noisy):
+    _, _, (_, kf, _), plant = noisy
+    truth = plant.state.dtheta
+    # one sample: the reading's error is ~0.32 rad/s on theta3'
+    assert abs(kf.rates_estimate[2] - truth[2]) < 0.1  # measured 0.023 rad/s
+
+
+def test_a_touchdown_swaps_the_labels():
+    theta0 = start_pose()
+    plant = Plant(P_NOM, disturbances=(dist.ConstantTorque(TAU),), config=FREE)
+    kf = KalmanObserver(P_NOM, q=1e4, r=EXACT, q_k=1e3)
+    _, _, samples = run(plant, pd_hold(theta0), 10, theta0, observers=(kf,))
+    before, k1 = kf.estimate, kf.friction_k1
+    k = len(samples.t) - 1
+    sw = relabel(samples.theta[k], samples.dtheta[k] + 0.7, samples.u[k])
+    after = kf.update(Samples(samples.t[k:] + 1e-3, sw.theta[None], sw.dtheta[None],
+                              sw.u[None], np.array([0]), samples.steps[k:] + 1))
+    rest = before - kf._friction(samples.dtheta[k]) @ k1  # the rest, without the friction
+    np.testing.assert_allclose(after - kf._friction(sw.dtheta) @ k1, rest[::-1], atol=1e-9)
+    np.testing.assert_array_equal(kf.friction_k1, k1)  # K1 stays with the joint's role
+    np.testing.assert_array_equal(kf.rates_estimate, sw.dtheta)  # restarted from the reading
+
+
+def _swing_knee_law(theta0: np.ndarray):
+    """test_observer's hold, with the swing knee's angle swept +-0.3 rad at 1.5 Hz, so that
+    it reverses every third of a second."""
+    hold = pd_hold(theta0)
+
+    def law(meas) -> np.ndarray:
+        u = hold(meas)
+        u[4] += 400.0 * 0.3 * np.sin(2 * np.pi * 1.5 * meas.t)
+        return u
+
+    return law
+
+
+def _swept_friction(q_k: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """The swept hold on a plant with joint friction K1 = 40 N m, the filter told that
+    theta3' is noisy (it is not): (the joint-torque error's rms per joint after 0.5 s, N m;
+    the K1 states)."""
+    theta0 = start_pose()
+    plant = Plant(P_NOM, disturbances=(dist.JointFriction(k1=40.0, k2=0.0),), config=FREE)
+    kf = KalmanObserver(P_NOM, q=1e4, r=NOISY3, q_k=q_k)
+    t, (est,), samples = run(plant, _swing_knee_law(theta0), 50, theta0, observers=(kf,))
+    w5 = (R @ samples.dtheta.T)[4]
+    assert np.sum(np.diff(np.sign(w5)) != 0) >= 4  # the knee did reverse
+    truth = plant.log.arrays()["disturbance"][1:]
+    err = np.linalg.solve(R.T, (est - truth).T).T[t > 0.5]
+    return np.sqrt((err ** 2).mean(axis=0)), kf.friction_k1
+
+
+def test_the_friction_states_carry_the_flips():
+    """Told that the torso's rate is noisy, the filter can follow the direction that only
+    that rate sees (D_n e3) slowly, and the friction flipping at each reversal has a part
+    there. Without the friction states the stance joints then miss the flips; with them a
+    reversal acts through the rate's sign."""
+    without, _ = _swept_friction(None)
+    with_k, k1 = _swept_friction(1e4)
+    assert without[0] > 8.0  # measured 18 N m at the ankle
+    assert with_k.max() < 3.0  # measured 1.1 N m
+    assert np.all((k1 > 20.0) & (k1 < 50.0)), k1  # measured 27-42 N m (T takes a share)
+
+
+def test_input_errors_name_the_key():
+    with pytest.raises(ValueError, match=r"observer\.forces"):
+        KalmanObserver(P_NOM, forces=False)
+    with pytest.raises(ValueError, match=r"observer\.r.*five"):
+        KalmanObserver(P_NOM, r=(0.1, 0.1))
+    with pytest.raises(ValueError, match=r"observer\.r"):
+        KalmanObserver(P_NOM, r=(0.1, 0.1, 0.0, 0.1, 0.1))
+    with pytest.raises(ValueError, match=r"observer\.q:"):
+        KalmanObserver(P_NOM, q=-1.0)
+    with pytest.raises(ValueError, match=r"observer\.smoothing"):
+        KalmanObserver(P_NOM, smoothing=0.0)
+    kf = KalmanObserver(P_NOM)
+    dsp = Samples(np.array([0.0]), start_pose()[None], ZERO[None], ZERO[None], np.array([1]),
+                  np.array([0]))
+    with pytest.raises(ValueError, match="force_sensors"):
+        kf.update(dsp)  # double support needs the rear foot's reading
+
+
+def test_the_scenario_table_checks_kind_and_keys():
+    base = dict(SCENARIOS["nominal-sensed"])
+    with pytest.raises(ScenarioError, match=r"observer\.kind"):
+        get_scenario({**base, "observer": {"kind": "luenberger"}})
+    with pytest.raises(ScenarioError, match=r"observer\.c: unknown key for observer\.kind"):
+        get_scenario({**base, "observer": {"kind": "kalman", "c": 1000.0}})
+    with pytest.raises(ScenarioError, match=r"observer\.q_k: unknown key for observer\.kind "
+                       r"= 'ndo'"):
+        get_scenario({**base, "observer": {"q_k": 1.0}})
+    sc = get_scenario({**base, "observer": {"kind": "kalman", "forces": True, "q": 1e4}})
+    assert sc.observer["kind"] == "kalman"
+
+
+def test_the_controller_reads_the_filters_rates():
+    """``estimate.observer_rates``: the control step reads the rates the filter estimated at
+    the inner loop's last sample; without an observer that estimates rates it is refused."""
+    cfg = merge(SCENARIOS["nominal-sensed"]["controller"],
+                {"estimate": {"observer_rates": True}})
+    config = ControllerConfig.from_dict(cfg)
+    with pytest.raises(ConfigError, match=r"observer_rates.*kind = 'kalman'"):
+        Controller(P_NOM, config, observer=Observer(P_NOM, forces=True))
+    with pytest.raises(ConfigError, match=r"observer_rates: needs observer_loop"):
+        ControllerConfig.from_dict(merge(cfg, {"estimate": {"observer_loop": "control"}}))
+    kf = KalmanObserver(P_NOM, q=1e4, r=NOISY3)
+    ctrl = Controller(P_NOM, config, observer=kf)
+    plant = Plant(P_NOM, [dist.MeasurementNoise()], seed=3,
+                  config=PlantConfig(force_sensors=True))
+    theta0 = start_pose(P_NOM)
+    meas = plant.reset(theta0, np.zeros(5), Phase.DSP)
+    ctrl.reset(start=(theta0, np.zeros(5)))
+    for _ in range(3):
+        meas = plant.step(ctrl.step(meas), lift_off=False, inner=ctrl.inner)
+    _, dtheta, _ = ctrl.read(meas)
+    np.testing.assert_array_equal(dtheta, kf.rates_estimate)
+    assert abs(meas.dtheta[2] - dtheta[2]) > 1e-3  # not the noisy reading
