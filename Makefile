@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: setup codegen test bench lint clean sim figures push-sweep family montecarlo plants \
         neighbourhood departures budget gait load-share cancel-from-start observer-gain \
-        noise-limit touchdown-share unload-pull push-recovery
+        noise-limit touchdown-share unload-pull push-recovery kalman
 
 setup: $(STAMP)
 
@@ -409,3 +409,32 @@ results/unload-pull/push/montecarlo.json: | codegen
 push-recovery: codegen results/unload-pull/push/montecarlo.json
 	$(VENV)/bin/biped push-recovery --from results/unload-pull/push --steps 2 \
 	  --out results/push-recovery/2-step
+
+# The observer that knows its sensors' noise (observer.kind = "kalman", session 25): at
+# unload-pull's settings, the Kalman filter told theta3's rate variance 0.1 (rad/s)^2, with the
+# friction's K1 as states, the controller reading its rates, the angle through a 50 ms
+# complementary filter: case 1's noise, its angle noise alone, its rate noise alone, case 1
+# without noise, and case 1 with the filter told every rate is exact (n = 100); the NDO's rows
+# of the angle noise alone and the rate noise alone beside them. About 20 min on 2 cores. In
+# results/kalman/<row>/.
+KF_TABLE = kind="kalman",forces=true,q=10000.0,q_k=1000000.0
+KF_ON = --set 'observer={$(KF_TABLE),r=[1e-6,1e-6,0.1,1e-6,1e-6]}' \
+	--set controller.estimate.observer_rates=true \
+	--set 'controller.estimate.measurement_filter=[0.05,0.0001]'
+KF_EXACT = --set 'observer={$(KF_TABLE),r=[1e-6,1e-6,1e-6,1e-6,1e-6]}' \
+	--set controller.estimate.observer_rates=true
+NDO_MF = --set 'controller.estimate.measurement_filter=[0.05,0.01]'
+kalman: codegen
+	$(UP_MC) --n $(MC_N) $(KF_ON) --set 'disturbances=[$(CASE1),$(call NL_NOISE,0.01,0.1)]' \
+	  --out results/kalman/noise
+	$(UP_MC) --n $(MC_N) $(KF_ON) --set 'disturbances=[$(CASE1),$(call NL_NOISE,0.01,0.0)]' \
+	  --out results/kalman/angle-noise
+	$(UP_MC) --n $(MC_N) $(KF_ON) --set 'disturbances=[$(CASE1),$(call NL_NOISE,0.0,0.1)]' \
+	  --out results/kalman/rate-noise
+	$(UP_MC) --n $(MC_N) $(NDO_MF) --set 'disturbances=[$(CASE1),$(call NL_NOISE,0.01,0.0)]' \
+	  --out results/kalman/ndo-angle-noise
+	$(UP_MC) --n $(MC_N) $(NDO_MF) --set 'disturbances=[$(CASE1),$(call NL_NOISE,0.0,0.1)]' \
+	  --out results/kalman/ndo-rate-noise
+	$(UP_MC) --n $(MC_N) $(KF_ON) --set 'disturbances=[$(CASE1)]' --out results/kalman/case1
+	$(UP_MC) --n $(MC_N) $(KF_EXACT) --set 'disturbances=[$(CASE1)]' \
+	  --out results/kalman/case1-exact-rates
