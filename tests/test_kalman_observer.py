@@ -158,6 +158,10 @@ def test_the_scenario_table_checks_kind_and_keys():
     with pytest.raises(ScenarioError, match=r"observer\.q_k: unknown key for observer\.kind "
                        r"= 'ndo'"):
         get_scenario({**base, "observer": {"q_k": 1.0}})
+    with pytest.raises(ScenarioError, match=r"observer\.r: expected the five rates"):
+        get_scenario({**base, "observer": {"kind": "kalman", "r": [0.1, 0.1]}})
+    with pytest.raises(ScenarioError, match=r"observer\.forces: observer\.kind = 'kalman'"):
+        get_scenario({**base, "observer": {"kind": "kalman", "forces": False}})
     sc = get_scenario({**base, "observer": {"kind": "kalman", "forces": True, "q": 1e4}})
     assert sc.observer["kind"] == "kalman"
 

@@ -79,6 +79,29 @@ def _number(key: str, v: Any, positive: bool) -> float:
     return float(v)
 
 
+def check_table(table: dict[str, Any]) -> None:
+    """The ``[observer]`` keys of :data:`KEYS` in ``table`` checked without building the
+    filter (scenario loading); ValueError names the key."""
+    for key in ("q", "q_v", "q_k"):
+        if table.get(key) is not None:
+            _number(key, table[key], positive=False)
+    for key in ("k_std", "smoothing"):
+        if key in table:
+            _number(key, table[key], positive=True)
+    if "r" in table:
+        _rates_variances(table["r"])
+    if table.get("forces", True) is not True:
+        raise ValueError("observer.forces: observer.kind = 'kalman' needs true (it reads the "
+                         f"rear foot's force in double support); got {table['forces']!r}")
+
+
+def _rates_variances(r: Any) -> np.ndarray:
+    """The five rate variances (5,), (rad/s)^2; ValueError names ``observer.r``."""
+    if isinstance(r, str) or not hasattr(r, "__len__") or len(r) != N:
+        raise ValueError(f"observer.r: expected {KEYS['r']} (a list of five); got {r!r}")
+    return np.array([_number("r", x, positive=True) for x in r])
+
+
 class KalmanObserver(Observer):
     """Kalman-filter disturbance observer on the nominal model ``params`` (module docstring;
     the arguments are :data:`KEYS`). In double support it reads the rear foot's force
@@ -89,13 +112,9 @@ class KalmanObserver(Observer):
                  q_v: float = 0.0, q_k: float | None = None, k_std: float = 50.0,
                  smoothing: float = 0.05, model: CompiledModel | None = None,
                  forces: bool = True) -> None:
-        if forces is not True:
-            raise ValueError("observer.forces: observer.kind = 'kalman' needs true (it reads "
-                             f"the rear foot's force in double support); got {forces!r}")
+        check_table({"forces": forces})
         super().__init__(params, c=1.0, model=model, forces=True)
-        if isinstance(r, str) or not hasattr(r, "__len__") or len(r) != N:
-            raise ValueError(f"observer.r: expected {KEYS['r']} (a list of five); got {r!r}")
-        r = np.array([_number("r", x, positive=True) for x in r])
+        r = _rates_variances(r)
         self.q = _number("q", q, positive=False)
         self.q_v = _number("q_v", q_v, positive=False)
         self.r = r
@@ -134,6 +153,13 @@ class KalmanObserver(Observer):
         if self.q_k is None:
             return self._t_hat.copy()
         return self._t_hat + self._friction(self._v) @ self._k
+
+    def _rear_force(self, samples: Samples, k: int) -> np.ndarray:
+        if samples.force is None:
+            raise ValueError("observer.kind = 'kalman': the samples carry no force readings, "
+                             "and in double support the filter reads the rear foot's; set "
+                             "plant.force_sensors = true")
+        return super()._rear_force(samples, k)
 
     @property
     def psi(self) -> np.ndarray:

@@ -303,7 +303,7 @@ def _observer_table(table: Any) -> dict | None:
     "kalman": kalman_observer.py), ``forces`` (bool: read the rear foot's measured force in
     DSP); for the NDO ``c`` (the gain, 1/s, > 0) and ``impulse_rate`` (rad/s, > 0, inf for
     off: a rate jump the model does not explain held as an impact); for the Kalman filter
-    the keys of ``kalman_observer.KEYS``, checked when it is built."""
+    the keys of ``kalman_observer.KEYS``."""
     if table is None:
         return None
     if not isinstance(table, Mapping):
@@ -313,9 +313,13 @@ def _observer_table(table: Any) -> dict | None:
         raise ScenarioError(f"observer.kind: expected one of {', '.join(OBSERVER_KINDS)}, "
                             f"got {kind!r}")
     if kind == "kalman":
-        from biped_codegen.kalman_observer import KEYS
+        from biped_codegen.kalman_observer import KEYS, check_table
 
         allowed = ("on", "kind", "forces", *KEYS)
+        try:
+            check_table({k: v for k, v in table.items() if k in allowed})
+        except ValueError as e:
+            raise ScenarioError(str(e)) from None
     else:
         allowed = _NDO_KEYS
     for key in table:
