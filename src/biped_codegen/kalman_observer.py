@@ -192,60 +192,33 @@ class KalmanObserver(Observer):
         """The filter's rates at the last sample (5,), rad/s (zeros before any sample)."""
         return self._v.copy()
 
+    def _read_forces(self, samples: Samples, k: int, phase: np.ndarray) -> np.ndarray:
+        if samples.force is None and not np.any(phase == 1):
+            return np.zeros((k, 2))  # single support: no rear foot, nothing to read
+        return self._rear_force(samples, k)
+
     def update(self, samples: Samples) -> np.ndarray:
         """Filter the new sensor samples of one control interval; returns T_hat (5,), N m,
         in the labels of the last sample. The first sample ever seen starts the filter at the
         read rates with T_hat = 0 (prior std T0_STD) and K1 = 0 (prior std k_std)."""
-        t = np.asarray(samples.t, dtype=float).reshape(-1)
-        k = t.shape[0]
-        if k == 0:
+        first = self._last is None
+        read = self._read(samples)
+        if read is None:
             return self.estimate
-        theta = np.asarray(samples.theta, dtype=float).reshape(k, N)
-        dtheta = np.asarray(samples.dtheta, dtype=float).reshape(k, N)
-        u = np.asarray(samples.u, dtype=float).reshape(k, N)
-        phase = np.asarray(samples.phase, dtype=int).reshape(k)
-        steps = np.asarray(samples.steps, dtype=int).reshape(k)
-        for name, a in (("t", t), ("theta", theta), ("dtheta", dtheta), ("u", u)):
-            if not np.all(np.isfinite(a)):
-                raise ValueError(f"KalmanObserver.update: samples.{name} contains NaN or "
-                                 "infinity")
-        if samples.force is None and not np.any(phase == 1):
-            lam = np.zeros((k, 2))  # single support: no rear foot, nothing to read
-        else:
-            lam = self._rear_force(samples, k)
-        if self._last is None:  # the first sample: the rates as read, no disturbance yet
+        t, theta, dtheta, u, phase, steps, lam = read
+        if first:  # the rates as read, no disturbance yet
             self._v = dtheta[0].copy()
             diag = [self.r, np.full(N, T0_STD ** 2)]
             if self.q_k is not None:
                 diag.append(np.full(N, self.k_std ** 2))
             self._cov = np.diag(np.concatenate(diag))
             self._t_hat = np.zeros(N)
-        else:
-            last = self._last
-            lam = np.vstack((last["lam_meas"], lam))
-            t = np.concatenate(([last["t"]], t))
-            theta = np.vstack((last["theta"], theta))
-            dtheta = np.vstack((last["dtheta"], dtheta))
-            u = np.vstack((last["u"], u))
-            phase = np.concatenate(([last["phase"]], phase))
-            steps = np.concatenate(([last["steps"]], steps))
-        n_int = t.shape[0] - 1
-        if n_int > 0:
-            if np.any(np.diff(steps) < 0):
-                raise ValueError("KalmanObserver.update: samples.steps decreased (call "
-                                 "reset())")
-            a_free, mm, dj = self._affine_measured(theta, dtheta)
-            a_bar = 0.5 * (a_free[:-1] + a_free[1:]) + np.einsum(
-                "nij,nj->ni", 0.5 * (dj[:-1] + dj[1:]), lam[1:])
-            m_bar = 0.5 * (mm[:-1] + mm[1:])
+        if t.shape[0] > 1:
+            a_bar, m_bar = self._measured_pieces(theta, dtheta, lam)
             self._filter(t, dtheta, u, phase, steps, a_bar, m_bar)
         if not np.all(np.isfinite(self._t_hat)):
             raise FloatingPointError("KalmanObserver.update: the estimate became non-finite")
-        self._last = {
-            "t": float(t[-1]), "theta": theta[-1].copy(), "dtheta": dtheta[-1].copy(),
-            "u": u[-1].copy(), "phase": int(phase[-1]), "steps": int(steps[-1]),
-            "lam_meas": lam[-1].copy(),
-        }
+        self._remember(t, theta, dtheta, u, phase, steps, lam)
         self._lam = lam[-1].copy() if self._last["phase"] == 1 else np.zeros(2)
         return self.estimate
 

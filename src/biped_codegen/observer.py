@@ -246,49 +246,84 @@ class Observer:
         return self.c / np.linalg.eigvalsh(d)[::-1]
 
     # -- the update ------------------------------------------------------------------------
-    def update(self, samples: Samples) -> np.ndarray:
-        """Run the observer over the new sensor samples of one control interval; returns T_hat
-        (5,), N m, in the labels of the last sample. The first sample ever seen (after
-        construction or :meth:`reset`) starts the observer with T_hat = 0."""
+    def _read_forces(self, samples: Samples, k: int, phase: np.ndarray) -> np.ndarray | None:
+        """The rear foot's readings (k, 2), N, with ``forces``; else None (the model's)."""
+        return self._rear_force(samples, k) if self.forces else None
+
+    def _read(self, samples: Samples) -> tuple | None:
+        """The samples of one control interval as arrays (t, theta, dtheta, u, phase, steps,
+        lam), checked, with the previous interval's last sample put in front (it opens this
+        one); lam the rear foot's readings (None without them). None for no samples."""
         t = np.asarray(samples.t, dtype=float).reshape(-1)
         k = t.shape[0]
         if k == 0:
-            return self.estimate
+            return None
         theta = np.asarray(samples.theta, dtype=float).reshape(k, N)
         dtheta = np.asarray(samples.dtheta, dtype=float).reshape(k, N)
         u = np.asarray(samples.u, dtype=float).reshape(k, N)
         phase = np.asarray(samples.phase, dtype=int).reshape(k)
         steps = np.asarray(samples.steps, dtype=int).reshape(k)
+        who = f"{type(self).__name__}.update"
         for name, a in (("t", t), ("theta", theta), ("dtheta", dtheta), ("u", u)):
             if not np.all(np.isfinite(a)):
-                raise ValueError(f"Observer.update: samples.{name} contains NaN or infinity")
-        lam_meas = self._rear_force(samples, k) if self.forces else None
+                raise ValueError(f"{who}: samples.{name} contains NaN or infinity")
+        lam = self._read_forces(samples, k, phase)
         if self._last is not None:  # the previous interval's last sample opens this one
             last = self._last
-            if lam_meas is not None:
-                lam_meas = np.vstack((last["lam_meas"], lam_meas))
+            if lam is not None:
+                lam = np.vstack((last["lam_meas"], lam))
             t = np.concatenate(([last["t"]], t))
             theta = np.vstack((last["theta"], theta))
             dtheta = np.vstack((last["dtheta"], dtheta))
             u = np.vstack((last["u"], u))
             phase = np.concatenate(([last["phase"]], phase))
             steps = np.concatenate(([last["steps"]], steps))
+        if np.any(np.diff(steps) < 0):
+            raise ValueError(f"{who}: samples.steps decreased (call reset())")
+        return t, theta, dtheta, u, phase, steps, lam
+
+    def _remember(self, t, theta, dtheta, u, phase, steps, lam) -> None:
+        """Keep the interval's last sample: it opens the next one."""
+        self._last = {
+            "t": float(t[-1]),
+            "theta": theta[-1].copy(),
+            "dtheta": dtheta[-1].copy(),
+            "u": u[-1].copy(),
+            "phase": int(phase[-1]),
+            "steps": int(steps[-1]),
+            "lam_meas": np.zeros(2) if lam is None else lam[-1].copy(),
+        }
+
+    def _measured_pieces(self, theta: np.ndarray, dtheta: np.ndarray,
+                         lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per sample interval, at the trapezoid mean, every phase unconstrained with the read
+        rear force lam (N) as a known external force: a_free (n-1, 5), rad/s^2, and M = D_n^-1
+        (n-1, 5, 5). In interval j the reading of sample j+1 is used at both ends."""
+        a_free, mm, dj = self._affine_measured(theta, dtheta)
+        a_bar = 0.5 * (a_free[:-1] + a_free[1:]) + np.einsum(
+            "nij,nj->ni", 0.5 * (dj[:-1] + dj[1:]), lam[1:])
+        return a_bar, 0.5 * (mm[:-1] + mm[1:])
+
+    def update(self, samples: Samples) -> np.ndarray:
+        """Run the observer over the new sensor samples of one control interval; returns T_hat
+        (5,), N m, in the labels of the last sample. The first sample ever seen (after
+        construction or :meth:`reset`) starts the observer with T_hat = 0."""
+        read = self._read(samples)
+        if read is None:
+            return self.estimate
+        t, theta, dtheta, u, phase, steps, lam_meas = read
         t_hat = self._t_hat.copy()
         n_int = t.shape[0] - 1
         if n_int > 0:
             h = np.diff(t)
             dsteps = np.diff(steps)
-            if np.any(dsteps < 0):
-                raise ValueError("Observer.update: samples.steps decreased (call reset())")
+            # Interval j: samples j -> j+1, torque u[j+1], model pieces at the trapezoid mean.
             if lam_meas is None:
                 a_free, mm, _, _ = self._affine(theta, dtheta, phase)
                 a_bar = 0.5 * (a_free[:-1] + a_free[1:])
+                m_bar = 0.5 * (mm[:-1] + mm[1:])
             else:  # unconstrained, with the read rear force as a known external force
-                a_free, mm, dj = self._affine_measured(theta, dtheta)
-                a_bar = 0.5 * (a_free[:-1] + a_free[1:]) + np.einsum(
-                    "nij,nj->ni", 0.5 * (dj[:-1] + dj[1:]), lam_meas[1:])
-            # Interval j: samples j -> j+1, torque u[j+1], model pieces at the trapezoid mean.
-            m_bar = 0.5 * (mm[:-1] + mm[1:])
+                a_bar, m_bar = self._measured_pieces(theta, dtheta, lam_meas)
             f = self.c * (
                 np.diff(dtheta, axis=0) / np.where(h > 0, h, 1.0)[:, None]
                 - a_bar
@@ -326,15 +361,7 @@ class Observer:
         if not np.all(np.isfinite(t_hat)):
             raise FloatingPointError("Observer.update: the estimate became non-finite")
         self._t_hat = t_hat
-        self._last = {
-            "t": float(t[-1]),
-            "theta": theta[-1].copy(),
-            "dtheta": dtheta[-1].copy(),
-            "u": u[-1].copy(),
-            "phase": int(phase[-1]),
-            "steps": int(steps[-1]),
-            "lam_meas": np.zeros(2) if lam_meas is None else lam_meas[-1].copy(),
-        }
+        self._remember(t, theta, dtheta, u, phase, steps, lam_meas)
         if lam_meas is not None:
             self._lam = lam_meas[-1].copy() if self._last["phase"] == 1 else np.zeros(2)
         elif self._last["phase"] == 1:
