@@ -8,6 +8,8 @@ rate is exact. Each bound sits several times away from the value measured beside
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from test_observer import FREE, P_NOM, T_TRUE, TAU, ZERO, R, pd_hold, run
@@ -25,6 +27,7 @@ from biped_codegen.types import Phase, Samples
 
 EXACT = (1e-6,) * 5
 NOISY3 = (1e-6, 1e-6, 0.1, 1e-6, 1e-6)  # case 3's variance on theta3', (rad/s)^2
+SENSED = dataclasses.replace(FREE, force_sensors=True)  # with the feet's sensors
 
 
 def _ankle_error(est: np.ndarray, t: np.ndarray) -> float:
@@ -73,6 +76,34 @@ def test_its_rates_are_smoother_than_the_reading(noisy):
     truth = plant.state.dtheta
     # one sample: the reading's error is ~0.32 rad/s on theta3'
     assert abs(kf.rates_estimate[2] - truth[2]) < 0.1  # measured 0.023 rad/s
+
+
+def test_the_base_foots_readings_see_what_the_noisy_rate_hides():
+    """The same noisy hold with the feet's sensors: on the nominal robot the base foot's
+    readings are the model's, and read as measurements (told their variance is 1) they pin
+    the direction that only theta3' shows among the rates."""
+    theta0 = start_pose()
+    plant = Plant(P_NOM, disturbances=(dist.ConstantTorque(TAU), dist.MeasurementNoise()),
+                  seed=7, config=SENSED)
+    obs = (KalmanObserver(P_NOM, q=1e4, r=NOISY3),
+           KalmanObserver(P_NOM, q=1e4, r=NOISY3, r_force=(1.0, 1.0, 1.0), q_bias=100.0))
+    t, (rates_only, read), _ = run(plant, pd_hold(theta0), 50, theta0, observers=obs)
+    e_rates, e_read = _ankle_error(rates_only, t), _ankle_error(read, t)
+    assert e_read < 0.4 * e_rates, (e_read, e_rates)  # measured 5.8 against 29.7 N m
+
+
+def test_the_readings_bias_is_the_robots_extra_weight():
+    """Case 1's 50 % heavier links hold on the foot with the weight the model lacks: the
+    vertical reading's bias finds it, and the estimate stays the plant's disturbance."""
+    theta0 = start_pose()
+    mismatch = dist.ParameterMismatch()
+    plant = Plant(P_NOM, disturbances=(dist.ConstantTorque(TAU), mismatch), config=SENSED)
+    kf = KalmanObserver(P_NOM, q=1e4, r=EXACT, r_force=(100.0, 100.0, 100.0), q_bias=1e4)
+    _, (est,), _ = run(plant, pd_hold(theta0), 25, theta0, observers=(kf,))
+    extra = (sum(mismatch.params(P_NOM).mass) - sum(P_NOM.mass)) * 9.81  # 400.5 N
+    assert abs(kf.force_bias[1] - extra) < 0.05 * extra, (kf.force_bias, extra)  # 405.5 N
+    truth = plant.log.arrays()["disturbance"][-1]
+    np.testing.assert_allclose(est[-1], truth, atol=0.5)  # measured 0.02 N m
 
 
 def test_a_touchdown_swaps_the_labels():
@@ -147,6 +178,16 @@ def test_input_errors_name_the_key():
                   np.array([0]))
     with pytest.raises(ValueError, match="force_sensors"):
         kf.update(dsp)  # double support needs the rear foot's reading
+    with pytest.raises(ValueError, match=r"observer\.r_force.*three"):
+        KalmanObserver(P_NOM, r_force=(1.0, 1.0))
+    with pytest.raises(ValueError, match=r"observer\.r_force"):
+        KalmanObserver(P_NOM, r_force=(1.0, -1.0, 1.0))
+    with pytest.raises(ValueError, match=r"observer\.q_bias"):
+        KalmanObserver(P_NOM, q_bias=-1.0)
+    ssp = Samples(np.array([0.0]), start_pose()[None], ZERO[None], ZERO[None], np.array([0]),
+                  np.array([0]))
+    with pytest.raises(ValueError, match=r"observer\.r_force.*plant\.force_sensors"):
+        KalmanObserver(P_NOM, r_force=(1.0, 1.0, 1.0)).update(ssp)  # no readings at all
 
 
 def test_the_scenario_table_checks_kind_and_keys():
@@ -160,6 +201,8 @@ def test_the_scenario_table_checks_kind_and_keys():
         get_scenario({**base, "observer": {"q_k": 1.0}})
     with pytest.raises(ScenarioError, match=r"observer\.r: expected the five rates"):
         get_scenario({**base, "observer": {"kind": "kalman", "r": [0.1, 0.1]}})
+    with pytest.raises(ScenarioError, match=r"observer\.r_force: expected"):
+        get_scenario({**base, "observer": {"kind": "kalman", "r_force": [1.0]}})
     with pytest.raises(ScenarioError, match=r"observer\.forces: observer\.kind = 'kalman'"):
         get_scenario({**base, "observer": {"kind": "kalman", "forces": False}})
     sc = get_scenario({**base, "observer": {"kind": "kalman", "forces": True, "q": 1e4}})

@@ -9,9 +9,9 @@ four rates exact, only one direction of the disturbance is seen through the nois
 the one that accelerates theta3 and nothing else, D_n e3. A Kalman filter weighs each rate by
 its noise and finds that split by itself.
 
-State x = (theta', T) in R^10 (R^15 with the friction's K1, below): the rates (rad/s) and
-the generalized disturbance force on theta (N m), with the nominal model in between (eq. 25)
-and T a random walk:
+State x = (theta', T) in R^10 (plus the friction's K1 and the readings' biases, below): the
+rates (rad/s) and the generalized disturbance force on theta (N m), with the nominal model in
+between (eq. 25) and T a random walk:
 
     theta'_k+1 = theta'_k + h (a_free + M (R^T u + T_k)) + w_v,    T_k+1 = T_k + w_T
     y_k = theta'_k + n_k,   n_k ~ N(0, diag(r))
@@ -33,6 +33,19 @@ With the Coulomb coefficient K1 of each joint as five more states, T = T_rest + 
 (-K1_j tanh(w_j / s)), w = R theta' the filter's joint rates, a reversal acts through the sign
 of the estimated rate and only K1 (a random walk, q_k) and the rest T_rest are estimated. The
 viscous part and the constant stay in T_rest.
+
+The base foot's readings (``r_force`` set; the feet's sensors, ``plant.force_sensors``): the
+ground's force on the base foot (Fx, Fy) and the ankle torque tau1 the sole transmits are
+measurements too. The nominal model predicts them from its accelerations under the estimate:
+the whole-body reaction is linear in theta'' (``base_reaction``), theta'' is affine in T, and
+tau1 = u1 + sum(T), the ankle's share of T (the rows of R^-T T sum to the moment about the
+ankle). So each sample adds three rows to H, linear in T (and K1). They see the disturbance
+without differentiating a rate: the torso's acceleration D_n e3, which only the noisy theta3'
+shows among the rates, moves the whole body's momentum and so Fx, Fy and tau1. A robot that is
+not the model gives readings the model does not predict (case 1's 50 % heavier links: about
+480 N more weight on the foot), so each reading carries a bias, three more states, a random
+walk (``q_bias``); ``r_force`` is the readings' variance beyond that bias, the model's fast
+error in them, not the sensors' (which are exact in this plant).
 
 The filter also gives the rates it estimates (``rates_estimate``): the model's motion under the
 estimate between samples, pulled to each reading by its noise; the controller may read those
@@ -68,7 +81,13 @@ KEYS = {
            "(absent: not modelled)",
     "k_std": "the K1 states' prior standard deviation, N m, > 0",
     "smoothing": "the Coulomb sign's tanh width, rad/s, > 0",
+    "r_force": "the base foot's readings as measurements: the variances of (Fx, Fy) in N^2 "
+               "and of the ankle torque tau1 in (N m)^2, each > 0 (absent: not read)",
+    "q_bias": "the readings' biases (the model's error in them) as a random walk, N^2/s and "
+              "(N m)^2/s, >= 0",
 }
+#: The prior standard deviation of the force readings' biases at the first sample, N and N m.
+BIAS0_STD = 300.0
 
 
 def _number(key: str, v: Any, positive: bool) -> float:
@@ -90,6 +109,10 @@ def check_table(table: dict[str, Any]) -> None:
             _number(key, table[key], positive=True)
     if "r" in table:
         _rates_variances(table["r"])
+    if table.get("r_force") is not None:
+        _force_variances(table["r_force"])
+    if "q_bias" in table:
+        _number("q_bias", table["q_bias"], positive=False)
     if table.get("forces", True) is not True:
         raise ValueError("observer.forces: observer.kind = 'kalman' needs true (it reads the "
                          f"rear foot's force in double support); got {table['forces']!r}")
@@ -102,6 +125,15 @@ def _rates_variances(r: Any) -> np.ndarray:
     return np.array([_number("r", x, positive=True) for x in r])
 
 
+def _force_variances(r: Any) -> np.ndarray:
+    """The base foot's three reading variances (3,): (Fx, Fy) N^2, tau1 (N m)^2; ValueError
+    names ``observer.r_force``."""
+    if isinstance(r, str) or not hasattr(r, "__len__") or len(r) != 3:
+        raise ValueError(f"observer.r_force: expected {KEYS['r_force']} (a list of three); "
+                         f"got {r!r}")
+    return np.array([_number("r_force", x, positive=True) for x in r])
+
+
 class KalmanObserver(Observer):
     """Kalman-filter disturbance observer on the nominal model ``params`` (module docstring;
     the arguments are :data:`KEYS`). In double support it reads the rear foot's force
@@ -110,8 +142,8 @@ class KalmanObserver(Observer):
 
     def __init__(self, params: Params, q: float = 1e4, r: Any = (1e-6,) * 5,
                  q_v: float = 0.0, q_k: float | None = None, k_std: float = 50.0,
-                 smoothing: float = 0.05, model: CompiledModel | None = None,
-                 forces: bool = True) -> None:
+                 smoothing: float = 0.05, r_force: Any = None, q_bias: float = 1e4,
+                 model: CompiledModel | None = None, forces: bool = True) -> None:
         check_table({"forces": forces})
         super().__init__(params, c=1.0, model=model, forces=True)
         r = _rates_variances(r)
@@ -123,18 +155,34 @@ class KalmanObserver(Observer):
         self.q_k = None if q_k is None else _number("q_k", q_k, positive=False)
         self.k_std = _number("k_std", k_std, positive=True)
         self.smoothing = _number("smoothing", smoothing, positive=True)
+        #: the base foot's (Fx, Fy, tau1) readings' variances (3,), or None: not read
+        self.r_force = None if r_force is None else _force_variances(r_force)
+        self.q_bias = _number("q_bias", q_bias, positive=False)
         self.reset()
 
     def reset(self) -> None:
         super().reset()
         self._v = np.zeros(N)
         self._k = np.zeros(N)  # K1 per joint, N m
+        self._b = np.zeros(3)  # the readings' biases (Fx, Fy N; tau1 N m)
+        self._last_reading = np.zeros(3)
         self._cov: np.ndarray | None = None
 
     @property
     def n_state(self) -> int:
-        """The filter's state size: 10, or 15 with the friction's K1."""
-        return 2 * N + (N if self.q_k is not None else 0)
+        """The filter's state size: 10, plus 5 with the friction's K1, plus 3 with the base
+        foot's readings (their biases)."""
+        return 2 * N + (N if self.q_k is not None else 0) + (3 if self._reads_force else 0)
+
+    @property
+    def _reads_force(self) -> bool:
+        return self.r_force is not None
+
+    @property
+    def force_bias(self) -> np.ndarray:
+        """The base foot's readings' estimated biases (Fx, Fy N; tau1 N m): what the readings
+        carry beyond the nominal model under the estimate (zeros when not read)."""
+        return self._b.copy()
 
     @property
     def friction_k1(self) -> np.ndarray:
@@ -169,7 +217,8 @@ class KalmanObserver(Observer):
     @property
     def state(self) -> dict[str, Any]:
         """Plain data for logging: t (s), steps, phase, kind, the estimate (N m), the filter's
-        rates (rad/s), the K1 states (N m) and the rear foot's read force lambda (N)."""
+        rates (rad/s), the K1 states (N m), the base foot's readings' biases (N, N m) and the
+        rear foot's read force lambda (N)."""
         last = self._last
         return {
             "t": None if last is None else last["t"],
@@ -179,6 +228,7 @@ class KalmanObserver(Observer):
             "estimate": self.estimate,
             "dtheta": self.rates_estimate,
             "k1": self.friction_k1,
+            "force_bias": self.force_bias,
             "lam": self._lam.copy(),
         }
 
@@ -192,7 +242,21 @@ class KalmanObserver(Observer):
         """The filter's rates at the last sample (5,), rad/s (zeros before any sample)."""
         return self._v.copy()
 
+    def _base_readings(self, samples: Samples) -> np.ndarray:
+        """The base foot's (Fx, Fy) (N) and ankle torque tau1 (N m) per sample (k, 3)."""
+        if samples.force is None:
+            raise ValueError("observer.r_force: the filter reads the base foot's force and "
+                             "ankle torque, and the samples carry no force readings; set "
+                             "plant.force_sensors = true (or leave r_force out)")
+        reading = np.asarray(samples.force, dtype=float).reshape(-1, 5)[:, [0, 1, 4]]
+        if not np.all(np.isfinite(reading)):
+            raise ValueError("KalmanObserver.update: samples.force contains NaN or infinity")
+        return reading
+
     def _read_forces(self, samples: Samples, k: int, phase: np.ndarray) -> np.ndarray:
+        if self._reads_force:
+            self._base_readings(samples)  # a missing reading named by its key
+            return self._rear_force(samples, k)
         if samples.force is None and not np.any(phase == 1):
             return np.zeros((k, 2))  # single support: no rear foot, nothing to read
         return self._rear_force(samples, k)
@@ -211,27 +275,71 @@ class KalmanObserver(Observer):
             diag = [self.r, np.full(N, T0_STD ** 2)]
             if self.q_k is not None:
                 diag.append(np.full(N, self.k_std ** 2))
+            if self._reads_force:
+                diag.append(np.full(3, BIAS0_STD ** 2))
             self._cov = np.diag(np.concatenate(diag))
             self._t_hat = np.zeros(N)
+        reading = None
+        if self._reads_force:
+            reading = self._base_readings(samples)
+            if not first:  # the previous interval's last sample opens this one
+                reading = np.vstack((self._last_reading, reading))
         if t.shape[0] > 1:
             a_bar, m_bar = self._measured_pieces(theta, dtheta, lam)
-            self._filter(t, dtheta, u, phase, steps, a_bar, m_bar)
+            base = None if reading is None else (
+                self._base_pieces(theta, dtheta, u, lam) + (reading,))
+            self._filter(t, dtheta, u, phase, steps, a_bar, m_bar, base)
+        if reading is not None:
+            self._last_reading = reading[-1].copy()
         if not np.all(np.isfinite(self._t_hat)):
             raise FloatingPointError("KalmanObserver.update: the estimate became non-finite")
         self._remember(t, theta, dtheta, u, phase, steps, lam)
         self._lam = lam[-1].copy() if self._last["phase"] == 1 else np.zeros(2)
         return self.estimate
 
-    def _filter(self, t, dtheta, u, phase, steps, a_bar, m_bar) -> None:
-        """The predict / update recursion over the sample intervals."""
+    def _base_pieces(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray,
+                     lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The base foot's readings (Fx, Fy N, tau1 N m) the nominal model predicts at each
+        sample, affine in the disturbance: c (n, 3) + G (n, 3, 5) T, with the rear foot's
+        read force lam (N) and the sample's torque u (N m). The reaction is linear in the
+        accelerations, which are affine in T; tau1 = u1 + the sum of T (the ankle's share)."""
+        m, p = self.model, self._p
+        n = theta.shape[0]
+        a_free, mm, dj = self._affine_measured(theta, dtheta)
+        acc0 = a_free + np.einsum("nij,nj->ni", dj, lam) + np.einsum(
+            "nij,nj->ni", mm, u @ R)  # u @ R: (R^T u) per row
+        f_zero = np.asarray(m.base_reaction(theta, dtheta, np.zeros((n, N)), p, lam),
+                            dtype=float).reshape(n, 2)
+        b = np.empty((n, 2, N))
+        for i in range(N):
+            e = np.zeros((n, N))
+            e[:, i] = 1.0
+            b[:, :, i] = np.asarray(m.base_reaction(theta, dtheta, e, p, lam),
+                                    dtype=float).reshape(n, 2) - f_zero
+        c = np.empty((n, 3))
+        c[:, :2] = f_zero + np.einsum("nki,ni->nk", b, acc0)
+        c[:, 2] = u[:, 0]
+        g = np.empty((n, 3, N))
+        g[:, :2] = b @ mm
+        g[:, 2] = 1.0
+        return c, g
+
+    def _filter(self, t, dtheta, u, phase, steps, a_bar, m_bar, base=None) -> None:
+        """The predict / update recursion over the sample intervals; ``base`` = (c, G,
+        reading) of :meth:`_base_pieces` and the readings, or None."""
         v, t_hat, kf, cov = self._v, self._t_hat, self._k, self._cov
+        b = self._b
         n = self.n_state
+        nk = 2 * N + (N if self.q_k is not None else 0)  # where the biases start
         r_mat = np.diag(self.r)
         qd = np.zeros(n)
         qd[:N] = self.q_v
         qd[N:2 * N] = self.q
         if self.q_k is not None:
-            qd[2 * N:] = self.q_k
+            qd[2 * N:nk] = self.q_k
+        if base is not None:
+            qd[nk:] = self.q_bias
+            r_all = np.diag(np.concatenate((self.r, self.r_force)))
         rev = np.arange(N)[::-1]
         for j in range(t.shape[0] - 1):
             h = t[j + 1] - t[j]
@@ -254,7 +362,7 @@ class KalmanObserver(Observer):
             gen = R.T @ u[j + 1] + t_hat
             if self.q_k is not None:
                 y = self._friction(v)
-                f[:, 2 * N:] = hm @ y
+                f[:, 2 * N:nk] = hm @ y
                 gen = gen + y @ kf
             v = v + h * a_bar[j] + hm @ gen
             # P <- F P F^T + Q with F = I + [f on the v rows]
@@ -264,15 +372,33 @@ class KalmanObserver(Observer):
             cov[:, :N] += fp.T
             cov[:N, :N] += fp @ f.T
             cov[np.diag_indices(n)] += qd * h
-            # the reading of every rate: H = [I 0]
-            s_mat = cov[:N, :N] + r_mat
-            gain = np.linalg.solve(s_mat, cov[:N, :]).T  # (n, 5)
-            innov = dtheta[j + 1] - v
+            if base is None:  # the reading of every rate: H = [I 0]
+                s_mat = cov[:N, :N] + r_mat
+                gain = np.linalg.solve(s_mat, cov[:N, :]).T  # (n, 5)
+                innov = dtheta[j + 1] - v
+                hp = cov[:N, :]
+            else:  # and the base foot's readings: c + G (T + Y K1) + b
+                c, g, reading = base[0][j + 1], base[1][j + 1], base[2][j + 1]
+                hmat = np.zeros((N + 3, n))
+                hmat[:N, :N] = np.eye(N)
+                hmat[N:, N:2 * N] = g
+                t_eff = t_hat
+                if self.q_k is not None:
+                    y = self._friction(v)
+                    hmat[N:, 2 * N:nk] = g @ y
+                    t_eff = t_hat + y @ kf
+                hmat[N:, nk:] = np.eye(3)
+                hp = hmat @ cov
+                s_mat = hp @ hmat.T + r_all
+                gain = np.linalg.solve(s_mat, hp).T  # (n, 8)
+                innov = np.concatenate((dtheta[j + 1] - v, reading - c - g @ t_eff - b))
             dx = gain @ innov
             v = v + dx[:N]
             t_hat = t_hat + dx[N:2 * N]
             if self.q_k is not None:
-                kf = kf + dx[2 * N:]
-            cov = cov - gain @ cov[:N, :]
+                kf = kf + dx[2 * N:nk]
+            if base is not None:
+                b = b + dx[nk:]
+            cov = cov - gain @ hp
             cov = 0.5 * (cov + cov.T)
-        self._v, self._t_hat, self._k, self._cov = v, t_hat, kf, cov
+        self._v, self._t_hat, self._k, self._cov, self._b = v, t_hat, kf, cov, b
