@@ -1,5 +1,5 @@
-"""`slow-disturbance`'s line on the strict hybrid plant (issue 14) with the settings of the
-README's "The observer's gain and the last foot's offset" (session 20, none a default):
+"""`slow-disturbance`'s line on the strict hybrid plant (issue 14) with the settings of
+session 20 (README, "How case 1's rate was reached"; none a default):
 `make cancel-from-start`'s (conftest.run_case1_draw) with the observer at c 2000, two passes of
 the series in DSP, the last foot 0.06 m behind the capture point and the rows' margin on the
 planned change 0.1; and with touchdowns into DSP started from the shared statics as well
