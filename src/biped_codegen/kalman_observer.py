@@ -43,7 +43,7 @@ ankle). So each sample adds three rows to H, linear in T (and K1). They see the 
 without differentiating a rate: the torso's acceleration D_n e3, which only the noisy theta3'
 shows among the rates, moves the whole body's momentum and so Fx, Fy and tau1. A robot that is
 not the model gives readings the model does not predict (case 1's 50 % heavier links: about
-480 N more weight on the foot), so each reading carries a bias, three more states, a random
+400 N more weight on the foot), so each reading carries a bias, three more states, a random
 walk (``q_bias``); ``r_force`` is the readings' variance beyond that bias, the model's fast
 error in them, not the sensors' (which are exact in this plant).
 
