@@ -442,13 +442,17 @@ kalman: codegen
 # The Kalman filter reading the base foot's force and ankle torque as well (observer.r_force,
 # session 26): kalman's rows with r_force = (50 N^2, 50 N^2, 50 (N m)^2) and q_bias
 # 3000 (N^2/s, (N m)^2/s), and the push (paired, the filter told every rate is exact)
-# (n = 100). About 30 min on 2 cores. In results/kalman-read/<row>/.
+# (n = 100). About 40 min on 2 cores. In results/kalman-read/<row>/.
 KF_READ = r_force=[50.0,50.0,50.0],q_bias=3000.0
 KFR_ON = --set 'observer={$(KF_TABLE),$(KF_READ),r=[1e-6,1e-6,0.1,1e-6,1e-6]}' \
 	--set controller.estimate.observer_rates=true \
 	--set 'controller.estimate.measurement_filter=[0.05,0.0001]'
 KFR_EXACT = --set 'observer={$(KF_TABLE),$(KF_READ),r=[1e-6,1e-6,1e-6,1e-6,1e-6]}' \
 	--set controller.estimate.observer_rates=true
+# ... and with the readings' scale as a state (q_scale), the noise and case 1 without noise.
+KFS_ON = --set 'observer={$(KF_TABLE),$(KF_READ),q_scale=0.0001,r=[1e-6,1e-6,0.1,1e-6,1e-6]}' \
+	--set controller.estimate.observer_rates=true \
+	--set 'controller.estimate.measurement_filter=[0.05,0.0001]'
 kalman-read: codegen
 	$(UP_MC) --n $(MC_N) $(KFR_ON) --set 'disturbances=[$(CASE1),$(call NL_NOISE,0.01,0.1)]' \
 	  --out results/kalman-read/noise
@@ -460,3 +464,7 @@ kalman-read: codegen
 	$(UP_MC) --n $(MC_N) $(KFR_EXACT) --set 'disturbances=[$(CASE1)]' \
 	  --out results/kalman-read/case1-exact-rates
 	$(call PUSH_ROW,$(UP_MC) $(KFR_EXACT),results/kalman-read/push)
+	$(UP_MC) --n $(MC_N) $(KFS_ON) --set 'disturbances=[$(CASE1),$(call NL_NOISE,0.01,0.1)]' \
+	  --out results/kalman-read/noise-scaled
+	$(UP_MC) --n $(MC_N) $(KFS_ON) --set 'disturbances=[$(CASE1)]' \
+	  --out results/kalman-read/case1-scaled

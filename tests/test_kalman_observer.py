@@ -106,6 +106,23 @@ def test_the_readings_bias_is_the_robots_extra_weight():
     np.testing.assert_allclose(est[-1], truth, atol=0.5)  # measured 0.02 N m
 
 
+def test_the_readings_scale_with_the_robots_mass():
+    """On case 1's links, with the swing knee swept, the readings move by more than the model
+    says: the whole body's momentum is heavier. A scale state (``q_scale``) takes that in
+    proportion, and the stance joints' estimates follow the plant's disturbance closer."""
+    theta0 = start_pose()
+    plant = Plant(P_NOM, disturbances=(dist.ParameterMismatch(),), config=SENSED)
+    read = dict(q=1e4, r=NOISY3, r_force=(50.0, 50.0, 50.0), q_bias=3000.0)
+    obs = (KalmanObserver(P_NOM, **read), KalmanObserver(P_NOM, **read, q_scale=1e-4))
+    t, (biased, scaled), _ = run(plant, _swing_knee_law(theta0), 50, theta0, observers=obs)
+    truth = plant.log.arrays()["disturbance"][1:]
+    ankle = [float(np.sqrt((np.linalg.solve(R.T, (e - truth).T)[0, t > 0.5] ** 2).mean()))
+             for e in (biased, scaled)]
+    assert ankle[1] < 0.85 * ankle[0], ankle  # measured 5.6 against 7.7 N m
+    assert 1.1 < obs[1].force_scale < 1.6, obs[1].force_scale  # measured 1.21
+    assert obs[0].force_scale == 1.0
+
+
 def test_a_touchdown_swaps_the_labels():
     theta0 = start_pose()
     plant = Plant(P_NOM, disturbances=(dist.ConstantTorque(TAU),), config=FREE)
@@ -184,6 +201,10 @@ def test_input_errors_name_the_key():
         KalmanObserver(P_NOM, r_force=(1.0, -1.0, 1.0))
     with pytest.raises(ValueError, match=r"observer\.q_bias"):
         KalmanObserver(P_NOM, q_bias=-1.0)
+    with pytest.raises(ValueError, match=r"observer\.q_scale.*observer\.r_force"):
+        KalmanObserver(P_NOM, q_scale=1e-4)  # a scale of no readings
+    with pytest.raises(ValueError, match=r"observer\.q_scale"):
+        KalmanObserver(P_NOM, r_force=(1.0, 1.0, 1.0), q_scale=-1.0)
     ssp = Samples(np.array([0.0]), start_pose()[None], ZERO[None], ZERO[None], np.array([0]),
                   np.array([0]))
     with pytest.raises(ValueError, match=r"observer\.r_force.*plant\.force_sensors"):

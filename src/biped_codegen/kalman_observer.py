@@ -47,6 +47,12 @@ not the model gives readings the model does not predict (case 1's 50 % heavier l
 walk (``q_bias``); ``r_force`` is the readings' variance beyond that bias, the model's fast
 error in them, not the sensors' (which are exact in this plant).
 
+A heavier robot's readings differ from the model's by more than a bias: its whole body's
+momentum rate and moment are larger in proportion. With ``q_scale`` the readings are
+(1 + kappa) times the model's (the reaction with the rear foot's read force added back, which
+the plant carries whatever the robot's mass), plus the bias: kappa, one more state (a random
+walk, q_scale), is the robot's mass over the model's, minus 1, as the readings see it.
+
 The filter also gives the rates it estimates (``rates_estimate``): the model's motion under the
 estimate between samples, pulled to each reading by its noise; the controller may read those
 instead of a low-pass of the noisy rate (``controller.estimate.observer_rates``).
@@ -85,9 +91,13 @@ KEYS = {
                "and of the ankle torque tau1 in (N m)^2, each > 0 (absent: not read)",
     "q_bias": "the readings' biases (the model's error in them) as a random walk, N^2/s and "
               "(N m)^2/s, >= 0",
+    "q_scale": "with r_force: the readings' scale (the robot's mass over the model's, minus 1) "
+               "as a state, its random walk in 1/s, >= 0 (absent: not modelled)",
 }
 #: The prior standard deviation of the force readings' biases at the first sample, N and N m.
 BIAS0_STD = 300.0
+#: The prior standard deviation of the readings' scale kappa at the first sample.
+SCALE0_STD = 0.5
 
 
 def _number(key: str, v: Any, positive: bool) -> float:
@@ -113,6 +123,11 @@ def check_table(table: dict[str, Any]) -> None:
         _force_variances(table["r_force"])
     if "q_bias" in table:
         _number("q_bias", table["q_bias"], positive=False)
+    if table.get("q_scale") is not None:
+        _number("q_scale", table["q_scale"], positive=False)
+        if table.get("r_force") is None:
+            raise ValueError("observer.q_scale: the scale multiplies the base foot's readings; "
+                             "set observer.r_force too (or leave q_scale out)")
     if table.get("forces", True) is not True:
         raise ValueError("observer.forces: observer.kind = 'kalman' needs true (it reads the "
                          f"rear foot's force in double support); got {table['forces']!r}")
@@ -143,8 +158,9 @@ class KalmanObserver(Observer):
     def __init__(self, params: Params, q: float = 1e4, r: Any = (1e-6,) * 5,
                  q_v: float = 0.0, q_k: float | None = None, k_std: float = 50.0,
                  smoothing: float = 0.05, r_force: Any = None, q_bias: float = 1e4,
-                 model: CompiledModel | None = None, forces: bool = True) -> None:
-        check_table({"forces": forces})
+                 q_scale: float | None = None, model: CompiledModel | None = None,
+                 forces: bool = True) -> None:
+        check_table({"forces": forces, "r_force": r_force, "q_scale": q_scale})
         super().__init__(params, c=1.0, model=model, forces=True)
         r = _rates_variances(r)
         self.q = _number("q", q, positive=False)
@@ -158,6 +174,8 @@ class KalmanObserver(Observer):
         #: the base foot's (Fx, Fy, tau1) readings' variances (3,), or None: not read
         self.r_force = None if r_force is None else _force_variances(r_force)
         self.q_bias = _number("q_bias", q_bias, positive=False)
+        #: the readings' scale kappa as a state, its random walk (1/s); None: not modelled
+        self.q_scale = None if q_scale is None else float(q_scale)
         self.reset()
 
     def reset(self) -> None:
@@ -166,13 +184,15 @@ class KalmanObserver(Observer):
         self._k = np.zeros(N)  # K1 per joint, N m
         self._b = np.zeros(3)  # the readings' biases (Fx, Fy N; tau1 N m)
         self._last_reading = np.zeros(3)
+        self._kappa = 0.0  # the readings' scale minus 1
         self._cov: np.ndarray | None = None
 
     @property
     def n_state(self) -> int:
         """The filter's state size: 10, plus 5 with the friction's K1, plus 3 with the base
-        foot's readings (their biases)."""
-        return 2 * N + (N if self.q_k is not None else 0) + (3 if self._reads_force else 0)
+        foot's readings (their biases), plus 1 with their scale."""
+        return 2 * N + (N if self.q_k is not None else 0) + (3 if self._reads_force else 0) \
+            + (1 if self.q_scale is not None else 0)
 
     @property
     def _reads_force(self) -> bool:
@@ -183,6 +203,11 @@ class KalmanObserver(Observer):
         """The base foot's readings' estimated biases (Fx, Fy N; tau1 N m): what the readings
         carry beyond the nominal model under the estimate (zeros when not read)."""
         return self._b.copy()
+
+    @property
+    def force_scale(self) -> float:
+        """The base foot's readings over the model's, 1 + kappa (1.0 when not modelled)."""
+        return 1.0 + self._kappa
 
     @property
     def friction_k1(self) -> np.ndarray:
@@ -217,8 +242,8 @@ class KalmanObserver(Observer):
     @property
     def state(self) -> dict[str, Any]:
         """Plain data for logging: t (s), steps, phase, kind, the estimate (N m), the filter's
-        rates (rad/s), the K1 states (N m), the base foot's readings' biases (N, N m) and the
-        rear foot's read force lambda (N)."""
+        rates (rad/s), the K1 states (N m), the base foot's readings' biases (N, N m) and
+        scale, and the rear foot's read force lambda (N)."""
         last = self._last
         return {
             "t": None if last is None else last["t"],
@@ -229,6 +254,7 @@ class KalmanObserver(Observer):
             "dtheta": self.rates_estimate,
             "k1": self.friction_k1,
             "force_bias": self.force_bias,
+            "force_scale": self.force_scale,
             "lam": self._lam.copy(),
         }
 
@@ -277,6 +303,8 @@ class KalmanObserver(Observer):
                 diag.append(np.full(N, self.k_std ** 2))
             if self._reads_force:
                 diag.append(np.full(3, BIAS0_STD ** 2))
+            if self.q_scale is not None:
+                diag.append([SCALE0_STD ** 2])
             self._cov = np.diag(np.concatenate(diag))
             self._t_hat = np.zeros(N)
         reading = None
@@ -287,7 +315,7 @@ class KalmanObserver(Observer):
         if t.shape[0] > 1:
             a_bar, m_bar = self._measured_pieces(theta, dtheta, lam)
             base = None if reading is None else (
-                self._base_pieces(theta, dtheta, u, lam) + (reading,))
+                self._base_pieces(theta, dtheta, u, lam) + (reading, lam))
             self._filter(t, dtheta, u, phase, steps, a_bar, m_bar, base)
         if reading is not None:
             self._last_reading = reading[-1].copy()
@@ -326,9 +354,10 @@ class KalmanObserver(Observer):
 
     def _filter(self, t, dtheta, u, phase, steps, a_bar, m_bar, base=None) -> None:
         """The predict / update recursion over the sample intervals; ``base`` = (c, G,
-        reading) of :meth:`_base_pieces` and the readings, or None."""
+        reading, lam) of :meth:`_base_pieces`, the readings and the rear foot's, or None."""
         v, t_hat, kf, cov = self._v, self._t_hat, self._k, self._cov
-        b = self._b
+        b, kap = self._b, self._kappa
+        scaled = base is not None and self.q_scale is not None
         n = self.n_state
         nk = 2 * N + (N if self.q_k is not None else 0)  # where the biases start
         r_mat = np.diag(self.r)
@@ -338,7 +367,9 @@ class KalmanObserver(Observer):
         if self.q_k is not None:
             qd[2 * N:nk] = self.q_k
         if base is not None:
-            qd[nk:] = self.q_bias
+            qd[nk:nk + 3] = self.q_bias
+            if scaled:
+                qd[nk + 3] = self.q_scale
             r_all = np.diag(np.concatenate((self.r, self.r_force)))
         rev = np.arange(N)[::-1]
         for j in range(t.shape[0] - 1):
@@ -377,28 +408,36 @@ class KalmanObserver(Observer):
                 gain = np.linalg.solve(s_mat, cov[:N, :]).T  # (n, 5)
                 innov = dtheta[j + 1] - v
                 hp = cov[:N, :]
-            else:  # and the base foot's readings: c + G (T + Y K1) + b
+            else:  # and the base foot's readings: (1 + kappa) (c + G (T + Y K1) + l) - l + b
                 c, g, reading = base[0][j + 1], base[1][j + 1], base[2][j + 1]
+                rear = np.concatenate((base[3][j + 1], [0.0]))  # l: the rear foot's force
                 hmat = np.zeros((N + 3, n))
                 hmat[:N, :N] = np.eye(N)
-                hmat[N:, N:2 * N] = g
+                hmat[N:, N:2 * N] = (1.0 + kap) * g
                 t_eff = t_hat
                 if self.q_k is not None:
                     y = self._friction(v)
-                    hmat[N:, 2 * N:nk] = g @ y
+                    hmat[N:, 2 * N:nk] = (1.0 + kap) * g @ y
                     t_eff = t_hat + y @ kf
-                hmat[N:, nk:] = np.eye(3)
+                hmat[N:, nk:nk + 3] = np.eye(3)
+                model = c + g @ t_eff + rear
+                if scaled:
+                    hmat[N:, nk + 3] = model
                 hp = hmat @ cov
                 s_mat = hp @ hmat.T + r_all
                 gain = np.linalg.solve(s_mat, hp).T  # (n, 8)
-                innov = np.concatenate((dtheta[j + 1] - v, reading - c - g @ t_eff - b))
+                innov = np.concatenate((dtheta[j + 1] - v,
+                                        reading - (1.0 + kap) * model + rear - b))
             dx = gain @ innov
             v = v + dx[:N]
             t_hat = t_hat + dx[N:2 * N]
             if self.q_k is not None:
                 kf = kf + dx[2 * N:nk]
             if base is not None:
-                b = b + dx[nk:]
+                b = b + dx[nk:nk + 3]
+            if scaled:
+                kap = kap + dx[nk + 3]
             cov = cov - gain @ hp
             cov = 0.5 * (cov + cov.T)
         self._v, self._t_hat, self._k, self._cov, self._b = v, t_hat, kf, cov, b
+        self._kappa = kap
