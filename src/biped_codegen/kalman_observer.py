@@ -313,9 +313,10 @@ class KalmanObserver(Observer):
             if not first:  # the previous interval's last sample opens this one
                 reading = np.vstack((self._last_reading, reading))
         if t.shape[0] > 1:
-            a_bar, m_bar = self._measured_pieces(theta, dtheta, lam)
+            affine = self._affine_measured(theta, dtheta)
+            a_bar, m_bar = self._measured_pieces(theta, dtheta, lam, affine)
             base = None if reading is None else (
-                self._base_pieces(theta, dtheta, u, lam) + (reading, lam))
+                self._base_pieces(theta, dtheta, u, lam, affine) + (reading, lam))
             self._filter(t, dtheta, u, phase, steps, a_bar, m_bar, base)
         if reading is not None:
             self._last_reading = reading[-1].copy()
@@ -326,19 +327,20 @@ class KalmanObserver(Observer):
         return self.estimate
 
     def _base_pieces(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray,
-                     lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                     lam: np.ndarray, affine: tuple) -> tuple[np.ndarray, np.ndarray]:
         """The base foot's readings (Fx, Fy N, tau1 N m) the nominal model predicts at each
         sample, affine in the disturbance: c (n, 3) + G (n, 3, 5) T, with the rear foot's
-        read force lam (N) and the sample's torque u (N m). The reaction is linear in the
-        accelerations, which are affine in T; tau1 = u1 + the sum of T (the ankle's share)."""
-        m, p = self.model, self._p
+        read force lam (N), the sample's torque u (N m) and ``affine``, the samples'
+        :meth:`_affine_measured`. The reaction is linear in the accelerations, which are
+        affine in T; tau1 = u1 + the sum of T (the ankle's share)."""
         n = theta.shape[0]
-        a_free, mm, dj = self._affine_measured(theta, dtheta)
+        a_free, mm, dj = affine
         acc0 = a_free + np.einsum("nij,nj->ni", dj, lam) + np.einsum(
             "nij,nj->ni", mm, u @ R)  # u @ R: (R^T u) per row
+        m, p = self.model, self._p
         f_zero = np.asarray(m.base_reaction(theta, dtheta, np.zeros((n, N)), p, lam),
                             dtype=float).reshape(n, 2)
-        b = np.empty((n, 2, N))
+        b = np.empty((n, 2, N))  # d reaction / d theta''_i
         for i in range(N):
             e = np.zeros((n, N))
             e[:, i] = 1.0

@@ -294,12 +294,13 @@ class Observer:
             "lam_meas": np.zeros(2) if lam is None else lam[-1].copy(),
         }
 
-    def _measured_pieces(self, theta: np.ndarray, dtheta: np.ndarray,
-                         lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _measured_pieces(self, theta: np.ndarray, dtheta: np.ndarray, lam: np.ndarray,
+                         affine: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Per sample interval, at the trapezoid mean, every phase unconstrained with the read
         rear force lam (N) as a known external force: a_free (n-1, 5), rad/s^2, and M = D_n^-1
-        (n-1, 5, 5). In interval j the reading of sample j+1 is used at both ends."""
-        a_free, mm, dj = self._affine_measured(theta, dtheta)
+        (n-1, 5, 5). In interval j the reading of sample j+1 is used at both ends. ``affine``:
+        :meth:`_affine_measured` at the samples, when the caller has it already."""
+        a_free, mm, dj = affine if affine is not None else self._affine_measured(theta, dtheta)
         a_bar = 0.5 * (a_free[:-1] + a_free[1:]) + np.einsum(
             "nij,nj->ni", 0.5 * (dj[:-1] + dj[1:]), lam[1:])
         return a_bar, 0.5 * (mm[:-1] + mm[1:])
