@@ -390,6 +390,12 @@ class Contact(Group):
     stop_offset: float = opt(0.08, lo=-0.2, hi=0.3, doc="with capture_stepping: the last "
                              "foot lands this far behind the capture point (braking then "
                              "stops the CoM over its sole), m")
+    rest_pull: float = opt(0.0, lo=0, doc="with capture_stepping: once the last step has "
+                           "landed, the stance NMPC's CoM speed target pulls the CoM toward "
+                           "rest_x ahead of the base ankle, -rest_pull (x_CoM - rest_x), "
+                           "and eq. 8 (moving forward) is off; 1/s (0: the target is 0)")
+    rest_x: float = opt(0.0, lo=-0.3, hi=0.3, doc="with rest_pull: where the CoM comes to "
+                        "rest, ahead of the base ankle, m")
     swing_clearance: float = opt(0.045, lo=0, lo_open=True, hi=0.2, doc="with "
                                  "capture_stepping: the swing foot's height on its way, m")
     swing_gain: float = opt(7.5, lo=0, lo_open=True, doc="with capture_stepping: the "
@@ -433,6 +439,12 @@ class Contact(Group):
                               "controller.contact.enabled and liftoff_unload; got enabled = "
                               f"{self.enabled}, liftoff_unload = {self.liftoff_unload}: turn "
                               "them on or set unload_target >= 0")
+        if self.rest_pull > 0 and not (self.enabled and self.capture_stepping):
+            raise ConfigError(f"{self.KEY}.rest_pull: pulls the CoM to its rest point once "
+                              "the last step has landed, a stage of capture stepping: it "
+                              "needs controller.contact.enabled and capture_stepping; got "
+                              f"enabled = {self.enabled}, capture_stepping = "
+                              f"{self.capture_stepping}: turn them on or set rest_pull = 0")
         if self.change_margin > 0 and not (self.enabled and self.force_feedback):
             raise ConfigError(f"{self.KEY}.change_margin: needs the feet's readings "
                               "(controller.contact.enabled and force_feedback); got "

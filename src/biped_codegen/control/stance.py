@@ -43,7 +43,10 @@ def speed_target(ctx: Context, k: int):
     travelled = y[nlp.Y_COM_X] + ctx.data["s_offset"]
     target = alpha(travelled, cfg.paper) * cfg.paper.speed
     if c.enabled and c.capture_stepping:  # once the last step has landed: brake to rest
-        target = target * (1.0 - stop_stage(ctx.data["stop_stage"])[1])
+        landed = stop_stage(ctx.data["stop_stage"])[1]
+        target = target * (1.0 - landed)
+        if c.rest_pull > 0:  # and then toward the rest point
+            target = target - landed * c.rest_pull * (y[nlp.Y_COM_X] - c.rest_x)
     A = c.speed_accel_max
     if not c.enabled or (not c.speed_reachable and not math.isfinite(A)):
         return target
@@ -78,8 +81,13 @@ def joint_ranges(ctx: Context, k: int) -> Terms:
 
 
 def moving_forward(ctx: Context, k: int) -> Terms:
-    """Eq. 8: xdot_CoM >= 0 (soft)."""
-    return Terms(v=[-ctx.y[k][nlp.Y_DCOM_X] / ctx.cfg.soft.scale_speed])
+    """Eq. 8: xdot_CoM >= 0 (soft); off once the last step has landed with
+    ``contact.rest_pull`` (the CoM then may go back to its rest point)."""
+    v = -ctx.y[k][nlp.Y_DCOM_X] / ctx.cfg.soft.scale_speed
+    c = ctx.cfg.contact
+    if c.enabled and c.capture_stepping and c.rest_pull > 0:
+        v = v * (1.0 - stop_stage(ctx.data["stop_stage"])[1])
+    return Terms(v=[v])
 
 
 def hip_height(ctx: Context, k: int) -> Terms:
