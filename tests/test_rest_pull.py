@@ -70,3 +70,24 @@ def test_the_pull_needs_capture_stepping():
         ControllerConfig.from_dict({"contact": {"capture_stepping": True, "rest_pull": -1.0}})
     with pytest.raises(ConfigError, match=r"rest_x"):
         cfg_of(rest_pull=1.0, rest_x=0.5)
+    with pytest.raises(ConfigError, match=r"contact\.rest_accel_max.*speed_accel_max = inf"):
+        cfg_of(rest_accel_max=1.2)  # nothing to replace: the speed target has no rate limit
+    with pytest.raises(ConfigError, match=r"contact\.rest_accel_max.*capture_stepping"):
+        ControllerConfig.from_dict({"contact": {"enabled": True, "speed_accel_max": 0.6,
+                                                "rest_accel_max": 1.2}})
+
+
+def test_rest_accel_max_is_the_speed_targets_rate_once_landed():
+    """contact.rest_accel_max: with a finite speed_accel_max A, the landed target is reached
+    from the measured speed at most rest_accel_max fast instead of A; before it, at A."""
+    v0 = 0.3
+    for stage, a_expected in ((2.0, 1.2), (1.0, 0.6), (0.0, 0.6)):
+        cfg = cfg_of(speed_accel_max=0.6, rest_accel_max=1.2)
+        target = evaluate(cfg, stance.speed_target, stage, 0.1, v0)
+        if stage == 2.0:  # braking toward 0 from v0
+            assert target == pytest.approx(v0 - a_expected * DT)
+        else:  # the walk's target alpha v_d = 0.3 m/s is v0 here: no rate limit binds
+            assert target == pytest.approx(
+                evaluate(cfg_of(speed_accel_max=0.6), stance.speed_target, stage, 0.1, v0))
+    assert evaluate(cfg_of(speed_accel_max=0.6), stance.speed_target, 2.0, 0.1, v0) == \
+        pytest.approx(v0 - 0.6 * DT)

@@ -396,6 +396,10 @@ class Contact(Group):
                            "and eq. 8 (moving forward) is off; 1/s (0: the target is 0)")
     rest_x: float = opt(0.0, lo=-0.3, hi=0.3, doc="with rest_pull: where the CoM comes to "
                         "rest, ahead of the base ankle, m")
+    rest_accel_max: float = opt(0.0, lo=0, doc="with capture_stepping and a finite "
+                                "speed_accel_max: the stance NMPC's CoM speed target "
+                                "reached at most this fast once the last step has landed, "
+                                "m/s^2 (0: speed_accel_max)")
     swing_clearance: float = opt(0.045, lo=0, lo_open=True, hi=0.2, doc="with "
                                  "capture_stepping: the swing foot's height on its way, m")
     swing_gain: float = opt(7.5, lo=0, lo_open=True, doc="with capture_stepping: the "
@@ -445,6 +449,14 @@ class Contact(Group):
                               "needs controller.contact.enabled and capture_stepping; got "
                               f"enabled = {self.enabled}, capture_stepping = "
                               f"{self.capture_stepping}: turn them on or set rest_pull = 0")
+        if self.rest_accel_max > 0 and not (self.enabled and self.capture_stepping
+                                            and math.isfinite(self.speed_accel_max)):
+            raise ConfigError(f"{self.KEY}.rest_accel_max: replaces speed_accel_max once "
+                              "the last step has landed, a stage of capture stepping: it "
+                              "needs controller.contact.enabled, capture_stepping and a "
+                              f"finite speed_accel_max; got enabled = {self.enabled}, "
+                              f"capture_stepping = {self.capture_stepping}, speed_accel_max "
+                              f"= {self.speed_accel_max}: set them or rest_accel_max = 0")
         if self.change_margin > 0 and not (self.enabled and self.force_feedback):
             raise ConfigError(f"{self.KEY}.change_margin: needs the feet's readings "
                               "(controller.contact.enabled and force_feedback); got "

@@ -36,7 +36,8 @@ def speed_target(ctx: Context, k: int):
       omega^2 = g / y_CoM, all at the measured state;
     * ``contact.speed_accel_max`` A: the same with the rates also within [-A, A];
     * ``contact.capture_stepping``: 0 once the last step has landed (the controller's stop
-      stage 2): the CoM is braked to rest over the new foot.
+      stage 2): the CoM is braked to rest over the new foot; with ``contact.rest_pull``
+      -rest_pull (x_CoM - rest_x) then, and with ``contact.rest_accel_max`` A is that then.
     """
     cfg, y = ctx.cfg, ctx.y[k]
     c = cfg.contact
@@ -48,8 +49,11 @@ def speed_target(ctx: Context, k: int):
         if c.rest_pull > 0:  # and then toward the rest point
             target = target - landed * c.rest_pull * (y[nlp.Y_COM_X] - c.rest_x)
     A = c.speed_accel_max
-    if not c.enabled or (not c.speed_reachable and not math.isfinite(A)):
+    finite = math.isfinite(A)
+    if not c.enabled or (not c.speed_reachable and not finite):
         return target
+    if c.capture_stepping and c.rest_accel_max > 0 and finite:
+        A = A + stop_stage(ctx.data["stop_stage"])[1] * (c.rest_accel_max - A)
     y0, t = ctx.y0, (k + 1) * ctx.dt
     v0 = y0[nlp.Y_DCOM_X]
     lo, hi = -A, A
@@ -58,7 +62,7 @@ def speed_target(ctx: Context, k: int):
         w2 = ctx.data["p"][P_GRAVITY] / ca.fmax(y0[nlp.Y_COM_Y], 0.1)
         back = ctx.data["rear_rel"] if ctx.dsp else -(ctx.heel - c.cop_margin)
         a_lo, a_hi = w2 * (x0 - (ctx.toe - c.cop_margin)), w2 * (x0 - back)
-        if math.isfinite(A):
+        if finite:
             a_hi = ca.fmax(ca.fmin(a_hi, A), a_lo)
             a_lo = ca.fmin(ca.fmax(a_lo, -A), a_hi)
         lo, hi = a_lo, a_hi
