@@ -472,28 +472,29 @@ kalman-read: codegen
 	  --out results/kalman-read/case1-scaled
 
 # The stop (session 27) at kalman-read's KFS_ON settings: once the last step has landed, the
-# CoM pulled to rest_x 0.07 m ahead of the front ankle at rest_pull 1/s (eq. 8 off then) and
-# braked at up to rest_accel_max 1.2 m/s^2 instead of the walk's 0.6: the noise (n = MC_N)
-# and case 1 without noise (n = MC_STRICT_N); the noise with the pull alone and with the
-# brake alone; each of the three settings at -10 % and +10 %, one at a time, for the noise
-# and case 1 (n = MC_NB_N, the first draws). About 75 min on 2 cores. In
-# results/stop-rest/<row>/.
-STOP_PULL = --set controller.contact.rest_pull=1.0 --set controller.contact.rest_x=0.07
+# CoM braked at up to rest_accel_max 1.2 m/s^2 instead of the walk's speed_accel_max 0.6: the
+# noise (n = MC_N) and case 1 without noise (n = MC_STRICT_N); rest_accel_max at -10 % and
+# +10 % (n = MC_NB_N, the first draws of both); the CoM pulled to rest_x 0.07 m ahead of the
+# front ankle at rest_pull 1/s (eq. 8 off then) instead of the brake, and with it (n = MC_N).
+# About 60 min on 2 cores. In results/stop-rest/<row>/.
 STOP_BRAKE = --set controller.contact.rest_accel_max=1.2
+STOP_PULL = --set controller.contact.rest_pull=1.0 --set controller.contact.rest_x=0.07
 STOP_MC = $(UP_MC) $(KFS_ON)
 STOP_NOISE = --set 'disturbances=[$(CASE1),$(call NL_NOISE,0.01,0.1)]'
-STOP_NB = rest_pull=0.9 rest_pull=1.1 rest_x=0.063 rest_x=0.077 rest_accel_max=1.08 \
-	rest_accel_max=1.32
 stop-rest: codegen
-	$(STOP_MC) --n $(MC_N) $(STOP_PULL) $(STOP_BRAKE) $(STOP_NOISE) --out results/stop-rest/noise
-	$(STOP_MC) --n $(MC_STRICT_N) $(STOP_PULL) $(STOP_BRAKE) --set 'disturbances=[$(CASE1)]' \
+	$(STOP_MC) --n $(MC_N) $(STOP_BRAKE) $(STOP_NOISE) --out results/stop-rest/noise
+	$(STOP_MC) --n $(MC_STRICT_N) $(STOP_BRAKE) --set 'disturbances=[$(CASE1)]' \
 	  --out results/stop-rest/case1
-	$(STOP_MC) --n $(MC_N) $(STOP_PULL) $(STOP_NOISE) --out results/stop-rest/noise-pull
-	$(STOP_MC) --n $(MC_N) $(STOP_BRAKE) $(STOP_NOISE) --out results/stop-rest/noise-brake
-	for kv in $(STOP_NB); do \
-	  row=$$(echo $$kv | tr = -); \
-	  $(STOP_MC) --n $(MC_NB_N) $(STOP_PULL) $(STOP_BRAKE) --set controller.contact.$$kv \
-	    $(STOP_NOISE) --out results/stop-rest/noise-$$row || exit 1; \
-	  $(STOP_MC) --n $(MC_NB_N) $(STOP_PULL) $(STOP_BRAKE) --set controller.contact.$$kv \
-	    --set 'disturbances=[$(CASE1)]' --out results/stop-rest/case1-$$row || exit 1; \
+	for a in 1.08 1.32; do \
+	  $(STOP_MC) --n $(MC_NB_N) --set controller.contact.rest_accel_max=$$a $(STOP_NOISE) \
+	    --out results/stop-rest/noise-brake-$$a || exit 1; \
+	  $(STOP_MC) --n $(MC_NB_N) --set controller.contact.rest_accel_max=$$a \
+	    --set 'disturbances=[$(CASE1)]' --out results/stop-rest/case1-brake-$$a || exit 1; \
 	done
+	$(STOP_MC) --n $(MC_N) $(STOP_PULL) $(STOP_NOISE) --out results/stop-rest/noise-pull
+	$(STOP_MC) --n $(MC_N) $(STOP_PULL) --set 'disturbances=[$(CASE1)]' \
+	  --out results/stop-rest/case1-pull
+	$(STOP_MC) --n $(MC_N) $(STOP_PULL) $(STOP_BRAKE) $(STOP_NOISE) \
+	  --out results/stop-rest/noise-pull-brake
+	$(STOP_MC) --n $(MC_N) $(STOP_PULL) $(STOP_BRAKE) --set 'disturbances=[$(CASE1)]' \
+	  --out results/stop-rest/case1-pull-brake
