@@ -476,7 +476,7 @@ kalman-read: codegen
 # noise (n = MC_N) and case 1 without noise (n = MC_STRICT_N); rest_accel_max at -10 % and
 # +10 % (n = MC_NB_N, the first draws of both); the CoM pulled to rest_x 0.07 m ahead of the
 # front ankle at rest_pull 1/s (eq. 8 off then) instead of the brake, and with it (n = MC_N).
-# About 60 min on 2 cores. In results/stop-rest/<row>/.
+# About 45 min on 2 cores. In results/stop-rest/<row>/
 STOP_BRAKE = --set controller.contact.rest_accel_max=1.2
 STOP_PULL = --set controller.contact.rest_pull=1.0 --set controller.contact.rest_x=0.07
 STOP_MC = $(UP_MC) $(KFS_ON)
