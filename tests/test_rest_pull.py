@@ -33,7 +33,7 @@ def evaluate(cfg: ControllerConfig, term, stage: float, com_x: float, dcom_x: fl
                       heel=P.heel, y0=ca.MX.sym("y0", 10), dt=DT)
     out = term(ctx, 0)
     expr = out if isinstance(out, ca.MX) else ca.vertcat(*(out.v or out.r))
-    f = ca.Function("f", [th[0], y, ctx.y0], [expr], {"allow_free": True})
+    f = ca.Function("f", [th[0], y, ctx.y0], [expr])
     yv = np.zeros(10)
     yv[[nlp.Y_COM_X, nlp.Y_DCOM_X, nlp.Y_COM_Y]] = com_x, dcom_x, 0.8
     return float(np.asarray(f(np.zeros(5), yv, yv)).ravel()[0])

@@ -43,6 +43,7 @@ def speed_target(ctx: Context, k: int):
     c = cfg.contact
     travelled = y[nlp.Y_COM_X] + ctx.data["s_offset"]
     target = alpha(travelled, cfg.paper) * cfg.paper.speed
+    landed = None  # 1 once the last step has landed (contact.capture_stepping), else 0
     if c.enabled and c.capture_stepping:  # once the last step has landed: brake to rest
         landed = stop_stage(ctx.data["stop_stage"])[1]
         target = target * (1.0 - landed)
@@ -52,8 +53,8 @@ def speed_target(ctx: Context, k: int):
     finite = math.isfinite(A)
     if not c.enabled or (not c.speed_reachable and not finite):
         return target
-    if c.capture_stepping and c.rest_accel_max > 0 and finite:
-        A = A + stop_stage(ctx.data["stop_stage"])[1] * (c.rest_accel_max - A)
+    if landed is not None and c.rest_accel_max > 0 and finite:
+        A = A + landed * (c.rest_accel_max - A)
     y0, t = ctx.y0, (k + 1) * ctx.dt
     v0 = y0[nlp.Y_DCOM_X]
     lo, hi = -A, A
