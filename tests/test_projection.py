@@ -10,7 +10,7 @@ import pytest
 
 from biped_codegen.compiled import load_model
 from biped_codegen.control import Controller, ControllerConfig
-from biped_codegen.control.config import Contact
+from biped_codegen.control.config import ConfigError, Contact
 from biped_codegen.control.projection import FORCE_WEIGHT, TORSO_WEIGHT, ContactProjection
 from biped_codegen.joints import R, joint_torque
 from biped_codegen.params import default_params
@@ -154,3 +154,33 @@ def test_a_pulled_rear_foot_keeps_no_cone_while_unloading():
     assert changed and base.forces(theta, dtheta, w, True)[3] > 0.0  # pressed into the cone
     _, changed = pr.project(theta, dtheta, u, np.zeros(5), True, unloading=False)
     assert changed  # a foot held on the ground keeps its rows
+
+
+def test_between_control_steps_a_pulled_rear_foot_keeps_its_cone():
+    """contact.inner_rear_hold: the plant lifts a foot only at a control step's request, so
+    between control steps (may_lift false) the torques that would pull the rear foot are
+    moved back into its cone; at the control step (may_lift) they are left alone."""
+    model = load_model()
+    theta, dtheta = start_pose(P), np.zeros(5)
+    pull = Contact(enabled=True, inner_projection=True, liftoff_unload=True,
+                   unload_target=-20.0, inner_rear_hold=True)
+    pr = ContactProjection(model, P.vector(), (P.heel, P.toe), pull, (-300.0, 300.0))
+    lam = np.array([10.0, -3.0])  # a pull of a few newtons, with a tangential force
+    b = np.linalg.solve(R.T, np.asarray(model.tip_jacobian(theta, P.vector())).T)
+    u = joint_torque(np.asarray(model.G(theta, P.vector()), dtype=float).ravel()) - b @ lam
+    assert pr.pulled(theta, dtheta, u)
+    v, changed = pr.project(theta, dtheta, u, np.zeros(5), True, unloading=True)
+    assert not changed
+    w, changed = pr.project(theta, dtheta, u, np.zeros(5), True, unloading=True,
+                            may_lift=False)
+    lx, ly = pr.forces(theta, dtheta, w, True)[2:]
+    assert changed and ly > 0.0 and abs(lx) <= pull.mu_plan * ly + 1e-6
+
+
+def test_the_inner_rear_hold_needs_a_projected_pull():
+    with pytest.raises(ConfigError, match="controller.contact.inner_rear_hold.*unload_target"):
+        ControllerConfig.from_dict({"contact": {"enabled": True, "inner_projection": True,
+                                                "inner_rear_hold": True}})
+    ControllerConfig.from_dict({"contact": {"enabled": True, "inner_projection": True,
+                                            "liftoff_unload": True, "unload_target": -20.0,
+                                            "inner_rear_hold": True}})

@@ -417,6 +417,11 @@ class Contact(Group):
                                  "projected onto the contact rows (normal force, friction "
                                  "cone, CoP, rear foot) at the measured state: a small QP "
                                  "(control/projection.py; with enabled)")
+    inner_rear_hold: bool = opt(False, doc="with inner_projection and a pull "
+                                "(unload_target < 0): between control steps the projection "
+                                "keeps the rear foot's cone even where the torques would pull "
+                                "it (the plant lifts a foot only at a control step's request, "
+                                "so a pull there leaves it on the ground with a few newtons)")
     force_feedback: bool = opt(False, doc="the contact rows read the feet's force/torque "
                                "sensors (Samples.force, plant.force_sensors): each force and "
                                "the ankle torque is the last reading plus the nominal model's "
@@ -437,6 +442,15 @@ class Contact(Group):
                               f"{self.enabled}, dsp_load_share = {self.dsp_load_share}, "
                               f"touchdown_static = {self.touchdown_static!r}: turn them on or "
                               "set touchdown_share = false")
+        if self.inner_rear_hold and not (self.enabled and self.inner_projection
+                                         and self.unload_target < 0):
+            raise ConfigError(f"{self.KEY}.inner_rear_hold: holds the rear foot's cone where "
+                              "the inner loop's projection would let a pull lift it; it needs "
+                              "controller.contact.enabled, inner_projection and a pull "
+                              f"(unload_target < 0); got enabled = {self.enabled}, "
+                              f"inner_projection = {self.inner_projection}, unload_target = "
+                              f"{self.unload_target}: turn them on or set inner_rear_hold = "
+                              "false")
         if self.unload_target < 0 and not (self.enabled and self.liftoff_unload):
             raise ConfigError(f"{self.KEY}.unload_target: a pull ({self.unload_target} N) is "
                               "the unloading's target, and nothing unloads: it needs "

@@ -11,7 +11,9 @@ acceleration it causes, in the least-squares sense: N m, N and rad/s^2, :data:`F
 * the base foot's Fy >= ``normal_margin`` and |Fx| <= ``mu_plan`` Fy;
 * the CoP ``cop_margin`` inside the sole: -(toe - m) Fy <= tau1 <= (heel - m) Fy;
 * in DSP the rear foot's lam_y >= ``normal_margin`` (not while it is unloaded for lift-off)
-  and |lam_x| <= ``mu_plan`` lam_y;
+  and |lam_x| <= ``mu_plan`` lam_y (not for torques that pull it while unloading with
+  ``unload_target`` < 0; with ``inner_rear_hold`` only at a control step, where the
+  lift-off request follows: between control steps the plant lifts no foot);
 
 within the actuator limits, at the measured state and at the end of the hold until the next
 sensor sample (the state there by one Taylor step of the nominal model): the forces change
@@ -163,17 +165,20 @@ class ContactProjection:
 
     def project(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray,
                 tau_j: np.ndarray, dsp: bool, unloading: bool = False, hold_s: float = 0.0,
-                bias: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
+                bias: np.ndarray | None = None, may_lift: bool = True
+                ) -> tuple[np.ndarray, bool]:
         """The torques nearest to ``u`` whose forces under u + ``tau_j`` (the estimate, joint
         torques) keep the contact rows, at the state and, with ``hold_s`` > 0, at the end of
         the hold until the next sample (s); with ``bias`` (5,) the forces and tau1 are the
-        model's plus it (the feet's sensors, contact.force_feedback); (u, whether it
-        changed)."""
+        model's plus it (the feet's sensors, contact.force_feedback); without ``may_lift``
+        (between control steps, where the plant lifts no foot) a pulled rear foot keeps its
+        cone; (u, whether it changed)."""
         theta = np.asarray(theta, dtype=float)
         dtheta = np.asarray(dtheta, dtype=float)
         u = np.clip(np.asarray(u, dtype=float), self.lo, self.hi)
         q0 = u + tau_j
-        rear_cone = not (dsp and unloading and self.pulled(theta, dtheta, q0, bias))
+        rear_cone = not (dsp and unloading and may_lift
+                         and self.pulled(theta, dtheta, q0, bias))
         g0, f0, a0 = self.all_rows(theta, dtheta, q0, dsp, unloading, hold_s, bias, rear_cone)
         live = np.isfinite(g0)  # a row switched off (the unloaded rear foot) is -inf
         if np.all(g0[live] <= 0.0):

@@ -250,13 +250,15 @@ class Controller:
         return first
 
     def _project_and_limit(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray,
-                           tau_j: np.ndarray, dsp: bool, unload: bool) -> np.ndarray:
+                           tau_j: np.ndarray, dsp: bool, unload: bool,
+                           may_lift: bool = True) -> np.ndarray:
         """The torques the plant gets from the cancelled ones u (N m): through the contact
-        projection with the estimate ``tau_j`` they are held with (when on), then within the
-        actuator limits (a clip counted in ``inner_clipped``). The inner loop's last stage,
-        and with ``estimate.cancel_from_start`` the control step's."""
+        projection with the estimate ``tau_j`` they are held with (when on; without
+        ``may_lift`` a pulled rear foot keeps its cone), then within the actuator limits (a
+        clip counted in ``inner_clipped``). The inner loop's last stage, and with
+        ``estimate.cancel_from_start`` the control step's."""
         if self._projection is not None:
-            u = self._project(theta, dtheta, u, tau_j, dsp, unload)
+            u = self._project(theta, dtheta, u, tau_j, dsp, unload, may_lift)
         lo, hi = self.cfg.paper.limits.torque
         clipped = np.clip(u, lo, hi)
         self.stats["inner_clipped"] += int(np.any(clipped != u))
@@ -641,7 +643,7 @@ class Controller:
             u = self._clip_ankle(sample, u, tau_j)
         return self._project_and_limit(sample.theta[-1], sample.dtheta[-1], u, tau_j,
                                        Phase.parse(int(sample.phase[-1])) is Phase.DSP,
-                                       self._unload)
+                                       self._unload, may_lift=not c.inner_rear_hold)
 
     def _with_rates(self, sample: Samples, rates: np.ndarray) -> Samples:
         """``estimate.observer_rates``: the sample with its last rates (rad/s) replaced by
@@ -653,12 +655,13 @@ class Controller:
                        phase=sample.phase, steps=sample.steps, force=sample.force)
 
     def _project(self, theta: np.ndarray, dtheta: np.ndarray, u: np.ndarray,
-                 tau_j: np.ndarray, dsp: bool, unloading: bool) -> np.ndarray:
+                 tau_j: np.ndarray, dsp: bool, unloading: bool,
+                 may_lift: bool = True) -> np.ndarray:
         """u through the contact projection (held until the next sample), counted."""
         c = self.cfg.contact
         u, changed = self._projection.project(
             theta, dtheta, u, tau_j, dsp, unloading=unloading, hold_s=self._sample_period,
-            bias=self.force_bias if c.force_feedback else None)
+            bias=self.force_bias if c.force_feedback else None, may_lift=may_lift)
         self.stats["inner_projected"] += int(changed)
         self.stats["projection_failures"] = self._projection.failures
         return u
