@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 .PHONY: setup codegen test bench lint clean sim figures push-sweep family montecarlo plants \
         neighbourhood departures budget gait load-share cancel-from-start observer-gain \
         noise-limit touchdown-share unload-pull push-recovery kalman kalman-read \
-        stop-rest
+        stop-rest rear-hold
 
 setup: $(STAMP)
 
@@ -498,3 +498,14 @@ stop-rest: codegen
 	  --out results/stop-rest/noise-pull-brake
 	$(STOP_MC) --n $(MC_N) $(STOP_PULL) $(STOP_BRAKE) --set 'disturbances=[$(CASE1)]' \
 	  --out results/stop-rest/case1-pull-brake
+
+# The rear foot held between control steps (session 28) on stop-rest's main row (the brake):
+# the inner loop's projection keeps the rear foot's cone where its torques would pull it,
+# since the plant lifts a foot only at a control step's request. The noise (n = MC_N) and
+# case 1 without noise (n = MC_STRICT_N). About 20 min on 2 cores. In
+# results/rear-hold/<row>/
+HOLD = --set controller.contact.inner_rear_hold=true
+rear-hold: codegen
+	$(STOP_MC) --n $(MC_N) $(STOP_BRAKE) $(HOLD) $(STOP_NOISE) --out results/rear-hold/noise
+	$(STOP_MC) --n $(MC_STRICT_N) $(STOP_BRAKE) $(HOLD) --set 'disturbances=[$(CASE1)]' \
+	  --out results/rear-hold/case1
