@@ -500,8 +500,8 @@ stop-rest: codegen
 	  --out results/stop-rest/case1-pull-brake
 
 # The rear foot held between control steps (session 28) on stop-rest's main row (the brake):
-# the inner loop's projection keeps the rear foot's cone where its torques would pull it,
-# since the plant lifts a foot only at a control step's request. The noise (n = MC_N) and
+# between control steps, where no lift-off is asked, the inner loop's projection keeps the
+# rear foot's cone where its torques would pull it by the model. The noise (n = MC_N) and
 # case 1 without noise (n = MC_STRICT_N). About 20 min on 2 cores. In
 # results/rear-hold/<row>/
 HOLD = --set controller.contact.inner_rear_hold=true

@@ -1,6 +1,7 @@
 """The rear foot held between control steps (controller.contact.inner_rear_hold, issue 14):
-the plant lifts a foot only at a control step's request, so between control steps the inner
-loop's projection keeps the rear foot's cone even where its torques would pull the foot.
+no lift-off is asked between control steps, so the foot leaves only once the ground's load
+reaches zero; there the inner loop's projection keeps the rear foot's cone even where its
+torques would pull the foot by the model.
 Without it the draw below (draw 48 of `make stop-rest`'s noise row) slips at its first
 lift-off: the projection lets the torques pull by a few newtons by the model, and the ground
 still carries 13.5 N under 19 N of tangential force."""

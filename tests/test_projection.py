@@ -157,9 +157,9 @@ def test_a_pulled_rear_foot_keeps_no_cone_while_unloading():
 
 
 def test_between_control_steps_a_pulled_rear_foot_keeps_its_cone():
-    """contact.inner_rear_hold: the plant lifts a foot only at a control step's request, so
-    between control steps (may_lift false) the torques that would pull the rear foot are
-    moved back into its cone; at the control step (may_lift) they are left alone."""
+    """contact.inner_rear_hold: between control steps (may_lift false), where no lift-off is
+    asked, the torques that would pull the rear foot are moved back into its cone; at the
+    control step (may_lift), where the lift-off request follows, they are left alone."""
     model = load_model()
     theta, dtheta = start_pose(P), np.zeros(5)
     pull = Contact(enabled=True, inner_projection=True, liftoff_unload=True,

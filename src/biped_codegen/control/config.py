@@ -324,8 +324,9 @@ class Contact(Group):
                                doc="the rear load the NMPCs aim at while unloading, N; "
                                "negative: a pull, torques the ground cannot hold, so the "
                                "foot leaves as they apply; the foot is then held (at least "
-                               "normal_margin, in the cone) or pulled (no rear rows), with "
-                               "enabled and liftoff_unload")
+                               "normal_margin, in the cone) or pulled (no cone; its floor "
+                               "lam_y >= 0 stays beside the pull's row), with enabled and "
+                               "liftoff_unload")
     unload_com_ahead: float = opt(0.0, lo=-0.5, hi=0.5, doc="with liftoff_unload: unload "
                                   "once the CoM is this far past the front ankle, m")
     start_speed: float = opt(0.0, lo=0, hi=1.0, doc="the walk's first lift-off (before "
@@ -420,8 +421,9 @@ class Contact(Group):
     inner_rear_hold: bool = opt(False, doc="with inner_projection and a pull "
                                 "(unload_target < 0): between control steps the projection "
                                 "keeps the rear foot's cone even where the torques would pull "
-                                "it (the plant lifts a foot only at a control step's request, "
-                                "so a pull there leaves it on the ground with a few newtons)")
+                                "it: no lift-off is asked there, so the foot leaves only once the "
+                                "ground's load reaches zero, and a pull by the model within its "
+                                "error leaves it on the ground with a few newtons)")
     force_feedback: bool = opt(False, doc="the contact rows read the feet's force/torque "
                                "sensors (Samples.force, plant.force_sensors): each force and "
                                "the ankle torque is the last reading plus the nominal model's "

@@ -22,7 +22,9 @@ The terms, per prediction step k, at the ground forces of the start of interval 
   so the foot leaves as they apply. The foot is then held or pulled, never left with a few
   newtons, where the model's error breaks the cone: a ramp's step whose load would be below
   ``normal_margin`` is the pull, the steps before it keep lam_y >= ``normal_margin``, and
-  the cone rows are off at the pull's steps (a lifted foot carries no tangential force).
+  the cone rows are off at the pull's steps (a lifted foot carries no tangential force). The
+  floor lam_y >= 0 stays at a pull's steps, beside lam_y <= unload_target: the plan lands
+  between the two (dropping it was measured worse, docs/experiments.md, session 28).
 
 The swing and torso NMPCs keep the base foot's rows too: their torques change its reaction.
 The forces are the nominal model's (``base_reaction``: (Fx, Fy), Fy positive up; lam: the

@@ -13,7 +13,8 @@ acceleration it causes, in the least-squares sense: N m, N and rad/s^2, :data:`F
 * in DSP the rear foot's lam_y >= ``normal_margin`` (not while it is unloaded for lift-off)
   and |lam_x| <= ``mu_plan`` lam_y (not for torques that pull it while unloading with
   ``unload_target`` < 0; with ``inner_rear_hold`` only at a control step, where the
-  lift-off request follows: between control steps the plant lifts no foot);
+  lift-off request follows: between control steps the foot leaves only once the ground's
+  load reaches zero, and a pull by the model within its error leaves it loaded);
 
 within the actuator limits, at the measured state and at the end of the hold until the next
 sensor sample (the state there by one Taylor step of the nominal model): the forces change
@@ -171,7 +172,7 @@ class ContactProjection:
         torques) keep the contact rows, at the state and, with ``hold_s`` > 0, at the end of
         the hold until the next sample (s); with ``bias`` (5,) the forces and tau1 are the
         model's plus it (the feet's sensors, contact.force_feedback); without ``may_lift``
-        (between control steps, where the plant lifts no foot) a pulled rear foot keeps its
+        (between control steps, where no lift-off is asked) a pulled rear foot keeps its
         cone; (u, whether it changed)."""
         theta = np.asarray(theta, dtype=float)
         dtheta = np.asarray(dtheta, dtype=float)
