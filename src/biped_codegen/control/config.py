@@ -423,7 +423,7 @@ class Contact(Group):
                                 "keeps the rear foot's cone even where the torques would pull "
                                 "it: no lift-off is asked there, so the foot leaves only once the "
                                 "ground's load reaches zero, and a pull by the model within its "
-                                "error leaves it on the ground with a few newtons)")
+                                "error leaves it on the ground with a few newtons")
     force_feedback: bool = opt(False, doc="the contact rows read the feet's force/torque "
                                "sensors (Samples.force, plant.force_sensors): each force and "
                                "the ankle torque is the last reading plus the nominal model's "
