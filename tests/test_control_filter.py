@@ -239,3 +239,53 @@ def test_the_controller_gives_its_filter_the_model_when_asked():
     np.testing.assert_allclose(ctrl.mfilter.accel(theta, dtheta, u, 1),
                                ctrl.model.dsp_dynamics(theta, dtheta, u + ctrl.tau_hat,
                                                        ctrl.params)[0], rtol=1e-12)
+
+
+def test_given_rates_are_integrated_instead_of_the_filters_own():
+    # estimate.filter_observer_rates: the angles integrate the rates handed in (an observer's
+    # estimate at the last sample). A ramp measured with a noisy angle and a rate 0.5 rad/s
+    # off: integrating the exact rate tracks it to the angle noise's share only, integrating
+    # the filter's own (wrong) rate lags by tau_angle times the rate's error
+    rng = np.random.default_rng(5)
+    n, rate = 2000, 1.0
+    t = np.arange(n) * H
+    theta = np.zeros((n, 5))
+    theta[:, 2] = rate * t
+    noisy = theta.copy()
+    noisy[:, 2] += rng.normal(0.0, 0.1, n)
+    dtheta = np.zeros((n, 5))
+    dtheta[:, 2] = rate + 0.5  # a biased rate sensor
+    errs = {}
+    for given in (False, True):
+        f = MeasurementFilter(0.2, 1e-4, joints=(2,))
+        out = []
+        for k in range(n):
+            rates = np.full(5, rate) if given else None
+            out.append(f.update(_samples(t[k:k + 1], noisy[k:k + 1], dtheta[k:k + 1]),
+                                rates).theta[0, 2])
+        errs[given] = np.asarray(out)[1000:] - theta[1000:, 2]
+    assert abs(errs[False].mean()) == pytest.approx(0.2 * 0.5, rel=0.1)  # the lag
+    assert abs(errs[True].mean()) < 0.01
+    assert errs[True].std() < 0.1 * math.sqrt(H / (2 * 0.2)) * 1.5  # the angle noise's share
+
+
+def test_given_rates_are_not_used_across_a_touchdown():
+    f = MeasurementFilter(0.05, 1e-4, joints=(2,))
+    th = np.array([[0.1, -0.2, 0.05, 3.0, 3.2]])
+    f.update(_samples([0.0], th, np.zeros((1, 5))))
+    th1 = relabel(th[0], np.zeros(5)).theta[None, :]
+    # a touchdown sample: the rates in the old labels are not integrated (huge on purpose)
+    out = f.update(_samples([H], th1, np.zeros((1, 5)), steps=[1]), np.full(5, 1e3))
+    assert abs(out.theta[0, 2] - th1[0, 2]) < 1e-9
+
+
+def test_the_filter_reads_the_observers_rates_only_with_its_settings():
+    from biped_codegen.control.config import ConfigError
+    with pytest.raises(ConfigError, match="filter_observer_rates.*observer_rates"):
+        ControllerConfig.from_dict({"estimate": {"filter_observer_rates": True,
+                                                 "observer_loop": "sample",
+                                                 "measurement_filter": [0.2, 1e-4]}})
+    with pytest.raises(ConfigError, match="filter_observer_rates.*measurement_filter"):
+        ControllerConfig.from_dict({"estimate": {"filter_observer_rates": True,
+                                                 "observer_loop": "sample",
+                                                 "observer_rates": True}})

@@ -253,8 +253,20 @@ class Estimate(Group):
                                "the rates the observer estimates (observer.kind = 'kalman': "
                                "the model's motion pulled to each reading by its noise) "
                                "instead of the sensor filter's")
+    filter_observer_rates: bool = opt(False, doc="with observer_rates and "
+                                      "measurement_filter: the sensor filter's angles "
+                                      "integrate the observer's rates (the last sample's) "
+                                      "instead of its own filtered ones")
 
     def validate(self) -> None:
+        if self.filter_observer_rates and not (self.observer_rates
+                                               and self.measurement_filter is not None):
+            raise ConfigError(f"{self.KEY}.filter_observer_rates: the sensor filter's angles "
+                              "integrate the observer's rates; it needs observer_rates = true "
+                              "and a measurement_filter (got observer_rates = "
+                              f"{self.observer_rates}, measurement_filter = "
+                              f"{self.measurement_filter}): set them or set "
+                              "filter_observer_rates = false")
         if self.observer_rates and self.observer_loop != "sample":
             raise ConfigError(f"{self.KEY}.observer_rates: needs observer_loop = 'sample' (the "
                               "observer's rates at every sensor sample); got observer_loop = "

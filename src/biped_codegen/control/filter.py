@@ -62,9 +62,11 @@ class MeasurementFilter:
                 raise ValueError("MeasurementFilter.reset: start contains NaN or infinity")
             self._start = (th0, dth0)
 
-    def update(self, samples: Samples) -> Samples:
+    def update(self, samples: Samples, rates: np.ndarray | None = None) -> Samples:
         """The samples with theta / dtheta filtered on the filter's joints (the rest, and t,
-        u, phase, steps, unchanged)."""
+        u, phase, steps, unchanged). ``rates`` (5,), rad/s: the rates at the last filtered
+        sample to integrate the angles with over the next interval (an observer's estimate)
+        instead of the filter's own; not across a touchdown (they are in the old labels)."""
         theta = np.array(samples.theta, dtype=float).reshape(-1, 5)
         dtheta = np.array(samples.dtheta, dtype=float).reshape(-1, 5)
         t = np.asarray(samples.t, dtype=float).reshape(-1)
@@ -91,7 +93,10 @@ class MeasurementFilter:
                     state[j] = w_f[j]
                     w_f[j] += h * self.accel(th_f, state, u[k], int(phase[k]))[j]
                 w_f[j] += -math.expm1(-h / self.tau_rate) * (dtheta[k, j] - w_f[j])
-            pred = th_f[j] + h * w_f[j]
+            impact = steps[k] != st0 or (ph0 == 0 and phase[k] == 1) or h <= 0
+            w_int = w_f[j] if rates is None or impact else np.asarray(rates, dtype=float)[j]
+            pred = th_f[j] + h * w_int
+            rates = None  # given for the interval into this call's first sample only
             th_f[j] = pred + -math.expm1(-h / self.tau_angle) * (theta[k, j] - pred)
             theta[k, j], dtheta[k, j] = th_f[j], w_f[j]
             self._last = (t[k], theta[k].copy(), dtheta[k].copy(), phase[k], steps[k])

@@ -615,7 +615,9 @@ class Controller:
             self._sample_period = max(self._sample_period, t - self._last_sample_t)
         self._last_sample_t = t
         if self.mfilter is not None:
-            sample = self.mfilter.update(sample)
+            rates = self.observer.rates_estimate if self.cfg.estimate.filter_observer_rates \
+                else None
+            sample = self.mfilter.update(sample, rates)
             self._filtered = (sample.theta[-1].copy(), sample.dtheta[-1].copy())
         if self.observer is not None and self.cfg.estimate.observer_loop == "sample":
             t_hat = self.observer.update(sample)
