@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 .PHONY: setup codegen test bench lint clean sim figures push-sweep family montecarlo plants \
         neighbourhood departures budget gait load-share cancel-from-start observer-gain \
         noise-limit touchdown-share unload-pull push-recovery kalman kalman-read \
-        stop-rest rear-hold
+        stop-rest rear-hold torso-upright
 
 setup: $(STAMP)
 
@@ -509,3 +509,31 @@ rear-hold: codegen
 	$(STOP_MC) --n $(MC_N) $(STOP_BRAKE) $(HOLD) $(STOP_NOISE) --out results/rear-hold/noise
 	$(STOP_MC) --n $(MC_STRICT_N) $(STOP_BRAKE) $(HOLD) --set 'disturbances=[$(CASE1)]' \
 	  --out results/rear-hold/case1
+
+# The torso held nearer upright and its angle read through the filter's rates (session 29),
+# on rear-hold's rows: w_torso_angle 4800 per rad^2 (1200) and the torso angle's sensor filter
+# at tau_angle 0.2 s (0.05) integrating the Kalman filter's rates
+# (estimate.filter_observer_rates). The noise (n = MC_N at MC_SEED, and n = MC_STRICT_N more at
+# seed MC_SEED + 1), case 1 without noise (n = MC_STRICT_N), the noise at the -10 % / +10 %
+# neighbours of w_torso_angle and tau_angle, and with each of the two changes alone
+# (n = MC_N each). About 80 min on 2 cores. In results/torso-upright/<row>/
+TU_MC = $(STOP_MC) $(STOP_BRAKE) $(HOLD) --set controller.estimate.filter_observer_rates=true
+TU_W = --set controller.departures.w_torso_angle=4800
+TU_F = --set 'controller.estimate.measurement_filter=[0.2,0.0001]'
+torso-upright: codegen
+	$(TU_MC) --n $(MC_N) $(TU_W) $(TU_F) $(STOP_NOISE) --out results/torso-upright/noise
+	$(TU_MC) --n $(MC_STRICT_N) $(TU_W) $(TU_F) --set 'disturbances=[$(CASE1)]' \
+	  --out results/torso-upright/case1
+	$(TU_MC) --n $(MC_STRICT_N) --seed $$(($(MC_SEED) + 1)) $(TU_W) $(TU_F) $(STOP_NOISE) \
+	  --out results/torso-upright/noise-seed2
+	for w in 4320 5280; do \
+	  $(TU_MC) --n $(MC_N) --set controller.departures.w_torso_angle=$$w $(TU_F) \
+	    $(STOP_NOISE) --out results/torso-upright/noise-w$$w || exit 1; \
+	done
+	for a in 0.18 0.22; do \
+	  $(TU_MC) --n $(MC_N) $(TU_W) --set "controller.estimate.measurement_filter=[$$a,0.0001]" \
+	    $(STOP_NOISE) --out results/torso-upright/noise-tau$$a || exit 1; \
+	done
+	$(TU_MC) --n $(MC_N) $(TU_F) $(STOP_NOISE) --out results/torso-upright/noise-filter-only
+	$(STOP_MC) $(STOP_BRAKE) $(HOLD) --n $(MC_N) $(TU_W) $(STOP_NOISE) \
+	  --out results/torso-upright/noise-weight-only
