@@ -515,8 +515,8 @@ rear-hold: codegen
 # at tau_angle 0.2 s (0.05) integrating the Kalman filter's rates
 # (estimate.filter_observer_rates). The noise (n = MC_N at MC_SEED, and n = MC_STRICT_N more at
 # seed MC_SEED + 1), case 1 without noise (n = MC_STRICT_N), the noise at the -10 % / +10 %
-# neighbours of w_torso_angle and tau_angle, and with each of the two changes alone
-# (n = MC_N each). About 80 min on 2 cores. In results/torso-upright/<row>/
+# neighbours of w_torso_angle and tau_angle, with each of the two changes alone, and with both
+# but the filter not integrating the rates (n = MC_N each). About 90 min on 2 cores. In results/torso-upright/<row>/
 TU_MC = $(STOP_MC) $(STOP_BRAKE) $(HOLD) --set controller.estimate.filter_observer_rates=true
 TU_W = --set controller.departures.w_torso_angle=4800
 TU_F = --set 'controller.estimate.measurement_filter=[0.2,0.0001]'
@@ -537,3 +537,5 @@ torso-upright: codegen
 	$(TU_MC) --n $(MC_N) $(TU_F) $(STOP_NOISE) --out results/torso-upright/noise-filter-only
 	$(STOP_MC) $(STOP_BRAKE) $(HOLD) --n $(MC_N) $(TU_W) $(STOP_NOISE) \
 	  --out results/torso-upright/noise-weight-only
+	$(STOP_MC) $(STOP_BRAKE) $(HOLD) --n $(MC_N) $(TU_W) $(TU_F) $(STOP_NOISE) \
+	  --out results/torso-upright/noise-no-rates
