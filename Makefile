@@ -516,7 +516,8 @@ rear-hold: codegen
 # (estimate.filter_observer_rates). The noise (n = MC_N at MC_SEED, and n = MC_STRICT_N more at
 # seed MC_SEED + 1), case 1 without noise (n = MC_STRICT_N), the noise at the -10 % / +10 %
 # neighbours of w_torso_angle and tau_angle, with each of the two changes alone, and with both
-# but the filter not integrating the rates (n = MC_N each). About 65 min on 2 cores. In results/torso-upright/<row>/
+# but the filter not integrating the rates (n = MC_N each). About 65 min on 2 cores. In
+# results/torso-upright/<row>/
 TU_MC = $(STOP_MC) $(STOP_BRAKE) $(HOLD) --set controller.estimate.filter_observer_rates=true
 TU_W = --set controller.departures.w_torso_angle=4800
 TU_F = --set 'controller.estimate.measurement_filter=[0.2,0.0001]'
