@@ -74,6 +74,7 @@ class MeasurementFilter:
         steps = np.asarray(samples.steps, dtype=int).reshape(-1)
         u = np.asarray(samples.u, dtype=float).reshape(-1, 5)
         j = self.joints
+        given = None if rates is None else np.asarray(rates, dtype=float)
         for k in range(t.shape[0]):
             if self._last is None:
                 if self._start is not None:  # the known start state on the filtered joints
@@ -85,7 +86,8 @@ class MeasurementFilter:
             for _ in range(int(steps[k] - st0)):  # touchdown(s): the legs swapped labels
                 th_f = relabel(th_f, w_f).theta
             h = t[k] - t0
-            if steps[k] != st0 or (ph0 == 0 and phase[k] == 1) or h <= 0:
+            impact = steps[k] != st0 or (ph0 == 0 and phase[k] == 1) or h <= 0
+            if impact:
                 w_f[j] = dtheta[k, j]  # an impact: the rates jumped
             else:
                 if self.accel is not None:  # the model's motion over the sample
@@ -93,10 +95,9 @@ class MeasurementFilter:
                     state[j] = w_f[j]
                     w_f[j] += h * self.accel(th_f, state, u[k], int(phase[k]))[j]
                 w_f[j] += -math.expm1(-h / self.tau_rate) * (dtheta[k, j] - w_f[j])
-            impact = steps[k] != st0 or (ph0 == 0 and phase[k] == 1) or h <= 0
-            w_int = w_f[j] if rates is None or impact else np.asarray(rates, dtype=float)[j]
+            # the given rates hold for the interval into this call's first sample only
+            w_int = given[j] if given is not None and k == 0 and not impact else w_f[j]
             pred = th_f[j] + h * w_int
-            rates = None  # given for the interval into this call's first sample only
             th_f[j] = pred + -math.expm1(-h / self.tau_angle) * (theta[k, j] - pred)
             theta[k, j], dtheta[k, j] = th_f[j], w_f[j]
             self._last = (t[k], theta[k].copy(), dtheta[k].copy(), phase[k], steps[k])
