@@ -501,14 +501,17 @@ stop-rest: codegen
 
 # The rear foot held between control steps (session 28) on stop-rest's main row (the brake):
 # between control steps, where no lift-off is asked, the inner loop's projection keeps the
-# rear foot's cone where its torques would pull it by the model. The noise (n = MC_N) and
-# case 1 without noise (n = MC_STRICT_N). About 20 min on 2 cores. In
+# rear foot's cone where its torques would pull it by the model. The noise (n = MC_N at
+# MC_SEED, and n = MC_STRICT_N more at seed MC_SEED + 1, session 29) and case 1 without noise
+# (n = MC_STRICT_N). About 35 min on 2 cores. In
 # results/rear-hold/<row>/
 HOLD = --set controller.contact.inner_rear_hold=true
 rear-hold: codegen
 	$(STOP_MC) --n $(MC_N) $(STOP_BRAKE) $(HOLD) $(STOP_NOISE) --out results/rear-hold/noise
 	$(STOP_MC) --n $(MC_STRICT_N) $(STOP_BRAKE) $(HOLD) --set 'disturbances=[$(CASE1)]' \
 	  --out results/rear-hold/case1
+	$(STOP_MC) --n $(MC_STRICT_N) --seed $$(($(MC_SEED) + 1)) $(STOP_BRAKE) $(HOLD) \
+	  $(STOP_NOISE) --out results/rear-hold/noise-seed2
 
 # The torso held nearer upright and its angle read through the filter's rates (session 29),
 # on rear-hold's rows: w_torso_angle 4800 per rad^2 (1200) and the torso angle's sensor filter
