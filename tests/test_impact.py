@@ -23,8 +23,10 @@ from biped_codegen import default_params, load_model
 from biped_codegen.impact import (
     IMPACT_MODELS,
     ImpactResult,
+    base_impulse_row,
     com_jacobian,
     floating_mass_matrix,
+    hold_margin,
     pinned_impact,
     released_impact,
     total_mass,
@@ -217,6 +219,28 @@ def test_negative_base_impulse_releases_and_the_foot_moves_up(model, p):
     v_old_base = model.tip_jacobian(sw.theta, p) @ sw.dtheta
     np.testing.assert_allclose(v_old_base, res.base_velocity, rtol=0, atol=1e-12)
     assert impact_flags(res, MU) == []
+
+
+def test_the_base_impulse_row_is_the_pinned_impacts(model, p):
+    """L_b,y = c . L_t: the row gives the pinned impact's base impulse for any landing."""
+    for th, d in random_impacts(20, seed=3):
+        res = pinned_impact(model, th, d, p)
+        c = base_impulse_row(model, th, p)
+        assert c @ res.landing_impulse == pytest.approx(res.base_impulse[1], abs=1e-9)
+
+
+@pytest.mark.parametrize("step", [0.05, 0.1, 0.25])
+def test_no_landing_in_the_cone_keeps_the_old_foot_at_a_walking_pose(model, p, step):
+    """At touchdown poses of steps 5-25 cm, the hip over either foot or midway, every
+    landing impulse inside the cone pulls at the old foot: the margin is negative, and the
+    landing the tests above hold as pinned has its impulse far outside the cone."""
+    for hip in (0.0, 0.5, 1.0):
+        pose = start_pose(hip=(hip * step, 0.68), rear_foot=(step, 0.0))
+        margin = hold_margin(model, pose, p, MU)
+        assert margin < -0.02, (hip, margin)  # measured -0.053 to -0.067 per N s
+    held = pinned_impact(model, POSE, tip_velocity_state(POSE, (0.35, -0.05), model), p)
+    assert held.base_impulse[1] > 0 and abs(held.landing_impulse[0]) > MU * \
+        held.landing_impulse[1]
 
 
 def test_slow_release_is_held(model, p):

@@ -120,6 +120,26 @@ def pinned_impact(model: CompiledModel, theta: np.ndarray, dtheta_minus: np.ndar
     return ImpactResult("pinned", dth_plus, landing, base, np.zeros(2), pinned_base_impulse=base)
 
 
+def base_impulse_row(model: CompiledModel, theta: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """c (2,): the old base foot's normal impulse that holding it pinned takes, per N s of the
+    landing impulse, L_b,y = c . L_t (case A: L_b = (M J_com D^-1 J_tip^T - I) L_t, the row
+    of y). It depends on the pose alone, not on the landing's speed."""
+    theta = np.asarray(theta, dtype=float)
+    j_tip = model.tip_jacobian(theta, p)
+    transfer = total_mass(p) * com_jacobian(model, theta, p) @ np.linalg.solve(
+        model.D(theta, p), j_tip.T)
+    return (transfer - np.eye(2))[1].copy()
+
+
+def hold_margin(model: CompiledModel, theta: np.ndarray, p: np.ndarray, mu: float) -> float:
+    """The largest normal impulse the old base foot can get per N s of the landing's normal
+    impulse, over landing impulses inside the friction cone mu: c_y + mu |c_x| with c =
+    :func:`base_impulse_row`. Negative: at this pose every landing the ground can give
+    needs a pull at the old foot (case A refused), so the old foot is released."""
+    c = base_impulse_row(model, theta, p)
+    return float(c[1] + mu * abs(c[0]))
+
+
 def unilateral_impact(model: CompiledModel, theta: np.ndarray, dtheta_minus: np.ndarray,
                       p: np.ndarray, min_release_velocity: float = 0.0) -> ImpactResult:
     """The unilateral rigid impact: case A ("held") if the old base foot's normal impulse is
