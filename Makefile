@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 .PHONY: setup codegen test bench lint clean sim figures push-sweep family montecarlo plants \
         neighbourhood departures budget gait load-share cancel-from-start observer-gain \
         noise-limit touchdown-share unload-pull push-recovery kalman kalman-read \
-        stop-rest rear-hold torso-upright
+        stop-rest rear-hold torso-upright friction-held
 
 setup: $(STAMP)
 
@@ -543,3 +543,17 @@ torso-upright: codegen
 	  --out results/torso-upright/noise-weight-only
 	$(STOP_MC) $(STOP_BRAKE) $(HOLD) --n $(MC_N) $(TU_W) $(TU_F) $(STOP_NOISE) \
 	  --out results/torso-upright/noise-no-rates
+
+
+# The Kalman filter's whole estimate held across an impact (session 31): on torso-upright's
+# main rows, observer.friction_at_impact "held" (the fitted friction's term no longer flips
+# with the rates the filter restarts from). The noise (n = MC_N at MC_SEED, n = MC_STRICT_N at
+# seed MC_SEED + 1) and case 1 without noise (n = MC_STRICT_N). About 30 min on 2 cores. In
+# results/friction-held/<row>/
+FH = --set observer.friction_at_impact=held
+friction-held: codegen
+	$(TU_MC) --n $(MC_N) $(TU_W) $(TU_F) $(STOP_NOISE) $(FH) --out results/friction-held/noise
+	$(TU_MC) --n $(MC_STRICT_N) --seed $$(($(MC_SEED) + 1)) $(TU_W) $(TU_F) $(STOP_NOISE) $(FH) \
+	  --out results/friction-held/noise-seed2
+	$(TU_MC) --n $(MC_STRICT_N) $(TU_W) $(TU_F) --set 'disturbances=[$(CASE1)]' $(FH) \
+	  --out results/friction-held/case1

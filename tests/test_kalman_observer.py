@@ -139,6 +139,38 @@ def test_a_touchdown_swaps_the_labels():
     np.testing.assert_array_equal(kf.rates_estimate, sw.dtheta)  # restarted from the reading
 
 
+@pytest.mark.parametrize("steps", [1, 0])  # a touchdown; a rear foot's touchdown
+def test_friction_at_impact_held_keeps_the_whole_estimate(steps):
+    """``friction_at_impact = "held"``: across an impact whose rates jump (-0.7 rad/s at every
+    joint, far past the tanh's width), the whole estimate is held, in the new labels; with
+    "rates" (the default) the fitted friction follows the new rates and the estimate jumps."""
+    theta0 = start_pose()
+    out = {}
+    for mode in ("rates", "held"):
+        plant = Plant(P_NOM, disturbances=(dist.ConstantTorque(TAU),), config=SENSED)
+        kf = KalmanObserver(P_NOM, q=1e4, r=EXACT, q_k=1e3, friction_at_impact=mode)
+        _, _, samples = run(plant, pd_hold(theta0), 10, theta0, observers=(kf,))
+        kf._k = np.array([40.0, 60.0, 30.0, 50.0, 20.0])  # K1 as a filter may hold it, N m
+        before = kf.estimate
+        k = len(samples.t) - 1
+        th, u = samples.theta[k], samples.u[k]
+        dth = samples.dtheta[k] - np.linalg.solve(R, np.full(5, 0.7))  # each joint's rate
+        phase = np.array([0])
+        if steps:
+            sw = relabel(th, dth, u)
+            th, dth, u = sw.theta, sw.dtheta, sw.u
+            before = before[::-1]
+        else:  # single support before, the rear foot down after: the labels kept
+            kf._last["phase"] = 0
+            phase = np.array([1])
+        force = np.zeros((1, 5)) if samples.force is None else samples.force[k:]
+        out[mode] = kf.update(Samples(samples.t[k:] + 1e-3, th[None], dth[None], u[None],
+                                      phase, samples.steps[k:] + steps, force=force)), before
+    np.testing.assert_allclose(out["held"][0], out["held"][1], atol=1e-9)
+    jump = np.abs(out["rates"][0] - out["rates"][1]).max()
+    assert jump > 20.0, jump  # the fitted friction's flip: measured 119 and 61 N m
+
+
 def _swing_knee_law(theta0: np.ndarray):
     """test_observer's hold, with the swing knee's angle swept +-0.3 rad at 1.5 Hz, so that
     it reverses every third of a second."""
@@ -190,6 +222,10 @@ def test_input_errors_name_the_key():
         KalmanObserver(P_NOM, q=-1.0)
     with pytest.raises(ValueError, match=r"observer\.smoothing"):
         KalmanObserver(P_NOM, smoothing=0.0)
+    with pytest.raises(ValueError, match=r"observer\.friction_at_impact: expected \"rates\""):
+        KalmanObserver(P_NOM, friction_at_impact="hold")
+    with pytest.raises(ValueError, match=r"observer\.friction_at_impact.*observer\.q_k"):
+        KalmanObserver(P_NOM, friction_at_impact="held")  # no friction states to hold
     kf = KalmanObserver(P_NOM)
     dsp = Samples(np.array([0.0]), start_pose()[None], ZERO[None], ZERO[None], np.array([1]),
                   np.array([0]))
@@ -224,6 +260,8 @@ def test_the_scenario_table_checks_kind_and_keys():
         get_scenario({**base, "observer": {"kind": "kalman", "r": [0.1, 0.1]}})
     with pytest.raises(ScenarioError, match=r"observer\.r_force: expected"):
         get_scenario({**base, "observer": {"kind": "kalman", "r_force": [1.0]}})
+    with pytest.raises(ScenarioError, match=r"observer\.friction_at_impact"):
+        get_scenario({**base, "observer": {"kind": "kalman", "friction_at_impact": 1}})
     with pytest.raises(ScenarioError, match=r"observer\.forces: observer\.kind = 'kalman'"):
         get_scenario({**base, "observer": {"kind": "kalman", "forces": False}})
     sc = get_scenario({**base, "observer": {"kind": "kalman", "forces": True, "q": 1e4}})

@@ -25,7 +25,13 @@ interval, u the torque of the interval's end sample (the plant holds it over the
 At a touchdown the labels are swapped (the rates and the forces both reverse their order), the
 rates restart from the measured post-impact ones with their sensor variance, and the estimate is
 held over the impact interval, as the NDO does; a touchdown behind the base foot likewise, with
-the labels kept.
+the labels kept. With the friction's states (below), "held" means the rest T_rest by default:
+the fitted friction then follows the restarted rates, and a joint whose rate changes sign at
+the impact flips its term by 2 K1 at once. K1 is a random walk fitted to what the model leaves
+unexplained, not a physical coefficient (the fit may hold it negative), so that flip may be
+hundreds of N m the plant's friction does not make. ``friction_at_impact = "held"`` holds
+the whole estimate: the flip is taken into T_rest, and the filter corrects it from the samples
+after the impact.
 
 The friction's form (``q_k`` set): the direction D_n e3 is where case 1's disturbance moves
 fastest, by the joints' Coulomb friction flipping at each reversal (2 K1 within milliseconds).
@@ -91,6 +97,9 @@ KEYS = {
                "and of the ankle torque tau1 in (N m)^2, each > 0 (absent: not read)",
     "q_bias": "the readings' biases (the model's error in them) as a random walk, N^2/s and "
               "(N m)^2/s, >= 0",
+    "friction_at_impact": "with q_k: at an impact, \"rates\" (the fitted friction follows the "
+                          "rates the filter restarts from) or \"held\" (the whole estimate "
+                          "held, the fitted friction's jump taken into the rest)",
     "q_scale": "with r_force: the readings' scale (the robot's mass over the model's, minus 1) "
                "as a state, its random walk in 1/s, >= 0 (absent: not modelled)",
 }
@@ -106,6 +115,18 @@ def _number(key: str, v: Any, positive: bool) -> float:
             or not math.isfinite(v) or (v <= 0 if positive else v < 0):
         raise ValueError(f"observer.{key}: expected {KEYS[key]}; got {v!r}")
     return float(v)
+
+
+#: ``observer.friction_at_impact``'s values.
+FRICTION_AT_IMPACT = ("rates", "held")
+
+
+def _friction_at_impact(v: Any) -> str:
+    """``observer.friction_at_impact`` checked; ValueError names the key."""
+    if v not in FRICTION_AT_IMPACT:
+        raise ValueError(f"observer.friction_at_impact: expected \"rates\" or \"held\" "
+                         f"({KEYS['friction_at_impact']}); got {v!r}")
+    return v
 
 
 def check_table(table: dict[str, Any]) -> None:
@@ -128,6 +149,11 @@ def check_table(table: dict[str, Any]) -> None:
         if table.get("r_force") is None:
             raise ValueError("observer.q_scale: the scale multiplies the base foot's readings; "
                              "set observer.r_force too (or leave q_scale out)")
+    if _friction_at_impact(table.get("friction_at_impact", "rates")) == "held" \
+            and table.get("q_k") is None:
+        raise ValueError("observer.friction_at_impact: \"held\" holds the fitted friction's "
+                         "term, which only observer.q_k models; set q_k too (or leave "
+                         "friction_at_impact out)")
     if table.get("forces", True) is not True:
         raise ValueError("observer.forces: observer.kind = 'kalman' needs true (it reads the "
                          f"rear foot's force in double support); got {table['forces']!r}")
@@ -159,8 +185,11 @@ class KalmanObserver(Observer):
                  q_v: float = 0.0, q_k: float | None = None, k_std: float = 50.0,
                  smoothing: float = 0.05, r_force: Any = None, q_bias: float = 1e4,
                  q_scale: float | None = None, model: CompiledModel | None = None,
-                 forces: bool = True) -> None:
-        check_table({"forces": forces, "r_force": r_force, "q_scale": q_scale})
+                 forces: bool = True, friction_at_impact: str = "rates") -> None:
+        check_table({"forces": forces, "r_force": r_force, "q_scale": q_scale, "q_k": q_k,
+                     "friction_at_impact": friction_at_impact})
+        #: at an impact: "rates" (the fitted friction follows the restarted rates) or "held"
+        self.friction_at_impact = friction_at_impact
         super().__init__(params, c=1.0, model=model, forces=True)
         r = _rates_variances(r)
         self.q = _number("q", q, positive=False)
@@ -379,12 +408,19 @@ class KalmanObserver(Observer):
             if steps[j + 1] != steps[j] or (phase[j] == 0 and phase[j + 1] == 1) or h <= 0:
                 # an impact: a touchdown swaps the labels; the estimate is held, the rates
                 # restart from the reading
+                hold_all = self.q_k is not None and self.friction_at_impact == "held"
+                if hold_all:  # the whole estimate, the fitted friction's term included
+                    total = t_hat + self._friction(v) @ kf
                 for _ in range(int(steps[j + 1] - steps[j])):
                     t_hat = t_hat[rev].copy()
                     idx = np.arange(n)
                     idx[N:2 * N] = N + rev
                     cov = cov[np.ix_(idx, idx)]
                 v = np.array(dtheta[j + 1], dtype=float)
+                if hold_all:
+                    for _ in range(int(steps[j + 1] - steps[j])):
+                        total = total[rev].copy()
+                    t_hat = total - self._friction(v) @ kf
                 cov[:N, :] = 0.0
                 cov[:, :N] = 0.0
                 cov[:N, :N] = r_mat
