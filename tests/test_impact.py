@@ -243,6 +243,22 @@ def test_no_landing_in_the_cone_keeps_the_old_foot_at_a_walking_pose(model, p, s
         held.landing_impulse[1]
 
 
+@pytest.mark.parametrize("pose", [start_pose(), start_pose(hip=(0.05, 0.69),
+                                                            rear_foot=(0.1, 0.0))])
+def test_a_slow_set_down_keeps_the_other_foot(model, p, pose):
+    """A foot set down straight behind or ahead of the other releases it at about 8 % of its
+    own speed: at 1 cm/s slower than the plant's g h / 2 (held, a slow release), at 4 cm/s
+    faster (released, and it must come down again)."""
+    v_min = 0.5 * default_params().gravity * PlantConfig().h
+    slow = unilateral_impact(model, pose, tip_velocity_state(pose, (0.0, -0.01), model), p,
+                             v_min)
+    assert slow.case == "held" and slow.slow_release
+    assert 0.0 < slow.release_velocity[1] < v_min  # measured 0.78-0.79 mm/s
+    fast = unilateral_impact(model, pose, tip_velocity_state(pose, (0.0, -0.04), model), p,
+                             v_min)
+    assert fast.case == "released" and fast.base_velocity[1] > v_min  # measured 3.1 mm/s
+
+
 def test_slow_release_is_held(model, p):
     """The same state slowed down (the impact is linear in theta'-) until the foot would leave
     at half of g h / 2: held (A, as eq. 5), marked slow_release, not flagged."""
