@@ -547,13 +547,17 @@ torso-upright: codegen
 
 # The Kalman filter's whole estimate held across an impact (session 31): on torso-upright's
 # main rows, observer.friction_at_impact "held" (the fitted friction's term no longer flips
-# with the rates the filter restarts from). The noise (n = MC_N at MC_SEED, n = MC_STRICT_N at
-# seed MC_SEED + 1) and case 1 without noise (n = MC_STRICT_N). About 30 min on 2 cores. In
+# with the rates the filter restarts from), alone and with the K1 states reverting to 0 at
+# observer.k_reversion 1/s. Each: the noise (n = MC_N at MC_SEED, n = MC_STRICT_N at seed
+# MC_SEED + 1) and case 1 without noise (n = MC_STRICT_N). About 55 min on 2 cores. In
 # results/friction-held/<row>/
 FH = --set observer.friction_at_impact=held
+FH_ROWS = $(TU_MC) --n $(MC_N) $(TU_W) $(TU_F) $(STOP_NOISE) $(1) \
+	  --out results/friction-held/noise$(2) && \
+	$(TU_MC) --n $(MC_STRICT_N) --seed $$(($(MC_SEED) + 1)) $(TU_W) $(TU_F) $(STOP_NOISE) $(1) \
+	  --out results/friction-held/noise-seed2$(2) && \
+	$(TU_MC) --n $(MC_STRICT_N) $(TU_W) $(TU_F) --set 'disturbances=[$(CASE1)]' $(1) \
+	  --out results/friction-held/case1$(2)
 friction-held: codegen
-	$(TU_MC) --n $(MC_N) $(TU_W) $(TU_F) $(STOP_NOISE) $(FH) --out results/friction-held/noise
-	$(TU_MC) --n $(MC_STRICT_N) --seed $$(($(MC_SEED) + 1)) $(TU_W) $(TU_F) $(STOP_NOISE) $(FH) \
-	  --out results/friction-held/noise-seed2
-	$(TU_MC) --n $(MC_STRICT_N) $(TU_W) $(TU_F) --set 'disturbances=[$(CASE1)]' $(FH) \
-	  --out results/friction-held/case1
+	$(call FH_ROWS,$(FH),)
+	$(call FH_ROWS,$(FH) --set observer.k_reversion=1.0,-kr1)

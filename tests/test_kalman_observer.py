@@ -184,13 +184,14 @@ def _swing_knee_law(theta0: np.ndarray):
     return law
 
 
-def _swept_friction(q_k: float | None) -> tuple[np.ndarray, np.ndarray]:
+def _swept_friction(q_k: float | None, k_reversion: float = 0.0
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """The swept hold on a plant with joint friction K1 = 40 N m, the filter told that
     theta3' is noisy (it is not): (the joint-torque error's rms per joint after 0.5 s, N m;
     the K1 states)."""
     theta0 = start_pose()
     plant = Plant(P_NOM, disturbances=(dist.JointFriction(k1=40.0, k2=0.0),), config=FREE)
-    kf = KalmanObserver(P_NOM, q=1e4, r=NOISY3, q_k=q_k)
+    kf = KalmanObserver(P_NOM, q=1e4, r=NOISY3, q_k=q_k, k_reversion=k_reversion)
     t, (est,), samples = run(plant, _swing_knee_law(theta0), 50, theta0, observers=(kf,))
     w5 = (R @ samples.dtheta.T)[4]
     assert np.sum(np.diff(np.sign(w5)) != 0) >= 4  # the knee did reverse
@@ -211,6 +212,17 @@ def test_the_friction_states_carry_the_flips():
     assert np.all((k1 > 20.0) & (k1 < 50.0)), k1  # measured 27-42 N m (T takes a share)
 
 
+def test_k_reversion_pulls_the_friction_states_to_zero():
+    """``k_reversion``: the K1 states revert to 0 between samples, so on the same swept hold
+    they end below the random walk's (least at the swept knee, whose reversals show them
+    most)."""
+    _, k1 = _swept_friction(1e4)
+    _, k1_rev = _swept_friction(1e4, k_reversion=5.0)
+    assert np.all(k1_rev < k1), (k1, k1_rev)
+    # measured: 178 against 91 N m summed; the stance joints' 114 against 38
+    assert k1_rev.sum() < 0.8 * k1.sum(), (k1, k1_rev)
+
+
 def test_input_errors_name_the_key():
     with pytest.raises(ValueError, match=r"observer\.forces"):
         KalmanObserver(P_NOM, forces=False)
@@ -226,6 +238,10 @@ def test_input_errors_name_the_key():
         KalmanObserver(P_NOM, friction_at_impact="hold")
     with pytest.raises(ValueError, match=r"observer\.friction_at_impact.*observer\.q_k"):
         KalmanObserver(P_NOM, friction_at_impact="held")  # no friction states to hold
+    with pytest.raises(ValueError, match=r"observer\.k_reversion.*observer\.q_k"):
+        KalmanObserver(P_NOM, k_reversion=1.0)
+    with pytest.raises(ValueError, match=r"observer\.k_reversion"):
+        KalmanObserver(P_NOM, q_k=1e4, k_reversion=-1.0)
     kf = KalmanObserver(P_NOM)
     dsp = Samples(np.array([0.0]), start_pose()[None], ZERO[None], ZERO[None], np.array([1]),
                   np.array([0]))

@@ -31,7 +31,10 @@ the impact flips its term by 2 K1 at once. K1 is a random walk fitted to what th
 unexplained, not a physical coefficient (the fit may hold it negative), so that flip may be
 hundreds of N m the plant's friction does not make. ``friction_at_impact = "held"`` holds
 the whole estimate: the flip is taken into T_rest, and the filter corrects it from the samples
-after the impact.
+after the impact. Across impacts K1 is then free against T_rest and may drift for seconds;
+``k_reversion`` (1/s) makes each K1 state revert to 0 between samples, K1 <- exp(-k h) K1 (an
+Ornstein-Uhlenbeck walk instead of a random walk), so it stays able to move fast but not to
+drift.
 
 The friction's form (``q_k`` set): the direction D_n e3 is where case 1's disturbance moves
 fastest, by the joints' Coulomb friction flipping at each reversal (2 K1 within milliseconds).
@@ -100,6 +103,8 @@ KEYS = {
     "friction_at_impact": "with q_k: at an impact, \"rates\" (the fitted friction follows the "
                           "rates the filter restarts from) or \"held\" (the whole estimate "
                           "held, the fitted friction's jump taken into the rest)",
+    "k_reversion": "with q_k: the rate at which the K1 states revert to 0 between samples, "
+                   "1/s, >= 0 (0: a random walk)",
     "q_scale": "with r_force: the readings' scale (the robot's mass over the model's, minus 1) "
                "as a state, its random walk in 1/s, >= 0 (absent: not modelled)",
 }
@@ -132,7 +137,7 @@ def _friction_at_impact(v: Any) -> str:
 def check_table(table: dict[str, Any]) -> None:
     """The ``[observer]`` keys of :data:`KEYS` in ``table`` checked without building the
     filter (scenario loading); ValueError names the key."""
-    for key in ("q", "q_v", "q_k"):
+    for key in ("q", "q_v", "q_k", "k_reversion"):
         if table.get(key) is not None:
             _number(key, table[key], positive=False)
     for key in ("k_std", "smoothing"):
@@ -154,6 +159,9 @@ def check_table(table: dict[str, Any]) -> None:
         raise ValueError("observer.friction_at_impact: \"held\" holds the fitted friction's "
                          "term, which only observer.q_k models; set q_k too (or leave "
                          "friction_at_impact out)")
+    if table.get("k_reversion") and table.get("q_k") is None:
+        raise ValueError("observer.k_reversion: it acts on the K1 states, which only "
+                         "observer.q_k models; set q_k too (or leave k_reversion out)")
     if table.get("forces", True) is not True:
         raise ValueError("observer.forces: observer.kind = 'kalman' needs true (it reads the "
                          f"rear foot's force in double support); got {table['forces']!r}")
@@ -185,11 +193,13 @@ class KalmanObserver(Observer):
                  q_v: float = 0.0, q_k: float | None = None, k_std: float = 50.0,
                  smoothing: float = 0.05, r_force: Any = None, q_bias: float = 1e4,
                  q_scale: float | None = None, model: CompiledModel | None = None,
-                 forces: bool = True, friction_at_impact: str = "rates") -> None:
+                 forces: bool = True, friction_at_impact: str = "rates",
+                 k_reversion: float = 0.0) -> None:
         check_table({"forces": forces, "r_force": r_force, "q_scale": q_scale, "q_k": q_k,
-                     "friction_at_impact": friction_at_impact})
+                     "friction_at_impact": friction_at_impact, "k_reversion": k_reversion})
         #: at an impact: "rates" (the fitted friction follows the restarted rates) or "held"
         self.friction_at_impact = friction_at_impact
+        self.k_reversion = _number("k_reversion", k_reversion, positive=False)
         super().__init__(params, c=1.0, model=model, forces=True)
         r = _rates_variances(r)
         self.q = _number("q", q, positive=False)
@@ -434,12 +444,21 @@ class KalmanObserver(Observer):
                 f[:, 2 * N:nk] = hm @ y
                 gen = gen + y @ kf
             v = v + h * a_bar[j] + hm @ gen
-            # P <- F P F^T + Q with F = I + [f on the v rows]
-            fp = f @ cov  # (5, n)
-            cov = cov.copy()
-            cov[:N, :] += fp
-            cov[:, :N] += fp.T
-            cov[:N, :N] += fp @ f.T
+            if self.q_k is not None and self.k_reversion > 0.0:
+                # K1 reverts to 0 at k_reversion: F = I + [f on the v rows], a I on K1's
+                decay = math.exp(-self.k_reversion * h)
+                kf = decay * kf
+                full = np.eye(n)
+                full[:N, :] += f
+                full[2 * N:nk, 2 * N:nk] *= decay
+                cov = full @ cov @ full.T
+            else:
+                # P <- F P F^T + Q with F = I + [f on the v rows]
+                fp = f @ cov  # (5, n)
+                cov = cov.copy()
+                cov[:N, :] += fp
+                cov[:, :N] += fp.T
+                cov[:N, :N] += fp @ f.T
             cov[np.diag_indices(n)] += qd * h
             if base is None:  # the reading of every rate: H = [I 0]
                 s_mat = cov[:N, :N] + r_mat
