@@ -445,7 +445,7 @@ class KalmanObserver(Observer):
                 gen = gen + y @ kf
             v = v + h * a_bar[j] + hm @ gen
             if self.q_k is not None and self.k_reversion > 0.0:
-                # K1 reverts to 0 at k_reversion: F = I + [f on the v rows], a I on K1's
+                # K1 reverts to 0: F = I + [f on the v rows], with decay on K1's diagonal
                 decay = math.exp(-self.k_reversion * h)
                 kf = decay * kf
                 full = np.eye(n)
