@@ -423,13 +423,13 @@ class KalmanObserver(Observer):
                     total = t_hat + self._friction(v) @ kf
                 for _ in range(int(steps[j + 1] - steps[j])):
                     t_hat = t_hat[rev].copy()
+                    if hold_all:
+                        total = total[rev].copy()
                     idx = np.arange(n)
                     idx[N:2 * N] = N + rev
                     cov = cov[np.ix_(idx, idx)]
                 v = np.array(dtheta[j + 1], dtype=float)
                 if hold_all:
-                    for _ in range(int(steps[j + 1] - steps[j])):
-                        total = total[rev].copy()
                     t_hat = total - self._friction(v) @ kf
                 cov[:N, :] = 0.0
                 cov[:, :N] = 0.0
